@@ -1,0 +1,33 @@
+# The two set-up commands of the README: `make run` and `make test`.
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+SCENARIO ?= launch/scenarios/paper.toml
+OUT    ?= runs/paper
+
+.PHONY: run test lint bench clean
+
+$(PY):
+	python3 -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+
+$(STAMP): $(PY) pyproject.toml
+	$(PY) -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+run: $(STAMP)
+	$(VENV)/bin/flotilla simulate $(SCENARIO) --out $(OUT)
+
+test: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(PY) -m pytest -q
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/mypy common launch agents leader
+
+bench: $(STAMP)
+	$(PY) benchmarks/bench_reference.py
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache

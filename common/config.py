@@ -1,0 +1,343 @@
+"""Scenario: every value a run needs, parsed strictly from a TOML document's data.
+
+Parsing is pure (the caller reads the file). Every error names the key path at fault, e.g.
+`follower[2].weights`, so a user can find it in the file.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+from typing import Any
+
+from common.controller import ControllerParams
+from common.disturbance import (
+    ConstantDisturbance,
+    Disturbance,
+    NoDisturbance,
+    RandomDisturbance,
+    SinusoidalDisturbance,
+)
+from common.graph import LEADER, Formation, GraphError, build_formation
+from common.model import Vec3, VesselParams, VesselState
+from common.reference import (
+    CirclePath,
+    LemniscatePath,
+    LinePath,
+    Path,
+    ReferenceError,
+    advance_heading,
+    heading_rates,
+    initial_heading,
+)
+
+_MISSING: Any = object()
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot run; `key` is the key path at fault."""
+
+    def __init__(self, key: str, problem: str) -> None:
+        super().__init__(f"{key}: {problem}" if key else problem)
+        self.key = key
+        self.problem = problem
+
+
+@dataclass(frozen=True, slots=True)
+class LeaderConfig:
+    path: Path
+    theta0: float
+
+
+@dataclass(frozen=True, slots=True)
+class FollowerConfig:
+    vessel: int
+    initial: VesselState
+    disturbance: Disturbance
+
+
+@dataclass(frozen=True, slots=True)
+class MetricsConfig:
+    tolerance_m: float = 0.1
+    final_window_s: float = 5.0
+
+
+@dataclass(frozen=True, slots=True)
+class Scenario:
+    name: str
+    description: str
+    dt: float
+    duration: float
+    model: VesselParams
+    gains: ControllerParams
+    leader: LeaderConfig
+    formation: Formation
+    followers: Mapping[int, FollowerConfig]
+    metrics: MetricsConfig
+
+    @property
+    def steps(self) -> int:
+        """Number of integration steps; a run records steps + 1 samples, t = 0 .. duration."""
+        return round(self.duration / self.dt)
+
+
+class _Table:
+    """A TOML table read key by key; `done()` rejects whatever was not read."""
+
+    def __init__(self, data: Any, path: str) -> None:
+        if not isinstance(data, Mapping):
+            raise ScenarioError(path, f"expected a table, got {_kind(data)}")
+        self.data = data
+        self.path = path
+        self.seen: set[str] = set()
+
+    def key(self, name: str) -> str:
+        return f"{self.path}.{name}" if self.path else name
+
+    def has(self, name: str) -> bool:
+        return name in self.data
+
+    def raw(self, name: str, default: Any = _MISSING) -> Any:
+        self.seen.add(name)
+        if name not in self.data:
+            if default is _MISSING:
+                raise ScenarioError(self.key(name), "missing value")
+            return default
+        return self.data[name]
+
+    def number(
+        self, name: str, default: Any = _MISSING, *, positive: bool = False,
+        non_negative: bool = False, allow_inf: bool = False,
+    ) -> float:
+        v = self.raw(name, default)
+        return _number(v, self.key(name), positive, non_negative, allow_inf)
+
+    def vector(self, name: str, n: int, default: Any = _MISSING, *, positive: bool = False,
+               non_negative: bool = False) -> tuple[float, ...]:
+        v = self.raw(name, default)
+        key = self.key(name)
+        if not isinstance(v, list | tuple) or len(v) != n:
+            raise ScenarioError(key, f"expected an array of {n} numbers, got {_kind(v)}")
+        return tuple(
+            _number(x, f"{key}[{i}]", positive, non_negative, False) for i, x in enumerate(v)
+        )
+
+    def string(self, name: str, default: Any = _MISSING, choices: tuple[str, ...] = ()) -> str:
+        v = self.raw(name, default)
+        if not isinstance(v, str):
+            raise ScenarioError(self.key(name), f"expected a string, got {_kind(v)}")
+        if choices and v not in choices:
+            raise ScenarioError(self.key(name), f"{v!r} is not one of {', '.join(choices)}")
+        return v
+
+    def integer(self, name: str, default: Any = _MISSING, minimum: int = 0) -> int:
+        v = self.raw(name, default)
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ScenarioError(self.key(name), f"expected an integer, got {_kind(v)}")
+        if v < minimum:
+            raise ScenarioError(self.key(name), f"{v} is below the minimum {minimum}")
+        return v
+
+    def table(self, name: str, optional: bool = False) -> _Table:
+        v = self.raw(name, {} if optional else _MISSING)
+        return _Table(v, self.key(name))
+
+    def done(self) -> None:
+        extra = sorted(set(self.data) - self.seen)
+        if extra:
+            raise ScenarioError(self.key(extra[0]), "unknown key")
+
+
+def _kind(v: Any) -> str:
+    if isinstance(v, bool):
+        return f"boolean {v}"
+    if isinstance(v, Mapping):
+        return "a table"
+    if isinstance(v, list | tuple):
+        return f"an array of {len(v)}"
+    if isinstance(v, str):
+        return f"string {v!r}"
+    return f"{type(v).__name__} {v!r}"
+
+
+def _number(v: Any, key: str, positive: bool, non_negative: bool, allow_inf: bool) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise ScenarioError(key, f"expected a number, got {_kind(v)}")
+    x = float(v)
+    if math.isnan(x) or (math.isinf(x) and not allow_inf):
+        raise ScenarioError(key, f"{x} is not a finite number")
+    if positive and not x > 0:
+        raise ScenarioError(key, f"must be positive, got {x}")
+    if non_negative and x < 0:
+        raise ScenarioError(key, f"must not be negative, got {x}")
+    return x
+
+
+def _vec3(t: tuple[float, ...]) -> Vec3:
+    return (t[0], t[1], t[2])
+
+
+def parse_scenario(data: Mapping[str, Any], default_name: str = "scenario") -> Scenario:
+    """Build a Scenario from a parsed TOML document; raise ScenarioError on the first problem."""
+    top = _Table(data, "")
+    name = top.string("name", default_name)
+    description = top.string("description", "")
+    dt = top.number("dt", positive=True)
+    duration = top.number("duration", positive=True)
+    if duration < dt:
+        raise ScenarioError("duration", f"{duration} s is shorter than one step dt = {dt} s")
+    if abs(duration / dt - round(duration / dt)) > 1e-6:
+        raise ScenarioError("duration", f"{duration} s is not a whole number of steps dt = {dt}")
+
+    model = _parse_model(top.table("model", optional=True))
+    gains = _parse_gains(top.table("controller", optional=True))
+    metrics = _parse_metrics(top.table("metrics", optional=True))
+    fleet_disturbance = top.raw("disturbance", {})
+    _parse_disturbance(_Table(fleet_disturbance, "disturbance"), LEADER)
+    leader = _parse_leader(top.table("leader"))
+
+    raw_followers = top.raw("follower")
+    if not isinstance(raw_followers, list) or not raw_followers:
+        raise ScenarioError("follower", "expected one or more [[follower]] tables")
+    slots: dict[int, tuple[float, float]] = {LEADER: (0.0, 0.0)}
+    neighbours: dict[int, dict[int, float]] = {}
+    followers: dict[int, FollowerConfig] = {}
+    for n, raw in enumerate(raw_followers):
+        f = _Table(raw, f"follower[{n}]")
+        vid = f.integer("id", minimum=1)
+        if vid in slots:
+            raise ScenarioError(f.key("id"), f"vessel {vid} is defined twice")
+        slot = f.vector("slot", 2)
+        slots[vid] = (slot[0], slot[1])
+        pose = f.vector("pose", 3)
+        vel = f.vector("velocity", 3, [0.0, 0.0, 0.0])
+        nbrs = f.raw("neighbours")
+        if not isinstance(nbrs, list) or not nbrs or not all(
+            isinstance(j, int) and not isinstance(j, bool) for j in nbrs
+        ):
+            raise ScenarioError(f.key("neighbours"), "expected a non-empty array of vessel ids")
+        if len(set(nbrs)) != len(nbrs):
+            raise ScenarioError(f.key("neighbours"), f"repeats a vessel: {nbrs}")
+        weights = f.vector("weights", len(nbrs), [1.0 / len(nbrs)] * len(nbrs))
+        neighbours[vid] = dict(zip(nbrs, weights, strict=True))
+        dist = (
+            _parse_disturbance(f.table("disturbance"), vid)
+            if f.has("disturbance")
+            else _parse_disturbance(_Table(fleet_disturbance, "disturbance"), vid)
+        )
+        f.done()
+        followers[vid] = FollowerConfig(vid, VesselState(*pose, *vel), dist)
+    top.done()
+
+    try:
+        formation = build_formation(slots, neighbours)
+    except GraphError as exc:
+        raise ScenarioError("follower", str(exc)) from exc
+    _check_reference(model, leader, dt, duration)
+    return Scenario(
+        name, description, dt, duration, model, gains, leader, formation, followers, metrics
+    )
+
+
+def _parse_model(t: _Table) -> VesselParams:
+    d = VesselParams()
+    out = VesselParams(*(t.number(k, getattr(d, k), positive=True) for k in VesselParams._fields))
+    t.done()
+    return out
+
+
+def _parse_gains(t: _Table) -> ControllerParams:
+    d = ControllerParams()
+    g = ControllerParams(
+        lambdas=_vec3(t.vector("lambda", 3, list(d.lambdas), positive=True)),
+        k1=t.number("k1", d.k1, positive=True),
+        k2=t.number("k2", d.k2, positive=True),
+        c=t.number("c", d.c, positive=True),
+        equivalent_control=t.string(  # type: ignore[arg-type]
+            "equivalent_control", d.equivalent_control, ("exact", "paper")
+        ),
+        boundary_layer=t.number("boundary_layer", d.boundary_layer, non_negative=True),
+        singularity_eps=t.number("singularity_eps", d.singularity_eps, non_negative=True),
+        tau1_max=t.number("tau1_max", d.tau1_max, positive=True, allow_inf=True),
+        tau2_max=t.number("tau2_max", d.tau2_max, positive=True, allow_inf=True),
+        jerk_filter_s=t.number("jerk_filter_s", d.jerk_filter_s, non_negative=True),
+    )
+    t.done()
+    return g
+
+
+def _parse_metrics(t: _Table) -> MetricsConfig:
+    d = MetricsConfig()
+    m = MetricsConfig(
+        t.number("tolerance_m", d.tolerance_m, positive=True),
+        t.number("final_window_s", d.final_window_s, positive=True),
+    )
+    t.done()
+    return m
+
+
+def _parse_leader(t: _Table) -> LeaderConfig:
+    kind = t.string("path", choices=("circle", "line", "lemniscate"))
+    path: Path
+    if kind == "circle":
+        c = t.vector("center", 2)
+        path = CirclePath((c[0], c[1]), t.number("radius", positive=True),
+                          t.number("rate", positive=True))
+    elif kind == "line":
+        s = t.vector("start", 2)
+        path = LinePath((s[0], s[1]), t.number("heading", 0.0), t.number("speed", positive=True))
+    else:
+        c = t.vector("center", 2)
+        path = LemniscatePath(
+            (c[0], c[1]), t.number("half_width", positive=True),
+            t.number("half_height", positive=True), t.number("rate", positive=True),
+        )
+    theta0 = t.number("theta0", initial_heading(path))
+    t.done()
+    return LeaderConfig(path, theta0)
+
+
+DISTURBANCE_KINDS = ("none", "constant", "sinusoidal", "random")
+
+
+def _parse_disturbance(t: _Table, vessel: int) -> Disturbance:
+    kind = t.string("kind", "none", DISTURBANCE_KINDS)
+    out: Disturbance
+    if kind == "none":
+        out = NoDisturbance()
+    elif kind == "constant":
+        out = ConstantDisturbance(_vec3(t.vector("value", 3)))
+    elif kind == "sinusoidal":
+        out = SinusoidalDisturbance(
+            _vec3(t.vector("amplitude", 3, non_negative=True)),
+            t.number("frequency_hz", positive=True),
+            _vec3(t.vector("phase", 3, [0.0, 0.0, 0.0])),
+        )
+    else:
+        out = RandomDisturbance.seeded(
+            _vec3(t.vector("bound", 3, non_negative=True)), t.integer("seed", 0), vessel
+        )
+    t.done()
+    return out
+
+
+def _check_reference(model: VesselParams, leader: LeaderConfig, dt: float, duration: float) -> None:
+    """Walk the leader's heading over the run: a reference that stops the leader is rejected."""
+    theta = leader.theta0
+    for k in range(round(duration / dt) + 1):
+        t = k * dt
+        try:
+            heading_rates(model, theta, leader.path.at(t))
+            theta = advance_heading(model, leader.path, theta, t, dt)
+        except ReferenceError as exc:
+            raise ScenarioError("leader", f"at t = {t:.2f} s, {exc}") from exc
+
+
+def with_initial_poses(scenario: Scenario, poses: Mapping[int, Vec3]) -> Scenario:
+    """The same scenario with other initial poses (at rest), e.g. for a Monte-Carlo draw."""
+    followers = {
+        v: FollowerConfig(v, VesselState(*poses[v], 0.0, 0.0, 0.0), f.disturbance)
+        for v, f in scenario.followers.items()
+    }
+    return replace(scenario, followers=followers)

@@ -1,0 +1,218 @@
+"""The decentralized sliding-mode formation controller (eqs. 5-21) as a pure function.
+
+A follower's controller sees only its own heading (a compass) and body velocity, and per
+in-neighbour j the relative pose q_i - q_j (what a relative-position sensor measures) and j's
+inertial velocity, acceleration and jerk (what j communicates). It never sees a global position.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal, NamedTuple
+
+from common.model import Vec3, VesselParams
+
+EquivalentControl = Literal["exact", "paper"]
+Law = Literal["sliding", "hybrid"]
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerParams:
+    """Gains (eqs. 5, 13, 15, 19) and the practical guards of SPEC.md.
+
+    boundary_layer: phi of sign(s) -> clip(s / phi, -1, 1); 0 is the paper's pure sign().
+    singularity_eps: |omega| below which the hybrid law s = z1 replaces eq. 19.
+    tau1_max, tau2_max: actuator limits; math.inf is the paper's (no limit).
+    jerk_filter_s: time constant of the low-pass on the published backward-difference jerk;
+        0 publishes the raw difference.
+    equivalent_control: "exact" solves s' = -k1 sat(s) for tau1 with the true coefficient;
+        "paper" uses the paper's ds/dz1 = -omega and a backward difference for psi' (eq. 18).
+    """
+
+    lambdas: Vec3 = (2.0, 2.0, 2.0)
+    k1: float = 1.0
+    k2: float = 1.0
+    c: float = 1.0
+    equivalent_control: EquivalentControl = "exact"
+    boundary_layer: float = 0.05
+    singularity_eps: float = 0.1
+    tau1_max: float = 5.0
+    tau2_max: float = 2.0
+    jerk_filter_s: float = 0.05
+
+
+class NeighbourInput(NamedTuple):
+    """What follower i knows of in-neighbour j: w_ij, l_ij, q_i - q_j and j's q', q'', q'''."""
+
+    weight: float
+    offset: Vec3
+    relative_pose: Vec3
+    qd: Vec3
+    qdd: Vec3
+    qddd: Vec3
+
+
+class ControlOutput(NamedTuple):
+    tau1: float
+    tau2: float
+    z1: float
+    z2: float
+    z3: float
+    s: float
+    law: Law
+    psi: float
+
+
+def saturate(x: float, phi: float) -> float:
+    """sign(x) with a boundary layer of half-width phi (phi = 0: the pure sign)."""
+    if phi <= 0.0:
+        return (x > 0.0) - (x < 0.0)
+    return max(-1.0, min(1.0, x / phi))
+
+
+def clip(x: float, limit: float) -> float:
+    return max(-limit, min(limit, x))
+
+
+def control(
+    model: VesselParams,
+    gains: ControllerParams,
+    theta: float,
+    nu: Vec3,
+    neighbours: Sequence[NeighbourInput],
+    dt: float,
+    prev_psi: float | None = None,
+) -> ControlOutput:
+    """tau1, tau2 for follower i (eqs. 5, 10-13, 15, 18-19) and its diagnostics.
+
+    prev_psi is psi of the previous step, used only by the paper's equivalent control.
+    """
+    vx, vy, w = nu
+    l1, l2, l3 = gains.lambdas
+    m = model
+    c = math.cos(theta)
+    sn = math.sin(theta)
+
+    # Weighted sums over Omega_i (eq. 5): q~_i, Q', Q'', Q'''.
+    qt1 = qt2 = qt3 = 0.0
+    qd1 = qd2 = qd3 = 0.0
+    qa1 = qa2 = qa3 = 0.0
+    qj1 = qj2 = 0.0
+    for nb in neighbours:
+        wt = nb.weight
+        qt1 += wt * (nb.relative_pose[0] - nb.offset[0])
+        qt2 += wt * (nb.relative_pose[1] - nb.offset[1])
+        qt3 += wt * (nb.relative_pose[2] - nb.offset[2])
+        qd1 += wt * nb.qd[0]
+        qd2 += wt * nb.qd[1]
+        qd3 += wt * nb.qd[2]
+        qa1 += wt * nb.qdd[0]
+        qa2 += wt * nb.qdd[1]
+        qa3 += wt * nb.qdd[2]
+        qj1 += wt * nb.qddd[0]
+        qj2 += wt * nb.qddd[1]
+
+    # q~'_i = R(theta_i) nu_i - Q'
+    et1 = c * vx - sn * vy - qd1
+    et2 = sn * vx + c * vy - qd2
+    et3 = w - qd3
+    # z_i = R^T (q~' + Lambda q~)   (5)
+    e1 = et1 + l1 * qt1
+    e2 = et2 + l2 * qt2
+    z1 = c * e1 + sn * e2
+    z2 = -sn * e1 + c * e2
+    z3 = et3 + l3 * qt3
+
+    # R^T Q'' and R^T Lambda q~' (first two components).
+    rq1 = c * qa1 + sn * qa2
+    rq2 = -sn * qa1 + c * qa2
+    lq1 = l1 * et1
+    lq2 = l2 * et2
+    rl1 = c * lq1 + sn * lq2
+    rl2 = -sn * lq1 + c * lq2
+
+    # The model's drift terms: vx' = fx + tau1, vy' = fy (unactuated), w' = fw + tau2.
+    fx = (m.m22 / m.m11) * vy * w - (m.d11 / m.m11) * vx
+    fy = -(m.m11 / m.m22) * vx * w - (m.d22 / m.m22) * vy
+    fw = ((m.m11 - m.m22) / m.m33) * vx * vy - (m.d33 / m.m33) * w
+
+    # Yaw: u2 = -k2 sign(z3) (13), tau2 by the feedback transformation (11).
+    u2 = -gains.k2 * saturate(z3, gains.boundary_layer)
+    tau2 = clip(u2 + qa3 - l3 * et3 - fw, gains.tau2_max)
+    dw = fw + tau2
+
+    # psi_i = g2, which no input reaches (12).
+    psi = (fy + w * vx) - rq2 + rl2
+
+    # tau1 realising a given u1 = g1 by the feedback transformation (10).
+    tau1_offset = w * vy + rq1 - rl1 - fx
+
+    if abs(w) < gains.singularity_eps:
+        s = z1
+        u1 = -gains.k1 * saturate(z1, gains.boundary_layer)
+        tau1 = u1 + tau1_offset
+        law: Law = "hybrid"
+    else:
+        s = -w * z1 + psi + gains.c * z2  # (15)
+        target = -gains.k1 * saturate(s, gains.boundary_layer)
+        if gains.equivalent_control == "exact":
+
+            def s_dot(tau1: float) -> float:
+                dvx = fx + tau1
+                a1 = dvx - w * vy
+                a2 = fy + w * vx
+                u1 = a1 - rq1 + rl1
+                dz1 = w * z2 + u1
+                dz2 = -w * z1 + psi
+                ddvy = -(m.m11 / m.m22) * (dvx * w + vx * dw) - (m.d22 / m.m22) * fy
+                # [R^T q_i''']_2 = a2' + w a1 with a2' = vy'' + w' vx + w vx'
+                jerk2 = ddvy + dw * vx + w * dvx + w * a1
+                # q~''_i = R a - Q'', then [R^T Lambda q~'']_2
+                qdd1 = c * a1 - sn * a2 - qa1
+                qdd2 = sn * a1 + c * a2 - qa2
+                rlq2 = -sn * l1 * qdd1 + c * l2 * qdd2
+                rqj2 = -sn * qj1 + c * qj2
+                dpsi = -w * u1 + jerk2 - rqj2 + rlq2
+                return -dw * z1 - w * dz1 + dpsi + gains.c * dz2
+
+            beta = s_dot(0.0)
+            alpha = s_dot(1.0) - beta
+            tau1 = (target - beta) / alpha
+        else:
+            # Paper's (18)-(19): ds/dz1 = -w, ds/dz2 = c, ds/dt = -w' z1 + psi' (backward diff).
+            dpsi = 0.0 if prev_psi is None else (psi - prev_psi) / dt
+            ds_dt = -dw * z1 + dpsi
+            u1 = (target - gains.c * (-w * z1 + psi) - ds_dt) / (-w) - w * z2
+            tau1 = u1 + tau1_offset
+        law = "sliding"
+
+    return ControlOutput(clip(tau1, gains.tau1_max), tau2, z1, z2, z3, s, law, psi)
+
+
+class JerkFilter(NamedTuple):
+    """Memory of the published jerk estimate: last q'' and the filtered jerk."""
+
+    last_qdd: Vec3 | None
+    jerk: Vec3
+
+
+JERK_FILTER_START = JerkFilter(None, (0.0, 0.0, 0.0))
+
+
+def update_jerk(mem: JerkFilter, qdd: Vec3, dt: float, time_constant: float) -> JerkFilter:
+    """Backward difference of q'' over the last step, through a first-order low-pass."""
+    last = mem.last_qdd
+    if last is None:
+        return JerkFilter(qdd, mem.jerk)
+    g = dt / (time_constant + dt)
+    j = mem.jerk
+    return JerkFilter(
+        qdd,
+        (
+            j[0] + g * ((qdd[0] - last[0]) / dt - j[0]),
+            j[1] + g * ((qdd[1] - last[1]) / dt - j[1]),
+            j[2] + g * ((qdd[2] - last[2]) / dt - j[2]),
+        ),
+    )

@@ -1,0 +1,115 @@
+"""The state message every vessel publishes each step, and its msgpack wire form.
+
+One message per vessel per step carries everything a neighbour needs for eq. 5-21 (pose for the
+relative-pose sensor, body velocity, inertial q', q'', q''') plus what an observer records (the
+controller's diagnostics). The same tuple is a row of trajectory.csv.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
+
+import msgpack
+
+from common.model import Vec3
+
+SCHEMA_VERSION = 1
+LAWS = ("sliding", "hybrid", "hold", "leader")
+
+
+class MessageError(ValueError):
+    """A message that does not follow the schema; receivers drop and count it."""
+
+
+class Diagnostics(NamedTuple):
+    tau1: float
+    tau2: float
+    z1: float
+    z2: float
+    z3: float
+    s: float
+    law: str
+
+
+class StateMessage(NamedTuple):
+    vessel: int
+    step: int
+    t: float
+    sent_wall: float
+    pose: Vec3
+    nu: Vec3
+    qd: Vec3
+    qdd: Vec3
+    qddd: Vec3
+    diagnostics: Diagnostics | None
+
+
+def encode(msg: StateMessage) -> bytes:
+    d = msg.diagnostics
+    return msgpack.packb(
+        [
+            SCHEMA_VERSION,
+            msg.vessel,
+            msg.step,
+            msg.t,
+            msg.sent_wall,
+            msg.pose,
+            msg.nu,
+            msg.qd,
+            msg.qdd,
+            msg.qddd,
+            None if d is None else [d.tau1, d.tau2, d.z1, d.z2, d.z3, d.s, d.law],
+        ],
+        use_bin_type=True,
+    )
+
+
+def decode(data: bytes) -> StateMessage:
+    """Parse and validate a message; any deviation from the schema raises MessageError."""
+    try:
+        raw = msgpack.unpackb(data, raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several unrelated types for garbage
+        raise MessageError(f"not msgpack: {exc}") from exc
+    if not isinstance(raw, list) or len(raw) != 11:
+        raise MessageError("not a state message (expected an array of 11 fields)")
+    if raw[0] != SCHEMA_VERSION:
+        raise MessageError(f"schema version {raw[0]!r}, expected {SCHEMA_VERSION}")
+    vessel, step = _int(raw[1], "vessel"), _int(raw[2], "step")
+    diag = raw[10]
+    if diag is not None:
+        if not isinstance(diag, list) or len(diag) != 7:
+            raise MessageError("diagnostics: expected 7 fields")
+        if diag[6] not in LAWS:
+            raise MessageError(f"diagnostics.law: unknown law {diag[6]!r}")
+        diag = Diagnostics(*(_float(v, "diagnostics") for v in diag[:6]), diag[6])
+    return StateMessage(
+        vessel,
+        step,
+        _float(raw[3], "t"),
+        _float(raw[4], "sent_wall"),
+        _vec3(raw[5], "pose"),
+        _vec3(raw[6], "nu"),
+        _vec3(raw[7], "qd"),
+        _vec3(raw[8], "qdd"),
+        _vec3(raw[9], "qddd"),
+        diag,
+    )
+
+
+def _int(v: Any, name: str) -> int:
+    if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+        raise MessageError(f"{name}: expected a non-negative integer, got {v!r}")
+    return v
+
+
+def _float(v: Any, name: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise MessageError(f"{name}: expected a finite number, got {v!r}")
+    return float(v)
+
+
+def _vec3(v: Any, name: str) -> Vec3:
+    if not isinstance(v, list) or len(v) != 3:
+        raise MessageError(f"{name}: expected 3 numbers")
+    return (_float(v[0], name), _float(v[1], name), _float(v[2], name))

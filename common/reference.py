@@ -1,0 +1,212 @@
+"""Feasible leader reference (eqs. 2, 3).
+
+A path gives the leader's position [x0(t), y0(t)] and its time derivatives; the heading follows
+by integrating the sway constraint of eq. 1 (eq. 2 with eq. 3 substituted), solved for theta0':
+
+    theta0' = [sin(th) x0'' - cos(th) y0'' - (d22/m22) vy0] / [(m11/m22 - 1) vx0]
+
+The heading's second and third derivatives are that expression differentiated analytically, so
+the leader publishes exact q0, q0', q0'' and q0'''.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+from common.model import VesselParams, VesselState, Vec3
+
+Vec2 = tuple[float, float]
+MIN_FORWARD_SPEED = 1e-3
+
+
+class ReferenceError(ValueError):
+    """A reference the leader cannot follow (it stops or reverses, so eq. 2 is singular)."""
+
+
+class PathDerivatives(NamedTuple):
+    """Position and its first four time derivatives, each [x, y]."""
+
+    p: Vec2
+    v: Vec2
+    a: Vec2
+    j: Vec2
+    s: Vec2
+
+
+@dataclass(frozen=True, slots=True)
+class CirclePath:
+    """x = cx + r sin(w t), y = cy - r cos(w t): starts at (cx, cy - r) heading along +x."""
+
+    center: Vec2
+    radius: float
+    rate: float
+
+    def at(self, t: float) -> PathDerivatives:
+        r, w = self.radius, self.rate
+        sn, c = math.sin(w * t), math.cos(w * t)
+        return PathDerivatives(
+            (self.center[0] + r * sn, self.center[1] - r * c),
+            (r * w * c, r * w * sn),
+            (-r * w * w * sn, r * w * w * c),
+            (-r * w**3 * c, -r * w**3 * sn),
+            (r * w**4 * sn, -r * w**4 * c),
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class LinePath:
+    """A straight line at constant speed: the singular case omega = 0 of the surge law."""
+
+    start: Vec2
+    heading: float
+    speed: float
+
+    def at(self, t: float) -> PathDerivatives:
+        ux, uy = math.cos(self.heading), math.sin(self.heading)
+        d = self.speed * t
+        zero = (0.0, 0.0)
+        return PathDerivatives(
+            (self.start[0] + d * ux, self.start[1] + d * uy),
+            (self.speed * ux, self.speed * uy),
+            zero,
+            zero,
+            zero,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class LemniscatePath:
+    """Lemniscate of Gerono: x = cx + a sin(w t), y = cy + (b/2) sin(2 w t)."""
+
+    center: Vec2
+    half_width: float
+    half_height: float
+    rate: float
+
+    def at(self, t: float) -> PathDerivatives:
+        a, b, w = self.half_width, self.half_height, self.rate
+        s1, c1 = math.sin(w * t), math.cos(w * t)
+        s2, c2 = math.sin(2 * w * t), math.cos(2 * w * t)
+        return PathDerivatives(
+            (self.center[0] + a * s1, self.center[1] + 0.5 * b * s2),
+            (a * w * c1, b * w * c2),
+            (-a * w**2 * s1, -2 * b * w**2 * s2),
+            (-a * w**3 * c1, -4 * b * w**3 * c2),
+            (a * w**4 * s1, 8 * b * w**4 * s2),
+        )
+
+
+Path = CirclePath | LinePath | LemniscatePath
+
+
+class HeadingRates(NamedTuple):
+    """theta0', theta0'', theta0''' and the body velocity [vx0, vy0] at one instant."""
+
+    w: float
+    dw: float
+    ddw: float
+    vx: float
+    vy: float
+
+
+def heading_rates(params: VesselParams, theta: float, d: PathDerivatives) -> HeadingRates:
+    """theta0' from eq. 2-3 and its two time derivatives, differentiated analytically."""
+    ka = params.m11 / params.m22 - 1.0
+    kb = params.d22 / params.m22
+    c, s = math.cos(theta), math.sin(theta)
+    (xd, yd), (xa, ya), (xj, yj), (xs, ys) = d.v, d.a, d.j, d.s
+    vx = c * xd + s * yd
+    vy = -s * xd + c * yd
+    if vx < MIN_FORWARD_SPEED:
+        raise ReferenceError(
+            f"the leader's forward speed vx0 = {vx:.3g} m/s is not positive: eq. 2 is singular"
+        )
+    # Projections of the path's acceleration and jerk on the body axes.
+    big_a = c * xa + s * ya
+    big_b = -s * xa + c * ya
+    aj = c * xj + s * yj
+    bj = -s * xj + c * yj
+    bs = -s * xs + c * ys
+    num = -big_b - kb * vy
+    den = ka * vx
+    w = num / den
+    dvx = w * vy + big_a
+    dvy = -w * vx + big_b
+    d_a = w * big_b + aj
+    d_b = -w * big_a + bj
+    d_num = -d_b - kb * dvy
+    d_den = ka * dvx
+    dw = (d_num - w * d_den) / den
+    ddvx = dw * vy + w * dvy + d_a
+    ddvy = -dw * vx - w * dvx + d_b
+    d_bj = -w * aj + bs
+    dd_b = -dw * big_a - w * d_a + d_bj
+    dd_num = -dd_b - kb * ddvy
+    dd_den = ka * ddvx
+    ddw = (dd_num - dw * d_den - w * dd_den - dw * d_den) / den
+    return HeadingRates(w, dw, ddw, vx, vy)
+
+
+class LeaderSample(NamedTuple):
+    """The leader's state at one step: q0 and its first three derivatives, inertial frame."""
+
+    t: float
+    state: VesselState
+    q: Vec3
+    qd: Vec3
+    qdd: Vec3
+    qddd: Vec3
+
+
+def leader_sample(params: VesselParams, path: Path, theta: float, t: float) -> LeaderSample:
+    d = path.at(t)
+    r = heading_rates(params, theta, d)
+    state = VesselState(d.p[0], d.p[1], theta, r.vx, r.vy, r.w)
+    return LeaderSample(
+        t,
+        state,
+        (d.p[0], d.p[1], theta),
+        (d.v[0], d.v[1], r.w),
+        (d.a[0], d.a[1], r.dw),
+        (d.j[0], d.j[1], r.ddw),
+    )
+
+
+def heading_rate(params: VesselParams, theta: float, v: Vec2, a: Vec2) -> float:
+    """theta0' of eq. 2-3 alone: the right-hand side integrated for the heading."""
+    c, s = math.cos(theta), math.sin(theta)
+    vx = c * v[0] + s * v[1]
+    vy = -s * v[0] + c * v[1]
+    if vx < MIN_FORWARD_SPEED:
+        raise ReferenceError(
+            f"the leader's forward speed vx0 = {vx:.3g} m/s is not positive: eq. 2 is singular"
+        )
+    num = s * a[0] - c * a[1] - (params.d22 / params.m22) * vy
+    return num / ((params.m11 / params.m22 - 1.0) * vx)
+
+
+def advance_heading(
+    params: VesselParams, path: Path, theta: float, t: float, dt: float, substeps: int = 2
+) -> float:
+    """Integrate eq. 2 for theta0 from t to t + dt with RK4 substeps."""
+    h = dt / substeps
+    d0 = path.at(t)
+    for k in range(substeps):
+        tk = t + k * h
+        dm = path.at(tk + 0.5 * h)
+        d1 = path.at(tk + h)
+        k1 = heading_rate(params, theta, d0.v, d0.a)
+        k2 = heading_rate(params, theta + 0.5 * h * k1, dm.v, dm.a)
+        k3 = heading_rate(params, theta + 0.5 * h * k2, dm.v, dm.a)
+        k4 = heading_rate(params, theta + h * k3, d1.v, d1.a)
+        theta += h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        d0 = d1
+    return theta
+
+
+def initial_heading(path: Path) -> float:
+    """The heading along the path's initial velocity (the default theta0(0))."""
+    v = path.at(0.0).v
+    return math.atan2(v[1], v[0])

@@ -1,0 +1,107 @@
+"""One vessel's step, shared by the reference simulation and the vessel processes.
+
+A step k of follower i: read the relative pose of each in-neighbour (the sensor), run the
+controller on the in-neighbours' step-k messages, measure its own acceleration under the new
+inputs, publish; then integrate the plant over [t_k, t_k + dt] with the inputs held.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import NamedTuple
+
+from common.controller import (
+    JERK_FILTER_START,
+    ControllerParams,
+    JerkFilter,
+    NeighbourInput,
+    control,
+    update_jerk,
+)
+from common.disturbance import Disturbance, NoDisturbance
+from common.graph import Edge
+from common.messages import Diagnostics, StateMessage
+from common.model import (
+    Vec3,
+    VesselParams,
+    VesselState,
+    body_acceleration,
+    inertial_velocity,
+    rk4_step,
+    rotate,
+)
+from common.reference import LeaderSample
+
+
+@dataclass(frozen=True, slots=True)
+class FollowerSetup:
+    vessel: int
+    model: VesselParams
+    gains: ControllerParams
+    edges: tuple[Edge, ...]
+    dt: float
+    disturbance: Disturbance = NoDisturbance()
+
+
+class FollowerMemory(NamedTuple):
+    """All a follower carries from one step to the next (its durable state)."""
+
+    state: VesselState
+    prev_psi: float | None
+    jerk: JerkFilter
+
+
+def start_memory(initial: VesselState) -> FollowerMemory:
+    return FollowerMemory(initial, None, JERK_FILTER_START)
+
+
+def relative_pose(own: VesselState, other: Vec3) -> Vec3:
+    """q_i - q_j as a relative-position sensor on vessel i would measure it."""
+    return (own.x - other[0], own.y - other[1], own.theta - other[2])
+
+
+def follower_decide(
+    setup: FollowerSetup,
+    mem: FollowerMemory,
+    step: int,
+    inbox: Mapping[int, StateMessage],
+    wall: float = 0.0,
+) -> tuple[StateMessage, FollowerMemory]:
+    """Controls for step `step` from the in-neighbours' messages of that step."""
+    s = mem.state
+    t = step * setup.dt
+    neighbours = []
+    for e in setup.edges:
+        m = inbox[e.neighbour]
+        neighbours.append(
+            NeighbourInput(e.weight, e.offset, relative_pose(s, m.pose), m.qd, m.qdd, m.qddd)
+        )
+    out = control(
+        setup.model, setup.gains, s.theta, (s.vx, s.vy, s.omega), neighbours, setup.dt,
+        mem.prev_psi,
+    )
+    qdd = rotate(s.theta, body_acceleration(setup.model, s, out.tau1, out.tau2,
+                                            setup.disturbance(t)))
+    jerk = update_jerk(mem.jerk, qdd, setup.dt, setup.gains.jerk_filter_s)
+    msg = StateMessage(
+        setup.vessel, step, t, wall, s.pose, (s.vx, s.vy, s.omega), inertial_velocity(s), qdd,
+        jerk.jerk, Diagnostics(out.tau1, out.tau2, out.z1, out.z2, out.z3, out.s, out.law),
+    )
+    return msg, FollowerMemory(s, out.psi, jerk)
+
+
+def follower_advance(setup: FollowerSetup, mem: FollowerMemory, msg: StateMessage) -> FollowerMemory:
+    """Integrate the plant over [t_k, t_k + dt] with the step's inputs held."""
+    d = msg.diagnostics
+    assert d is not None
+    state = rk4_step(setup.model, mem.state, d.tau1, d.tau2, msg.t, setup.dt, setup.disturbance)
+    return mem._replace(state=state)
+
+
+def leader_message(sample: LeaderSample, step: int, wall: float = 0.0) -> StateMessage:
+    st = sample.state
+    return StateMessage(
+        0, step, sample.t, wall, sample.q, (st.vx, st.vy, st.omega), sample.qd, sample.qdd,
+        sample.qddd, None,
+    )
