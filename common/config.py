@@ -107,14 +107,26 @@ class _Table:
         return self.data[name]
 
     def number(
-        self, name: str, default: Any = _MISSING, *, positive: bool = False,
-        non_negative: bool = False, allow_inf: bool = False,
+        self,
+        name: str,
+        default: Any = _MISSING,
+        *,
+        positive: bool = False,
+        non_negative: bool = False,
+        allow_inf: bool = False,
     ) -> float:
         v = self.raw(name, default)
         return _number(v, self.key(name), positive, non_negative, allow_inf)
 
-    def vector(self, name: str, n: int, default: Any = _MISSING, *, positive: bool = False,
-               non_negative: bool = False) -> tuple[float, ...]:
+    def vector(
+        self,
+        name: str,
+        n: int,
+        default: Any = _MISSING,
+        *,
+        positive: bool = False,
+        non_negative: bool = False,
+    ) -> tuple[float, ...]:
         v = self.raw(name, default)
         key = self.key(name)
         if not isinstance(v, list | tuple) or len(v) != n:
@@ -213,8 +225,10 @@ def parse_scenario(data: Mapping[str, Any], default_name: str = "scenario") -> S
         pose = f.vector("pose", 3)
         vel = f.vector("velocity", 3, [0.0, 0.0, 0.0])
         nbrs = f.raw("neighbours")
-        if not isinstance(nbrs, list) or not nbrs or not all(
-            isinstance(j, int) and not isinstance(j, bool) for j in nbrs
+        if (
+            not isinstance(nbrs, list)
+            or not nbrs
+            or not all(isinstance(j, int) and not isinstance(j, bool) for j in nbrs)
         ):
             raise ScenarioError(f.key("neighbours"), "expected a non-empty array of vessel ids")
         if len(set(nbrs)) != len(nbrs):
@@ -282,16 +296,19 @@ def _parse_leader(t: _Table) -> LeaderConfig:
     path: Path
     if kind == "circle":
         c = t.vector("center", 2)
-        path = CirclePath((c[0], c[1]), t.number("radius", positive=True),
-                          t.number("rate", positive=True))
+        path = CirclePath(
+            (c[0], c[1]), t.number("radius", positive=True), t.number("rate", positive=True)
+        )
     elif kind == "line":
         s = t.vector("start", 2)
         path = LinePath((s[0], s[1]), t.number("heading", 0.0), t.number("speed", positive=True))
     else:
         c = t.vector("center", 2)
         path = LemniscatePath(
-            (c[0], c[1]), t.number("half_width", positive=True),
-            t.number("half_height", positive=True), t.number("rate", positive=True),
+            (c[0], c[1]),
+            t.number("half_width", positive=True),
+            t.number("half_height", positive=True),
+            t.number("rate", positive=True),
         )
     theta0 = t.number("theta0", initial_heading(path))
     t.done()

@@ -16,6 +16,7 @@ from common.model import Vec3, VesselParams
 
 EquivalentControl = Literal["exact", "paper"]
 Law = Literal["sliding", "hybrid"]
+MIN_SURGE_AUTHORITY = 1e-9
 
 
 @dataclass(frozen=True, slots=True)
@@ -40,7 +41,7 @@ class ControllerParams:
     singularity_eps: float = 0.1
     tau1_max: float = 5.0
     tau2_max: float = 2.0
-    jerk_filter_s: float = 0.05
+    jerk_filter_s: float = 0.0
 
 
 class NeighbourInput(NamedTuple):
@@ -150,45 +151,56 @@ def control(
     tau1_offset = w * vy + rq1 - rl1 - fx
 
     if abs(w) < gains.singularity_eps:
-        s = z1
-        u1 = -gains.k1 * saturate(z1, gains.boundary_layer)
-        tau1 = u1 + tau1_offset
-        law: Law = "hybrid"
+        return _hybrid(gains, tau1_offset, tau2, z1, z2, z3, psi)
+    s = -w * z1 + psi + gains.c * z2  # (15)
+    target = -gains.k1 * saturate(s, gains.boundary_layer)
+    if gains.equivalent_control == "exact":
+
+        def s_dot(tau1: float) -> float:
+            dvx = fx + tau1
+            a1 = dvx - w * vy
+            a2 = fy + w * vx
+            u1 = a1 - rq1 + rl1
+            dz1 = w * z2 + u1
+            dz2 = -w * z1 + psi
+            ddvy = -(m.m11 / m.m22) * (dvx * w + vx * dw) - (m.d22 / m.m22) * fy
+            # [R^T q_i''']_2 = a2' + w a1 with a2' = vy'' + w' vx + w vx'
+            jerk2 = ddvy + dw * vx + w * dvx + w * a1
+            # q~''_i = R a - Q'', then [R^T Lambda q~'']_2
+            qdd1 = c * a1 - sn * a2 - qa1
+            qdd2 = sn * a1 + c * a2 - qa2
+            rlq2 = -sn * l1 * qdd1 + c * l2 * qdd2
+            rqj2 = -sn * qj1 + c * qj2
+            dpsi = -w * u1 + jerk2 - rqj2 + rlq2
+            return -dw * z1 - w * dz1 + dpsi + gains.c * dz2
+
+        beta = s_dot(0.0)
+        alpha = s_dot(1.0) - beta
+        if not abs(alpha) > MIN_SURGE_AUTHORITY:
+            # tau1 has (numerically) no hold on s: the surge law is singular here as at w = 0.
+            return _hybrid(gains, tau1_offset, tau2, z1, z2, z3, psi)
+        tau1 = (target - beta) / alpha
     else:
-        s = -w * z1 + psi + gains.c * z2  # (15)
-        target = -gains.k1 * saturate(s, gains.boundary_layer)
-        if gains.equivalent_control == "exact":
+        # Paper's (18)-(19): ds/dz1 = -w, ds/dz2 = c, ds/dt = -w' z1 + psi' (backward diff).
+        dpsi = 0.0 if prev_psi is None else (psi - prev_psi) / dt
+        ds_dt = -dw * z1 + dpsi
+        u1 = (target - gains.c * (-w * z1 + psi) - ds_dt) / (-w) - w * z2
+        tau1 = u1 + tau1_offset
+    return ControlOutput(clip(tau1, gains.tau1_max), tau2, z1, z2, z3, s, "sliding", psi)
 
-            def s_dot(tau1: float) -> float:
-                dvx = fx + tau1
-                a1 = dvx - w * vy
-                a2 = fy + w * vx
-                u1 = a1 - rq1 + rl1
-                dz1 = w * z2 + u1
-                dz2 = -w * z1 + psi
-                ddvy = -(m.m11 / m.m22) * (dvx * w + vx * dw) - (m.d22 / m.m22) * fy
-                # [R^T q_i''']_2 = a2' + w a1 with a2' = vy'' + w' vx + w vx'
-                jerk2 = ddvy + dw * vx + w * dvx + w * a1
-                # q~''_i = R a - Q'', then [R^T Lambda q~'']_2
-                qdd1 = c * a1 - sn * a2 - qa1
-                qdd2 = sn * a1 + c * a2 - qa2
-                rlq2 = -sn * l1 * qdd1 + c * l2 * qdd2
-                rqj2 = -sn * qj1 + c * qj2
-                dpsi = -w * u1 + jerk2 - rqj2 + rlq2
-                return -dw * z1 - w * dz1 + dpsi + gains.c * dz2
 
-            beta = s_dot(0.0)
-            alpha = s_dot(1.0) - beta
-            tau1 = (target - beta) / alpha
-        else:
-            # Paper's (18)-(19): ds/dz1 = -w, ds/dz2 = c, ds/dt = -w' z1 + psi' (backward diff).
-            dpsi = 0.0 if prev_psi is None else (psi - prev_psi) / dt
-            ds_dt = -dw * z1 + dpsi
-            u1 = (target - gains.c * (-w * z1 + psi) - ds_dt) / (-w) - w * z2
-            tau1 = u1 + tau1_offset
-        law = "sliding"
-
-    return ControlOutput(clip(tau1, gains.tau1_max), tau2, z1, z2, z3, s, law, psi)
+def _hybrid(
+    gains: ControllerParams,
+    tau1_offset: float,
+    tau2: float,
+    z1: float,
+    z2: float,
+    z3: float,
+    psi: float,
+) -> ControlOutput:
+    """The paper's hybrid law where the surge law is singular: s = z1, u1 = -k1 sign(z1)."""
+    tau1 = -gains.k1 * saturate(z1, gains.boundary_layer) + tau1_offset
+    return ControlOutput(clip(tau1, gains.tau1_max), tau2, z1, z2, z3, z1, "hybrid", psi)
 
 
 class JerkFilter(NamedTuple):

@@ -75,7 +75,9 @@ class RandomDisturbance:
         for b, fs, ps in zip(self.bound, self.frequencies_hz, self.phases, strict=True):
             n = len(fs)
             out.append(
-                b / n * sum(math.sin(2.0 * math.pi * f * t + p) for f, p in zip(fs, ps, strict=True))
+                b
+                / n
+                * sum(math.sin(2.0 * math.pi * f * t + p) for f, p in zip(fs, ps, strict=True))
             )
         return (out[0], out[1], out[2])
 

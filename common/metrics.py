@@ -57,7 +57,7 @@ def edge_series(formation: Formation, rows: Iterable[StateMessage]) -> list[Edge
             EdgeSeries(
                 e.name,
                 np.array([times[k] for k in steps], dtype=float),
-                np.hypot(d[:, 0], d[:, 1]),
+                np.nan_to_num(np.hypot(d[:, 0], d[:, 1]), nan=np.inf),
                 d[:, 2],
             )
         )
@@ -66,9 +66,10 @@ def edge_series(formation: Formation, rows: Iterable[StateMessage]) -> list[Edge
 
 def settle_time(t: np.ndarray, err: np.ndarray, tolerance: float) -> float | None:
     """The first time after which err stays below tolerance to the end; None if it never does."""
-    if len(err) == 0 or err[-1] >= tolerance:
+    # written as "not below" so that a diverged (NaN) error never counts as settled
+    if len(err) == 0 or not err[-1] < tolerance:
         return None
-    above = np.nonzero(err >= tolerance)[0]
+    above = np.nonzero(~(err < tolerance))[0]
     return float(t[0]) if len(above) == 0 else float(t[above[-1] + 1])
 
 
@@ -86,9 +87,7 @@ def edge_metrics(series: EdgeSeries, tolerance: float, final_window: float) -> E
 def fleet_metrics(
     formation: Formation, rows: Iterable[StateMessage], tolerance: float, final_window: float
 ) -> FleetMetrics:
-    edges = {
-        s.name: edge_metrics(s, tolerance, final_window) for s in edge_series(formation, rows)
-    }
+    edges = {s.name: edge_metrics(s, tolerance, final_window) for s in edge_series(formation, rows)}
     settles = [m.settle_time_s for m in edges.values()]
     converged = all(s is not None for s in settles)
     return FleetMetrics(

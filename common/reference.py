@@ -15,7 +15,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from common.model import VesselParams, VesselState, Vec3
+from common.model import Vec3, VesselParams, VesselState
 
 Vec2 = tuple[float, float]
 MIN_FORWARD_SPEED = 1e-3

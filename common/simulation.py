@@ -41,8 +41,9 @@ class LeaderStepper:
 
     def message(self, step: int, theta: float, wall: float = 0.0) -> StateMessage:
         sc = self.scenario
-        return leader_message(leader_sample(sc.model, sc.leader.path, theta, step * sc.dt), step,
-                              wall)
+        return leader_message(
+            leader_sample(sc.model, sc.leader.path, theta, step * sc.dt), step, wall
+        )
 
     def next_heading(self, step: int, theta: float) -> float:
         sc = self.scenario

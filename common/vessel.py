@@ -19,7 +19,7 @@ from common.controller import (
     control,
     update_jerk,
 )
-from common.disturbance import Disturbance, NoDisturbance
+from common.disturbance import Disturbance
 from common.graph import Edge
 from common.messages import Diagnostics, StateMessage
 from common.model import (
@@ -41,7 +41,7 @@ class FollowerSetup:
     gains: ControllerParams
     edges: tuple[Edge, ...]
     dt: float
-    disturbance: Disturbance = NoDisturbance()
+    disturbance: Disturbance
 
 
 class FollowerMemory(NamedTuple):
@@ -78,20 +78,36 @@ def follower_decide(
             NeighbourInput(e.weight, e.offset, relative_pose(s, m.pose), m.qd, m.qdd, m.qddd)
         )
     out = control(
-        setup.model, setup.gains, s.theta, (s.vx, s.vy, s.omega), neighbours, setup.dt,
+        setup.model,
+        setup.gains,
+        s.theta,
+        (s.vx, s.vy, s.omega),
+        neighbours,
+        setup.dt,
         mem.prev_psi,
     )
-    qdd = rotate(s.theta, body_acceleration(setup.model, s, out.tau1, out.tau2,
-                                            setup.disturbance(t)))
+    qdd = rotate(
+        s.theta, body_acceleration(setup.model, s, out.tau1, out.tau2, setup.disturbance(t))
+    )
     jerk = update_jerk(mem.jerk, qdd, setup.dt, setup.gains.jerk_filter_s)
     msg = StateMessage(
-        setup.vessel, step, t, wall, s.pose, (s.vx, s.vy, s.omega), inertial_velocity(s), qdd,
-        jerk.jerk, Diagnostics(out.tau1, out.tau2, out.z1, out.z2, out.z3, out.s, out.law),
+        setup.vessel,
+        step,
+        t,
+        wall,
+        s.pose,
+        (s.vx, s.vy, s.omega),
+        inertial_velocity(s),
+        qdd,
+        jerk.jerk,
+        Diagnostics(out.tau1, out.tau2, out.z1, out.z2, out.z3, out.s, out.law),
     )
     return msg, FollowerMemory(s, out.psi, jerk)
 
 
-def follower_advance(setup: FollowerSetup, mem: FollowerMemory, msg: StateMessage) -> FollowerMemory:
+def follower_advance(
+    setup: FollowerSetup, mem: FollowerMemory, msg: StateMessage
+) -> FollowerMemory:
     """Integrate the plant over [t_k, t_k + dt] with the step's inputs held."""
     d = msg.diagnostics
     assert d is not None
@@ -102,6 +118,14 @@ def follower_advance(setup: FollowerSetup, mem: FollowerMemory, msg: StateMessag
 def leader_message(sample: LeaderSample, step: int, wall: float = 0.0) -> StateMessage:
     st = sample.state
     return StateMessage(
-        0, step, sample.t, wall, sample.q, (st.vx, st.vy, st.omega), sample.qd, sample.qdd,
-        sample.qddd, None,
+        0,
+        step,
+        sample.t,
+        wall,
+        sample.q,
+        (st.vx, st.vy, st.omega),
+        sample.qd,
+        sample.qdd,
+        sample.qddd,
+        None,
     )

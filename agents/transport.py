@@ -1,0 +1,284 @@
+"""Thin Zenoh layer shared by the vessel, leader and observer processes.
+
+Everything here is plumbing: open a session whose links are exactly the ones we ask for, publish a
+state stream, subscribe, and track which processes are alive. What the bytes mean is the business
+of ``common.messages``; who connects to whom is decided by the caller from the communication
+graph.
+
+Zenoh behaviour this module relies on (eclipse-zenoh 1.10):
+
+* Links mirror the graph only because scouting is off: with gossip on, a peer learns its
+  neighbour's neighbours and auto-connects to them, which silently turns any graph into a full
+  mesh. A Zenoh link is bidirectional, so a follower that connects to a neighbour also carries the
+  neighbour's subscriptions the other way; direction comes from who subscribes to what.
+* Peers never relay between two other peers (neither does a router between peers): data reaches
+  only the sessions directly linked to its publisher. A *client* session, in contrast, is served
+  by the peer or router it is linked to. ``routing/peer/mode`` no longer exists in 1.10 (it is
+  accepted and ignored with a deprecation warning), so there is nothing to configure for this.
+* Callback subscribers run in "background" mode: they live until undeclared or until the session
+  closes, whatever happens to the returned object. zenoh-python feeds each one from its own
+  non-daemon Python thread, so a process that exits without closing its session hangs forever at
+  interpreter shutdown. Use :func:`session_scope` (or close the session in a ``finally``).
+* Zenoh's docs forbid calling the Zenoh API or blocking from inside a callback; keep callbacks
+  short and hand work to another thread if needed. An exception raised in a callback is printed
+  to stderr and the subscription carries on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import socket
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+MODES = ("peer", "client", "router")
+
+# A vessel's in-neighbours may come up after it, and may restart: retry fast at first so a late
+# neighbour is linked within a fraction of a second, but cap the period so a neighbour that is
+# gone for good costs at most one loopback connect attempt every two seconds.
+CONNECT_RETRY = {"period_init_ms": 250, "period_max_ms": 2000, "period_increase_factor": 2}
+
+# Zenoh cannot retry a client's connection in the background (a client is useless without its
+# single link, so zenoh.open blocks until it is up); -1 would block forever, so bound the wait
+# and fail with a clear error instead.
+CLIENT_CONNECT_TIMEOUT_MS = 5000
+
+# Zenoh error strings end with the Rust source location of the failure, noise for our users.
+_RUST_LOCATION = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")
+_ENDPOINT = re.compile(r"\b[a-z][a-z0-9-]*/\S+?:\d+")
+
+
+class TransportError(Exception):
+    """A Zenoh session could not be configured or opened; the message says why."""
+
+
+@dataclass(frozen=True)
+class ZenohOptions:
+    """How one process joins the Zenoh network (mirrors the flags of Zenoh's example programs)."""
+
+    mode: str = "peer"
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    config_file: Path | None = None
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``--mode/-m``, ``--connect/-e``, ``--listen/-l`` and ``--config/-c`` to ``parser``."""
+    # Same spellings, dests and metavars as zenoh-python's examples/common, so anyone used to
+    # z_pub/z_sub can drive our processes the same way.
+    parser.add_argument(
+        "--mode", "-m", dest="mode", choices=MODES, type=str, help="The zenoh session mode."
+    )
+    parser.add_argument(
+        "--connect",
+        "-e",
+        dest="connect",
+        metavar="ENDPOINT",
+        action="append",
+        type=str,
+        help="Endpoints to connect to (repeatable).",
+    )
+    parser.add_argument(
+        "--listen",
+        "-l",
+        dest="listen",
+        metavar="ENDPOINT",
+        action="append",
+        type=str,
+        help="Endpoints to listen on (repeatable).",
+    )
+    parser.add_argument(
+        "--config", "-c", dest="config", metavar="FILE", type=str, help="A configuration file."
+    )
+
+
+def options_from_args(ns: argparse.Namespace) -> ZenohOptions:
+    """Turn the namespace filled by :func:`add_zenoh_arguments` into :class:`ZenohOptions`."""
+    # action="append" leaves None, not [], when a flag is absent.
+    return ZenohOptions(
+        mode=ns.mode or "peer",
+        listen=tuple(ns.listen or ()),
+        connect=tuple(ns.connect or ()),
+        config_file=Path(ns.config) if ns.config else None,
+    )
+
+
+def _clean(error: BaseException) -> str:
+    return _RUST_LOCATION.sub("", str(error)).strip()
+
+
+def _describe(opts: ZenohOptions) -> str:
+    return f"mode={opts.mode}, listen={list(opts.listen)}, connect={list(opts.connect)}"
+
+
+def _insert(config: zenoh.Config, key: str, value: Any) -> None:
+    try:
+        config.insert_json5(key, json.dumps(value))
+    except zenoh.ZError as e:
+        raise TransportError(f"invalid Zenoh setting {key}={value!r}: {_clean(e)}") from e
+
+
+def build_config(opts: ZenohOptions) -> zenoh.Config:
+    """Zenoh config for ``opts``: the config file (if any) overridden by our invariants.
+
+    Raises :class:`TransportError` on an unreadable file, an unknown mode or a malformed endpoint.
+    """
+    if opts.mode not in MODES:
+        raise TransportError(f"unknown Zenoh mode {opts.mode!r}; expected one of {MODES}")
+    if opts.config_file is not None:
+        try:
+            config = zenoh.Config.from_file(opts.config_file)
+        except zenoh.ZError as e:
+            raise TransportError(
+                f"cannot load Zenoh config file {opts.config_file}: {_clean(e)}"
+            ) from e
+    else:
+        config = zenoh.Config()
+
+    _insert(config, "mode", opts.mode)
+    # Without a file, an empty tuple must mean "none": Zenoh's defaults would otherwise listen on
+    # tcp/[::]:0 (peer) or tcp/[::]:7447 (router), i.e. on every interface. With a file, the file
+    # is authoritative for whatever the command line leaves unsaid.
+    if opts.listen or opts.config_file is None:
+        _insert(config, "listen/endpoints", list(opts.listen))
+    if opts.connect or opts.config_file is None:
+        _insert(config, "connect/endpoints", list(opts.connect))
+
+    # The only links must be the ones we connect explicitly (see the module docstring).
+    _insert(config, "scouting/multicast/enabled", False)
+    _insert(config, "scouting/gossip/enabled", False)
+
+    # A listen endpoint we cannot bind is fatal: followers would wait for us forever.
+    _insert(config, "listen/timeout_ms", 0)
+    _insert(config, "listen/exit_on_failure", True)
+
+    if opts.mode == "client":
+        _insert(config, "connect/timeout_ms", CLIENT_CONNECT_TIMEOUT_MS)
+        _insert(config, "connect/exit_on_failure", True)
+    else:
+        # Non-zero timeout + exit_on_failure=false makes Zenoh spawn a background connector per
+        # endpoint that retries until it succeeds (and again whenever the link drops), so
+        # processes may start in any order. -1 = no deadline.
+        _insert(config, "connect/timeout_ms", -1)
+        _insert(config, "connect/exit_on_failure", False)
+    _insert(config, "connect/retry", CONNECT_RETRY)
+    return config
+
+
+def _open_error(error: zenoh.ZError, opts: ZenohOptions) -> TransportError:
+    message = _clean(error)
+    if "address already in use" in message.lower() or "os error 98" in message:
+        named = [ep for ep in opts.listen if ep in message]
+        found = _ENDPOINT.search(message)
+        endpoint = named[0] if named else (found.group(0) if found else "a listen endpoint")
+        return TransportError(
+            f"cannot listen on {endpoint}: address already in use "
+            f"(is another vessel or an old run still bound to that port?)"
+        )
+    return TransportError(f"cannot open Zenoh session ({_describe(opts)}): {message}")
+
+
+def open_session(opts: ZenohOptions) -> zenoh.Session:
+    """Open a session; the caller must close it (prefer :func:`session_scope`).
+
+    In peer mode this returns within about 0.5 s even when no connect endpoint is up yet (Zenoh
+    waits up to ``scouting/delay`` for the configured peers, then keeps retrying in background).
+    """
+    config = build_config(opts)
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as e:
+        raise _open_error(e, opts) from e
+
+
+@contextmanager
+def session_scope(opts: ZenohOptions) -> Iterator[zenoh.Session]:
+    """Open a session and close it on exit, exceptions included (see the module docstring)."""
+    session = open_session(opts)
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+def free_tcp_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago (for tests and local launches)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        port: int = sock.getsockname()[1]
+    return port
+
+
+def loopback_endpoint(port: int) -> str:
+    return f"tcp/127.0.0.1:{port}"
+
+
+def declare_state_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """Publisher for a periodic (~100 Hz) state stream on ``key``."""
+    # DROP: a state sample is superseded 10 ms later, so under congestion losing it beats
+    # stalling the control loop behind a full queue. INTERACTIVE_HIGH: ahead of the default DATA
+    # traffic (logs, observer dumps) on the same link, while REAL_TIME stays free for anything
+    # safety-critical. express: send each sample at once instead of batching it with later ones;
+    # latency matters more than the few bytes of framing at this rate.
+    return session.declare_publisher(
+        key,
+        congestion_control=zenoh.CongestionControl.DROP,
+        priority=zenoh.Priority.INTERACTIVE_HIGH,
+        express=True,
+    )
+
+
+def has_subscribers(publisher: zenoh.Publisher) -> bool:
+    """Whether any subscriber (local or on a linked session) currently matches ``publisher``."""
+    # The 1.10 stub types matching_status as bool, but it returns a MatchingStatus object, which
+    # is always truthy; read .matching, and accept a plain bool should a later release fix it.
+    status: Any = publisher.matching_status
+    return bool(getattr(status, "matching", status))
+
+
+def subscribe(
+    session: zenoh.Session, key: str, callback: Callable[[str, bytes], None]
+) -> zenoh.Subscriber[None]:
+    """Call ``callback(key, payload)`` for every PUT sample matching ``key`` (wildcards allowed).
+
+    The callback runs on a Zenoh-owned thread. The subscription lasts until ``undeclare()`` is
+    called on the result or the session closes.
+    """
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        # DELETE samples carry no payload, so there is no state to hand over.
+        if sample.kind == zenoh.SampleKind.PUT:
+            callback(str(sample.key_expr), sample.payload.to_bytes())
+
+    return session.declare_subscriber(key, on_sample)
+
+
+def declare_token(session: zenoh.Session, key: str) -> zenoh.LivelinessToken:
+    """Announce this process as alive on ``key`` until the token is undeclared or the session
+    closes (or the process dies: the token goes with the link)."""
+    return session.liveliness().declare_token(key)
+
+
+def watch_liveliness(
+    session: zenoh.Session, key_expr: str, on_change: Callable[[str, bool], None]
+) -> zenoh.Subscriber[None]:
+    """Call ``on_change(key, True)`` when a token matching ``key_expr`` appears and
+    ``on_change(key, False)`` when it goes, starting with the tokens already alive.
+
+    Only tokens of directly linked sessions are seen (peers do not relay). Treat the calls as
+    state updates, not events: a token may be reported alive more than once.
+    """
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        on_change(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+    # history=True replays the tokens that exist at declaration time; without it a watcher
+    # started after its neighbours would believe them absent until they restart.
+    return session.liveliness().declare_subscriber(key_expr, on_sample, history=True)

@@ -1,0 +1,32 @@
+"""Reading a scenario file: TOML syntax errors and scenario errors alike become ScenarioError."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+from common.config import Scenario, ScenarioError, parse_scenario
+
+SCENARIO_DIR = Path(__file__).parent / "scenarios"
+
+
+def resolve(name_or_path: str) -> Path:
+    """A path, or the name of a bundled scenario (`paper` -> launch/scenarios/paper.toml)."""
+    p = Path(name_or_path)
+    if p.exists() or p.suffix:
+        return p
+    return SCENARIO_DIR / f"{name_or_path}.toml"
+
+
+def load_scenario(name_or_path: str) -> Scenario:
+    path = resolve(name_or_path)
+    try:
+        with path.open("rb") as f:
+            data = tomllib.load(f)
+    except FileNotFoundError:
+        raise ScenarioError("", f"{path}: no such scenario file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError("", f"{path}: not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise ScenarioError("", f"{path}: cannot read: {exc.strerror}") from None
+    return parse_scenario(data, path.stem)

@@ -1,0 +1,73 @@
+import math
+
+import numpy as np
+import pytest
+
+from common.model import PAPER_PARAMS, VesselState, derivative
+from common.reference import (
+    CirclePath,
+    LemniscatePath,
+    LinePath,
+    ReferenceError,
+    advance_heading,
+    heading_rates,
+    initial_heading,
+    leader_sample,
+)
+
+CIRCLE = CirclePath((0.2, 1.0), 0.7, 1.25)
+PATHS = [CIRCLE, LinePath((0.0, 0.0), 0.4, 0.9), LemniscatePath((0.0, 0.0), 6.0, 4.0, 0.2)]
+
+
+def headings(path, dt: float, steps: int) -> list[float]:
+    th = [initial_heading(path)]
+    for k in range(steps):
+        th.append(advance_heading(PAPER_PARAMS, path, th[-1], k * dt, dt))
+    return th
+
+
+def test_paper_circle_starts_on_the_circle_heading_along_x() -> None:
+    s = leader_sample(PAPER_PARAMS, CIRCLE, 0.0, 0.0)
+    assert s.q == pytest.approx((0.2, 0.3, 0.0))
+    assert s.qd[:2] == pytest.approx((0.875, 0.0))
+    assert initial_heading(CIRCLE) == pytest.approx(0.0)
+
+
+@pytest.mark.parametrize("path", PATHS, ids=["circle", "line", "lemniscate"])
+def test_heading_derivatives_match_finite_differences(path) -> None:
+    dt = 0.001
+    th = np.array(headings(path, dt, 4000))
+    t = np.arange(len(th)) * dt
+    rates = np.array([heading_rates(PAPER_PARAMS, a, path.at(b))[:3] for a, b in zip(th, t)])
+    for order in range(3):
+        fd = np.gradient(th if order == 0 else rates[:, order - 1], dt)
+        inner = slice(10, -10)
+        assert np.allclose(fd[inner], rates[inner, order], rtol=1e-3, atol=1e-4), order
+
+
+@pytest.mark.parametrize("path", PATHS, ids=["circle", "line", "lemniscate"])
+def test_leader_satisfies_the_sway_constraint(path) -> None:
+    """The feasible reference obeys eq. 1's unactuated sway equation (eq. 2)."""
+    dt = 0.001  # the circle's heading has a fast start (theta0' = 5 rad/s at t = 0)
+    th = headings(path, dt, 5000)
+    vy = []
+    dvy_model = []
+    for k, theta in enumerate(th):
+        s = leader_sample(PAPER_PARAMS, path, theta, k * dt)
+        st = VesselState(*s.q, s.state.vx, s.state.vy, s.state.omega)
+        vy.append(s.state.vy)
+        dvy_model.append(derivative(PAPER_PARAMS, st, 0.0, 0.0, (0.0, 0.0, 0.0))[4])
+    dvy_fd = np.gradient(np.array(vy), dt)
+    assert np.allclose(dvy_fd[5:-5], np.array(dvy_model)[5:-5], rtol=1e-3, atol=1e-5)
+
+
+def test_line_leader_has_zero_turn_rate() -> None:
+    line = PATHS[1]
+    s = leader_sample(PAPER_PARAMS, line, initial_heading(line), 3.0)
+    assert s.state.omega == pytest.approx(0.0, abs=1e-12)
+    assert s.state.vx == pytest.approx(0.9)
+
+
+def test_reversing_leader_is_rejected() -> None:
+    with pytest.raises(ReferenceError, match="forward speed"):
+        heading_rates(PAPER_PARAMS, math.pi, LinePath((0.0, 0.0), 0.0, 1.0).at(0.0))
