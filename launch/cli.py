@@ -11,12 +11,9 @@ from collections.abc import Sequence
 
 from common.config import ScenarioError
 from launch import simulate_cmd
+from launch.errors import UsageError
 
 EXIT_CONVERGED, EXIT_NOT_CONVERGED, EXIT_BAD_INPUT = 0, 1, 2
-
-
-class UsageError(ValueError):
-    """Bad command-line input that argparse itself cannot see."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -41,7 +38,3 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"flotilla {args.command}: interrupted", file=sys.stderr)
         return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())

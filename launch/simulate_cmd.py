@@ -16,6 +16,7 @@ from typing import Any
 from common.config import Scenario, with_initial_poses
 from common.montecarlo import PoseBox, draw_initial_poses
 from common.simulation import simulate
+from launch.errors import UsageError
 from launch.results import (
     metrics_document,
     run_metrics,
@@ -76,8 +77,6 @@ def output_dir(args: argparse.Namespace, scenario: Scenario) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    from launch.cli import UsageError
-
     scenario = load_scenario(args.scenario)
     if args.monte_carlo < 0:
         raise UsageError(f"--monte-carlo {args.monte_carlo}: must be a positive count")

@@ -17,8 +17,9 @@ def test_paper_graph_offsets_and_order() -> None:
 
 
 def test_topological_order_puts_neighbours_first() -> None:
-    f = build_formation({0: (0, 0), 1: (1, 0), 2: (2, 0), 3: (3, 0)},
-                        {1: {3: 1.0}, 3: {2: 1.0}, 2: {0: 1.0}})
+    f = build_formation(
+        {0: (0, 0), 1: (1, 0), 2: (2, 0), 3: (3, 0)}, {1: {3: 1.0}, 3: {2: 1.0}, 2: {0: 1.0}}
+    )
     assert f.order == (0, 2, 3, 1)
 
 

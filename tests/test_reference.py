@@ -38,7 +38,9 @@ def test_heading_derivatives_match_finite_differences(path) -> None:
     dt = 0.001
     th = np.array(headings(path, dt, 4000))
     t = np.arange(len(th)) * dt
-    rates = np.array([heading_rates(PAPER_PARAMS, a, path.at(b))[:3] for a, b in zip(th, t)])
+    rates = np.array(
+        [heading_rates(PAPER_PARAMS, a, path.at(b))[:3] for a, b in zip(th, t, strict=True)]
+    )
     for order in range(3):
         fd = np.gradient(th if order == 0 else rates[:, order - 1], dt)
         inner = slice(10, -10)

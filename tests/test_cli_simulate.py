@@ -1,0 +1,191 @@
+"""`flotilla simulate` and scenario validation, through the command line."""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from launch.results import COLUMNS, read_trajectory
+from tests.cli_helpers import flotilla
+from tests.conftest import scenario_data
+
+
+def to_toml(data: dict[str, Any]) -> str:
+    """A small TOML writer for the tests' scenario variants (tables, arrays of tables)."""
+
+    def value(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, float):
+            return "nan" if math.isnan(v) else ("inf" if v == math.inf else repr(v))
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, list):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        if isinstance(v, dict):
+            return "{" + ", ".join(f"{k} = {value(x)}" for k, x in v.items()) + "}"
+        return str(v)
+
+    lines = [
+        f"{k} = {value(v)}"
+        for k, v in data.items()
+        if not isinstance(v, dict | list)
+        or (isinstance(v, list) and not (v and isinstance(v[0], dict)))
+    ]
+    for k, v in data.items():
+        if isinstance(v, dict):
+            lines.append(f"[{k}]")
+            lines += [f"{a} = {value(b)}" for a, b in v.items()]
+        elif isinstance(v, list) and v and isinstance(v[0], dict):
+            for item in v:
+                lines.append(f"[[{k}]]")
+                lines += [f"{a} = {value(b)}" for a, b in item.items()]
+    return "\n".join(lines) + "\n"
+
+
+def test_help_lists_the_subcommands() -> None:
+    r = flotilla("--help")
+    assert r.returncode == 0 and "simulate" in r.stdout
+    r = flotilla("simulate", "--help")
+    assert r.returncode == 0 and "--monte-carlo" in r.stdout
+
+
+def test_simulate_writes_trajectory_and_metrics(tmp_path: Path) -> None:
+    r = flotilla("simulate", "paper", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    assert "converged" in r.stdout and "4<-3" in r.stdout
+    doc = json.loads((tmp_path / "metrics.json").read_text())
+    assert doc["mode"] == "reference" and doc["converged"] is True
+    assert doc["steps"] == 3000 and doc["dt"] == 0.01 and doc["duration"] == 30.0
+    assert set(doc["edges"]) == {"1<-0", "2<-1", "3<-0", "4<-2", "4<-3"}
+    assert doc["final_error_m"] < 0.01 and doc["settle_time_s"] < 15.0
+    header = (tmp_path / "trajectory.csv").read_text().splitlines()[0]
+    assert tuple(header.split(",")) == COLUMNS
+    rows = read_trajectory(tmp_path / "trajectory.csv", 0.01)
+    assert len(rows) == 5 * 3001
+    leader = [r for r in rows if r.vessel == 0]
+    assert all(r.diagnostics is None for r in leader)
+    assert {r.diagnostics.law for r in rows if r.vessel != 0} <= {"sliding", "hybrid"}
+
+
+def test_trajectory_floats_read_back_exactly(tmp_path: Path, paper_rows) -> None:
+    from launch.results import write_trajectory
+
+    write_trajectory(tmp_path / "t.csv", paper_rows)
+    back = read_trajectory(tmp_path / "t.csv", 0.01)
+    ordered = sorted(paper_rows, key=lambda m: (m.step, m.vessel))
+    for a, b in zip(ordered, back, strict=True):
+        assert (a.t, a.vessel, a.pose, a.nu, a.diagnostics) == (
+            b.t,
+            b.vessel,
+            b.pose,
+            b.nu,
+            b.diagnostics,
+        )
+
+
+def test_monte_carlo_reports_rate_and_spread(tmp_path: Path) -> None:
+    r = flotilla(
+        "simulate",
+        "paper",
+        "--out",
+        str(tmp_path),
+        "--monte-carlo",
+        "3",
+        "--seed",
+        "5",
+        "--jobs",
+        "2",
+    )
+    assert r.returncode == 0, r.stderr
+    assert "3 converged (100%)" in r.stdout and "settle time: min" in r.stdout
+    doc = json.loads((tmp_path / "monte_carlo.json").read_text())
+    assert doc["convergence_rate"] == 1.0 and len(doc["runs"]) == 3
+
+
+def _variant(tmp_path: Path, edit) -> Path:
+    data = copy.deepcopy(scenario_data("paper"))
+    edit(data)
+    p = tmp_path / "bad.toml"
+    p.write_text(to_toml(data))
+    return p
+
+
+def _set(path: str, value: Any):
+    def edit(d: dict[str, Any]) -> None:
+        *head, last = path.split(".")
+        for k in head:
+            d = d[int(k)] if k.isdigit() else d[k]
+        d[last] = value
+
+    return edit
+
+
+def _delete(path: str):
+    def edit(d: dict[str, Any]) -> None:
+        *head, last = path.split(".")
+        for k in head:
+            d = d[int(k)] if k.isdigit() else d[k]
+        del d[last]
+
+    return edit
+
+
+CASES = [
+    ("unknown key", _set("controller.k3", 1.0), r"controller\.k3: unknown key"),
+    ("unknown top key", _set("colour", "red"), r"colour: unknown key"),
+    ("wrong type", _set("controller.k1", "one"), r"controller\.k1: expected a number"),
+    ("missing value", _delete("dt"), r"dt: missing value"),
+    ("missing leader", _delete("leader"), r"leader: missing value"),
+    ("missing slot", _delete("follower.1.slot"), r"follower\[1\]\.slot: missing value"),
+    ("nan", _set("model.m11", math.nan), r"model\.m11: nan is not a finite number"),
+    ("negative mass", _set("model.m22", -1.982), r"model\.m22: must be positive"),
+    (
+        "bad vector",
+        _set("follower.0.pose", [0.0, 1.0]),
+        r"follower\[0\]\.pose: expected an "
+        r"array of 3",
+    ),
+    (
+        "bad choice",
+        _set("controller.equivalent_control", "magic"),
+        r"equivalent_control: 'magic' is not one of exact, paper",
+    ),
+    ("cycle", _set("follower.0.neighbours", [4]), r"follower: the graph has a cycle"),
+    ("weights", _set("follower.3.weights", [0.5, 0.6]), r"vessel 4: in-neighbour weights sum"),
+    ("unknown neighbour", _set("follower.2.neighbours", [9]), r"edge 3<-9: vessel 9 is not in"),
+    ("duplicate id", _set("follower.1.id", 1), r"follower\[1\]\.id: vessel 1 is defined twice"),
+    (
+        "reversing leader",
+        _set("leader.theta0", 3.14159),
+        r"leader: at t = 0.00 s, the leader's forward speed",
+    ),
+    ("uneven duration", _set("duration", 30.005), r"duration: .* not a whole number of steps"),
+]
+
+
+@pytest.mark.parametrize(("label", "edit", "message"), CASES, ids=[c[0] for c in CASES])
+def test_bad_scenarios_exit_2_naming_the_key(tmp_path: Path, label, edit, message) -> None:
+    r = flotilla("simulate", str(_variant(tmp_path, edit)), "--out", str(tmp_path / "out"))
+    assert r.returncode == 2, (label, r.stdout, r.stderr)
+    assert r.stderr.count("\n") == 1, r.stderr  # one clear line, no traceback
+    import re
+
+    assert re.search(message, r.stderr), r.stderr
+    assert not (tmp_path / "out" / "trajectory.csv").exists()
+
+
+def test_unreadable_inputs_exit_2(tmp_path: Path) -> None:
+    r = flotilla("simulate", str(tmp_path / "missing.toml"))
+    assert r.returncode == 2 and "no such scenario file" in r.stderr
+    bad = tmp_path / "broken.toml"
+    bad.write_text("dt = = 1\n")
+    r = flotilla("simulate", str(bad))
+    assert r.returncode == 2 and "not valid TOML" in r.stderr
+    r = flotilla("simulate", "paper", "--monte-carlo", "2", "--box", "1", "0", "0", "1")
+    assert r.returncode == 2 and "empty box" in r.stderr

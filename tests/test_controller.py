@@ -1,0 +1,151 @@
+"""The controller against its own equations: eq. 9 and the reaching laws, checked numerically
+by finite differences along a simulated trajectory of the paper's scenario."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from common.config import Scenario
+from common.controller import ControllerParams, NeighbourInput, control, saturate
+from common.messages import StateMessage
+from common.model import VesselState, body_acceleration, rk4_step, rotate
+from common.simulation import simulate
+from common.vessel import relative_pose
+
+H = 1e-5
+
+
+def taylor(m: StateMessage, h: float) -> tuple[tuple[float, ...], tuple[float, ...], tuple, tuple]:
+    """Neighbour j's pose, velocity, acceleration at t + h from its message (cubic in h)."""
+    q = tuple(
+        p + h * v + h * h / 2 * a + h**3 / 6 * j
+        for p, v, a, j in zip(m.pose, m.qd, m.qdd, m.qddd, strict=True)
+    )
+    qd = tuple(v + h * a + h * h / 2 * j for v, a, j in zip(m.qd, m.qdd, m.qddd, strict=True))
+    qdd = tuple(a + h * j for a, j in zip(m.qdd, m.qddd, strict=True))
+    return q, qd, qdd, m.qddd
+
+
+def controller_at(
+    sc: Scenario,
+    gains: ControllerParams,
+    vessel: int,
+    own: VesselState,
+    nbr_msgs: dict[int, StateMessage],
+    h: float,
+):
+    """z and s of `vessel` at t + h: own plant integrated with the step's inputs held."""
+    nbrs = []
+    for e in sc.formation.in_edges[vessel]:
+        q, qd, qdd, qddd = taylor(nbr_msgs[e.neighbour], h)
+        nbrs.append(NeighbourInput(e.weight, e.offset, relative_pose(own, q), qd, qdd, qddd))
+    return control(sc.model, gains, own.theta, (own.vx, own.vy, own.omega), nbrs, sc.dt), nbrs
+
+
+def samples(sc: Scenario, rows: list[StateMessage], every: int = 37):
+    by_step: dict[int, dict[int, StateMessage]] = {}
+    for r in rows:
+        by_step.setdefault(r.step, {})[r.vessel] = r
+    for k in range(1, sc.steps, every):
+        for v in sc.formation.followers:
+            yield by_step[k], v
+
+
+def finite_difference_check(sc: Scenario):
+    rows = simulate(sc)
+    checked = {"eq9": 0, "yaw": 0, "sliding": 0, "hybrid": 0}
+    for msgs, v in samples(sc, rows):
+        m = msgs[v]
+        d = m.diagnostics
+        own = VesselState(*m.pose, *m.nu)
+        gains = sc.gains
+        fixed = dataclasses.replace(gains)  # inputs are held: evaluate z, s only
+        plus = rk4_step(sc.model, own, d.tau1, d.tau2, m.t, H)
+        minus = rk4_step(sc.model, own, d.tau1, d.tau2, m.t, -H)
+        out0, nbrs = controller_at(sc, fixed, v, own, msgs, 0.0)
+        outp, _ = controller_at(sc, fixed, v, plus, msgs, H)
+        outm, _ = controller_at(sc, fixed, v, minus, msgs, -H)
+        dz = (np.array(outp[2:5]) - np.array(outm[2:5])) / (2 * H)
+        ds = (outp.s - outm.s) / (2 * H)
+
+        # eq. 9: z' = [w z2 + g1, -w z1 + g2, g3], g = R^T (q~'' + Lambda q~')
+        w = own.omega
+        a = body_acceleration(sc.model, own, d.tau1, d.tau2, (0.0, 0.0, 0.0))
+        qdd_i = np.array(rotate(own.theta, a))
+        qdd_n = sum(n.weight * np.array(n.qdd) for n in nbrs)
+        qd_i = np.array(rotate(own.theta, own[3:]))
+        qd_n = sum(n.weight * np.array(n.qd) for n in nbrs)
+        lam = np.array(gains.lambdas)
+        c, s = math.cos(own.theta), math.sin(own.theta)
+        rt = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+        g = rt @ (qdd_i - qdd_n + lam * (qd_i - qd_n))
+        z1, z2 = out0.z1, out0.z2
+        expected = np.array([w * z2 + g[0], -w * z1 + g[1], g[2]])
+        assert dz == pytest.approx(expected, rel=1e-5, abs=1e-5)
+        assert out0.psi == pytest.approx(g[1], rel=1e-9, abs=1e-9)  # psi = g2 (eq. 12)
+        checked["eq9"] += 1
+
+        # yaw law (13): z3' = -k2 sat(z3) wherever tau2 is not clipped
+        if abs(d.tau2) < gains.tau2_max - 1e-9:
+            assert dz[2] == pytest.approx(
+                -gains.k2 * saturate(d.z3, gains.boundary_layer), abs=1e-5
+            )
+            checked["yaw"] += 1
+        if abs(d.tau1) < gains.tau1_max - 1e-9:
+            if d.law == "sliding":
+                # equivalent control (18)-(19): s' = -k1 sat(s)
+                assert ds == pytest.approx(
+                    -gains.k1 * saturate(d.s, gains.boundary_layer), abs=2e-4
+                )
+                checked["sliding"] += 1
+            else:
+                # hybrid law: s = z1, u1 = -k1 sat(z1), so z1' = w z2 - k1 sat(z1) by eq. 9
+                assert dz[0] == pytest.approx(
+                    w * z2 - gains.k1 * saturate(d.z1, gains.boundary_layer), abs=1e-5
+                )
+                checked["hybrid"] += 1
+    return checked
+
+
+def test_eq9_and_reaching_laws_along_the_paper_trajectory(paper: Scenario) -> None:
+    checked = finite_difference_check(paper)
+    assert checked["eq9"] > 300 and checked["yaw"] > 300 and checked["sliding"] > 200
+
+
+def test_eq9_with_unequal_lambdas(paper: Scenario) -> None:
+    """(9)-(12) hold for any diagonal Lambda; the paper's expansion assumed lambda1 = lambda2."""
+    gains = dataclasses.replace(paper.gains, lambdas=(1.5, 3.0, 2.0))
+    checked = finite_difference_check(dataclasses.replace(paper, gains=gains))
+    assert checked["eq9"] > 300 and checked["sliding"] > 200
+
+
+def test_hybrid_law_below_the_singularity_threshold(paper: Scenario) -> None:
+    nb = NeighbourInput(
+        1.0, (3.0, 3.0, 0.0), (2.0, 2.5, 0.1), (0.9, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+    )
+    slow = control(paper.model, paper.gains, 0.1, (0.8, 0.0, 0.05), [nb], paper.dt)
+    fast = control(paper.model, paper.gains, 0.1, (0.8, 0.0, 0.5), [nb], paper.dt)
+    assert (slow.law, slow.s) == ("hybrid", slow.z1)
+    assert fast.law == "sliding"
+
+
+def test_actuator_limits_clip_the_inputs(paper: Scenario) -> None:
+    nb = NeighbourInput(
+        1.0, (3.0, 3.0, 0.0), (-30.0, 20.0, 3.0), (0.0, 0.0, 0.0), (20.0, 0.0, 9.0), (0.0, 0.0, 0.0)
+    )
+    out = control(paper.model, paper.gains, 0.0, (0.0, 0.0, 0.0), [nb], paper.dt)
+    assert abs(out.tau1) == paper.gains.tau1_max
+    assert abs(out.tau2) == paper.gains.tau2_max
+    free = dataclasses.replace(paper.gains, tau1_max=math.inf, tau2_max=math.inf)
+    out = control(paper.model, free, 0.0, (0.0, 0.0, 0.0), [nb], paper.dt)
+    assert abs(out.tau1) > paper.gains.tau1_max
+
+
+def test_pure_sign_without_boundary_layer() -> None:
+    assert saturate(1e-9, 0.0) == 1.0 and saturate(-1e-9, 0.0) == -1.0
+    assert saturate(0.01, 0.05) == pytest.approx(0.2)
+    assert saturate(3.0, 0.05) == 1.0

@@ -1,0 +1,58 @@
+import math
+
+import msgpack
+import numpy as np
+import pytest
+
+from common.messages import Diagnostics, MessageError, StateMessage, decode, encode
+from common.metrics import EdgeSeries, edge_metrics, settle_time
+
+MSG = StateMessage(
+    3,
+    42,
+    0.42,
+    1700000000.5,
+    (1.0, 2.0, 0.5),
+    (0.1, 0.0, 0.2),
+    (0.1, 0.2, 0.3),
+    (0.0, 0.1, 0.0),
+    (0.0, 0.0, 0.01),
+    Diagnostics(0.5, -0.1, 0.01, 0.02, 0.0, 0.03, "sliding"),
+)
+
+
+def test_round_trip_is_exact() -> None:
+    assert decode(encode(MSG)) == MSG
+    leader = MSG._replace(vessel=0, diagnostics=None)
+    assert decode(encode(leader)) == leader
+
+
+@pytest.mark.parametrize(
+    ("payload", "match"),
+    [
+        (b"\xc1garbage", "not msgpack"),
+        (msgpack.packb({"a": 1}), "expected an array"),
+        (msgpack.packb([99, *msgpack.unpackb(encode(MSG))[1:]]), "schema version 99"),
+        (msgpack.packb([1, -1, *msgpack.unpackb(encode(MSG))[2:]]), "vessel"),
+        (encode(MSG._replace(pose=(math.nan, 0.0, 0.0))), "pose: expected a finite number"),
+        (encode(MSG._replace(diagnostics=MSG.diagnostics._replace(law="warp"))), "unknown law"),
+    ],
+)
+def test_bad_messages_are_rejected(payload: bytes, match: str) -> None:
+    with pytest.raises(MessageError, match=match):
+        decode(payload)
+
+
+def test_settle_time_is_the_last_entry_below_tolerance() -> None:
+    t = np.arange(6.0)
+    assert settle_time(t, np.array([1.0, 0.05, 0.2, 0.05, 0.01, 0.0]), 0.1) == 3.0
+    assert settle_time(t, np.array([0.0] * 6), 0.1) == 0.0
+    assert settle_time(t, np.array([0.0] * 5 + [0.2]), 0.1) is None
+    assert settle_time(t, np.array([0.0, np.nan, 0, 0, 0, 0]), 0.1) == 2.0
+
+
+def test_final_error_is_the_maximum_over_the_window() -> None:
+    t = np.arange(0.0, 10.01, 1.0)
+    err = np.array([5, 4, 3, 2, 1, 0.5, 0.09, 0.08, 0.03, 0.02, 0.01])
+    m = edge_metrics(EdgeSeries("1<-0", t, err, np.zeros_like(t)), 0.1, 5.0)
+    assert (m.settle_time_s, m.final_error_m, m.max_error_m) == (6.0, 0.5, 5.0)

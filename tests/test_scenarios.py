@@ -1,0 +1,121 @@
+"""The paper's claims and the bundled scenarios, through the reference simulation."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+import pytest
+
+from common.config import Scenario, parse_scenario, with_initial_poses
+from common.messages import StateMessage
+from common.metrics import edge_series, fleet_metrics
+from common.montecarlo import PoseBox, draw_initial_poses
+from common.simulation import simulate
+from tests.conftest import scenario_data
+
+
+def metrics(sc: Scenario, rows: list[StateMessage] | None = None):
+    return fleet_metrics(sc.formation, rows if rows is not None else simulate(sc), 0.1, 5.0)
+
+
+def test_paper_scenario_converges(paper: Scenario, paper_rows: list[StateMessage]) -> None:
+    m = metrics(paper, paper_rows)
+    assert m.converged
+    for name, e in m.edges.items():
+        assert e.settle_time_s is not None and e.settle_time_s < 15.0, name
+        assert e.final_error_m < 0.01, name
+    # the square is reached: every follower at its slot relative to the leader
+    last = {r.vessel: r.pose for r in paper_rows if r.step == paper.steps}
+    for v, slot in paper.formation.slots.items():
+        rel = np.array(last[v][:2]) - np.array(last[0][:2])
+        assert np.allclose(rel, slot, atol=0.01), v
+
+
+def test_paper_equivalent_control_also_converges(paper: Scenario) -> None:
+    gains = dataclasses.replace(paper.gains, equivalent_control="paper")
+    m = metrics(dataclasses.replace(paper, gains=gains))
+    assert m.converged and m.final_error_m < 0.01
+
+
+def test_straight_line_runs_on_the_hybrid_law_and_stays_bounded() -> None:
+    sc = parse_scenario(scenario_data("straight_line"))
+    rows = simulate(sc)
+    followers = [r for r in rows if r.vessel != 0]
+    hybrid = sum(r.diagnostics.law == "hybrid" for r in followers)
+    assert hybrid / len(followers) > 0.8
+    assert all(np.isfinite(r.pose).all() and np.isfinite(r.nu).all() for r in rows)
+    for s in edge_series(sc.formation, rows):
+        # bounded: no error grows much beyond where it started, and it ends steady (z2, the
+        # lateral error, is left uncontrolled by the hybrid law, so it need not vanish)
+        assert s.position.max() <= 1.1 * s.position[0], s.name
+        late = s.position[s.t >= 20.0]
+        assert late.max() - late.min() < 0.01, s.name
+        assert abs(s.heading[-1]) < 0.01, s.name
+    # along the line the formation holds: x errors converge, only the lateral one stays
+    last = {r.vessel: r.pose for r in rows if r.step == sc.steps}
+    for e in sc.formation.edges:
+        dx = last[e.follower][0] - last[e.neighbour][0] - e.offset[0]
+        assert abs(dx) < 0.01, e.name
+
+
+DISTURBANCES = [
+    {"kind": "constant", "value": [0.5, 0.0, 0.5]},
+    {"kind": "sinusoidal", "amplitude": [0.5, 0.0, 0.5], "frequency_hz": 0.5},
+    {"kind": "random", "bound": [0.5, 0.02, 0.5], "seed": 7},
+]
+
+
+@pytest.mark.parametrize("dist", DISTURBANCES, ids=[d["kind"] for d in DISTURBANCES])
+def test_matched_disturbances_below_the_gains_still_converge(dist) -> None:
+    data = copy.deepcopy(scenario_data("paper"))
+    data["disturbance"] = dist  # Delta = 0.5 < k1 = k2 = 1
+    sc = parse_scenario(data)
+    m = metrics(sc)
+    assert m.converged, m
+    assert m.final_error_m < 0.05  # the boundary layer leaves s ~ phi Delta / k
+
+
+def _converges(sc: Scenario) -> bool:
+    return metrics(sc).converged
+
+
+def test_twenty_random_initial_conditions_all_converge(paper: Scenario) -> None:
+    draws = draw_initial_poses(sorted(paper.followers), PoseBox(), seed=2020, draws=20)
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        results = list(pool.map(_converges, [with_initial_poses(paper, d) for d in draws]))
+    assert results == [True] * 20
+
+
+def test_draws_are_seeded(paper: Scenario) -> None:
+    a = draw_initial_poses([1, 2], PoseBox(), seed=3, draws=2)
+    assert a == draw_initial_poses([1, 2], PoseBox(), seed=3, draws=2)
+    assert a != draw_initial_poses([1, 2], PoseBox(), seed=4, draws=2)
+
+
+def test_large_fleet_converges() -> None:
+    sc = parse_scenario(scenario_data("large_fleet"))
+    assert len(sc.followers) >= 10
+    assert any(len(sc.formation.in_edges[v]) == 2 for v in sc.followers)
+    m = metrics(sc)
+    assert m.converged and m.final_error_m < 0.01
+
+
+def test_a_chain_twenty_deep_converges() -> None:
+    data = copy.deepcopy(scenario_data("paper"))
+    data["duration"] = 40.0
+    data["follower"] = [
+        {
+            "id": i,
+            "slot": [-1.5 * i, 0.0],
+            "pose": [-1.5 * i + 0.5, 0.8 * (-1) ** i, 0.0],
+            "neighbours": [i - 1],
+        }
+        for i in range(1, 21)
+    ]
+    sc = parse_scenario(data)
+    assert sc.formation.depth(20) == 20
+    m = metrics(sc)
+    assert m.converged and m.final_error_m < 0.01
