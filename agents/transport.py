@@ -9,12 +9,13 @@ Zenoh behaviour this module relies on (eclipse-zenoh 1.10):
 
 * Links mirror the graph only because scouting is off: with gossip on, a peer learns its
   neighbour's neighbours and auto-connects to them, which silently turns any graph into a full
-  mesh. A Zenoh link is bidirectional, so a follower that connects to a neighbour also carries the
-  neighbour's subscriptions the other way; direction comes from who subscribes to what.
-* Peers never relay between two other peers (neither does a router between peers): data reaches
-  only the sessions directly linked to its publisher. A *client* session, in contrast, is served
-  by the peer or router it is linked to. ``routing/peer/mode`` no longer exists in 1.10 (it is
-  accepted and ignored with a deprecation warning), so there is nothing to configure for this.
+  mesh. A Zenoh link is bidirectional: once a follower has connected to a neighbour, data can
+  flow both ways, so direction comes only from who subscribes to what.
+* Peers do not relay between two other peers, and neither does a router (observed with 1.10.2):
+  samples and liveliness tokens reach only the sessions directly linked to their origin. A
+  *client* session, in contrast, is served by the peer or router it is linked to.
+  ``routing.peer.mode`` is gone in 1.10: a config file may still carry it, but Zenoh only warns
+  that it is deprecated and has no effect, so there is nothing to configure for this.
 * Callback subscribers run in "background" mode: they live until undeclared or until the session
   closes, whatever happens to the returned object. zenoh-python feeds each one from its own
   non-daemon Python thread, so a process that exits without closing its session hangs forever at
@@ -188,8 +189,9 @@ def _open_error(error: zenoh.ZError, opts: ZenohOptions) -> TransportError:
 def open_session(opts: ZenohOptions) -> zenoh.Session:
     """Open a session; the caller must close it (prefer :func:`session_scope`).
 
-    In peer mode this returns within about 0.5 s even when no connect endpoint is up yet (Zenoh
-    waits up to ``scouting/delay`` for the configured peers, then keeps retrying in background).
+    In peer or router mode this returns within about 0.5 s even when no connect endpoint is up
+    yet (Zenoh waits up to ``scouting/delay`` for the configured peers, then keeps retrying in
+    the background). In client mode it waits up to ``CLIENT_CONNECT_TIMEOUT_MS`` for its link.
     """
     config = build_config(opts)
     try:
@@ -225,13 +227,15 @@ def declare_state_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher
     # DROP: a state sample is superseded 10 ms later, so under congestion losing it beats
     # stalling the control loop behind a full queue. INTERACTIVE_HIGH: ahead of the default DATA
     # traffic (logs, observer dumps) on the same link, while REAL_TIME stays free for anything
-    # safety-critical. express: send each sample at once instead of batching it with later ones;
-    # latency matters more than the few bytes of framing at this rate.
+    # safety-critical. express=False on purpose: on an idle link Zenoh sends a lone sample at once
+    # anyway (measured ~0.1 ms loopback either way), and under back-pressure batching is what
+    # keeps DROP from discarding samples. Express samples each take one of the only 2 batches of
+    # the priority queue, so a short burst under CPU load already loses some.
     return session.declare_publisher(
         key,
         congestion_control=zenoh.CongestionControl.DROP,
         priority=zenoh.Priority.INTERACTIVE_HIGH,
-        express=True,
+        express=False,
     )
 
 

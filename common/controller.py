@@ -155,30 +155,26 @@ def control(
     s = -w * z1 + psi + gains.c * z2  # (15)
     target = -gains.k1 * saturate(s, gains.boundary_layer)
     if gains.equivalent_control == "exact":
-
-        def s_dot(tau1: float) -> float:
-            dvx = fx + tau1
-            a1 = dvx - w * vy
-            a2 = fy + w * vx
-            u1 = a1 - rq1 + rl1
-            dz1 = w * z2 + u1
-            dz2 = -w * z1 + psi
-            ddvy = -(m.m11 / m.m22) * (dvx * w + vx * dw) - (m.d22 / m.m22) * fy
-            # [R^T q_i''']_2 = a2' + w a1 with a2' = vy'' + w' vx + w vx'
-            jerk2 = ddvy + dw * vx + w * dvx + w * a1
-            # q~''_i = R a - Q'', then [R^T Lambda q~'']_2
-            qdd1 = c * a1 - sn * a2 - qa1
-            qdd2 = sn * a1 + c * a2 - qa2
-            rlq2 = -sn * l1 * qdd1 + c * l2 * qdd2
-            rqj2 = -sn * qj1 + c * qj2
-            dpsi = -w * u1 + jerk2 - rqj2 + rlq2
-            return -dw * z1 - w * dz1 + dpsi + gains.c * dz2
-
-        beta = s_dot(0.0)
-        alpha = s_dot(1.0) - beta
+        # s' = alpha tau1 + beta. Differentiating s' (below) by tau1 gives alpha in closed form:
+        # for lambda1 = lambda2 it is -(m11/m22) w, not the paper's -w (SPEC.md).
+        alpha = -(m.m11 / m.m22) * w + (l2 - l1) * sn * c
         if not abs(alpha) > MIN_SURGE_AUTHORITY:
-            # tau1 has (numerically) no hold on s: the surge law is singular here as at w = 0.
+            # tau1 has no hold on s: the surge law is singular here as at w = 0.
             return _hybrid(gains, tau1_offset, tau2, z1, z2, z3, psi)
+        # beta = s'(tau1 = 0) = -w' z1 - w z1' + psi' + c z2', with vx' = fx.
+        a1 = fx - w * vy
+        a2 = fy + w * vx
+        u1 = a1 - rq1 + rl1
+        ddvy = -(m.m11 / m.m22) * (fx * w + vx * dw) - (m.d22 / m.m22) * fy
+        # third derivative of q_i in the body frame, 2nd component: a2' + w a1,
+        # with a2' = vy'' + w' vx + w vx'
+        jerk2 = ddvy + dw * vx + w * fx + w * a1
+        # [R^T Lambda q~''_i]_2 with q~''_i = R a - Q''
+        qdd1 = c * a1 - sn * a2 - qa1
+        qdd2 = sn * a1 + c * a2 - qa2
+        rlq2 = -sn * l1 * qdd1 + c * l2 * qdd2
+        dpsi = -w * u1 + jerk2 - (-sn * qj1 + c * qj2) + rlq2
+        beta = -dw * z1 - w * (w * z2 + u1) + dpsi + gains.c * (-w * z1 + psi)
         tau1 = (target - beta) / alpha
     else:
         # Paper's (18)-(19): ds/dz1 = -w, ds/dz2 = c, ds/dt = -w' z1 + psi' (backward diff).

@@ -107,7 +107,7 @@ def test_pub_sub_round_trip(open_peer: OpenPeer) -> None:
     pub.put(b"\x00\x01state")
     pub.delete()  # no payload, so subscribe() must not hand it over
     pub.put(b"after delete")
-    assert wait_until(lambda: len(received.items) >= 2)
+    assert wait_until(lambda: len(received.items) >= 2), received.items
     assert received.items == [(key, b"\x00\x01state"), (key, b"after delete")]
 
 
@@ -127,6 +127,23 @@ def test_connect_before_listener_exists_retries_in_background(open_peer: OpenPee
     assert wait_until(lambda: has_subscribers(pub)), "A never linked to B once B listened"
     pub.put(b"late but here")
     assert wait_until(lambda: received.items == [(key, b"late but here")])
+
+
+def test_link_comes_back_when_listener_restarts(open_peer: OpenPeer) -> None:
+    # A restarted vessel reappears on the same endpoint; its followers must relink by themselves.
+    b_endpoint = loopback_endpoint(free_tcp_port())
+    key = "flotilla/test/v3/state"
+    a = open_peer(connect=[b_endpoint])
+    pub = declare_state_publisher(a, key)
+    for run in (b"first run", b"second run"):
+        b = open_peer(listen=[b_endpoint])
+        received = Collector()
+        subscribe(b, key, received)
+        assert wait_until(lambda: has_subscribers(pub)), run
+        pub.put(run)
+        assert wait_until(lambda: received.items == [(key, run)])  # noqa: B023 (waited here)
+        b.close()
+        assert wait_until(lambda: not has_subscribers(pub))
 
 
 def test_no_transitive_links_or_routing(open_peer: OpenPeer) -> None:
