@@ -222,8 +222,14 @@ def loopback_endpoint(port: int) -> str:
     return f"tcp/127.0.0.1:{port}"
 
 
-def declare_state_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
-    """Publisher for a periodic (~100 Hz) state stream on ``key``."""
+def declare_state_publisher(
+    session: zenoh.Session, key: str, block: bool = False
+) -> zenoh.Publisher:
+    """Publisher for a periodic (~100 Hz) state stream on ``key``.
+
+    ``block=True`` is for lockstep runs, where every step's message is needed exactly once and
+    flow control (not the network queue) bounds how far a vessel runs ahead.
+    """
     # DROP: a state sample is superseded 10 ms later, so under congestion losing it beats
     # stalling the control loop behind a full queue. INTERACTIVE_HIGH: ahead of the default DATA
     # traffic (logs, observer dumps) on the same link, while REAL_TIME stays free for anything
@@ -233,7 +239,9 @@ def declare_state_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher
     # the priority queue, so a short burst under CPU load already loses some.
     return session.declare_publisher(
         key,
-        congestion_control=zenoh.CongestionControl.DROP,
+        congestion_control=(
+            zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        ),
         priority=zenoh.Priority.INTERACTIVE_HIGH,
         express=False,
     )

@@ -113,3 +113,34 @@ def _vec3(v: Any, name: str) -> Vec3:
     if not isinstance(v, list) or len(v) != 3:
         raise MessageError(f"{name}: expected 3 numbers")
     return (_float(v[0], name), _float(v[1], name), _float(v[2], name))
+
+
+def encode_int(value: int) -> bytes:
+    """Progress (a step index, -1 for 'subscribed, ready') and similar single numbers."""
+    return msgpack.packb([SCHEMA_VERSION, value])
+
+
+def decode_int(data: bytes) -> int:
+    try:
+        raw = msgpack.unpackb(data)
+    except Exception as exc:
+        raise MessageError(f"not msgpack: {exc}") from exc
+    if not isinstance(raw, list) or len(raw) != 2 or raw[0] != SCHEMA_VERSION:
+        raise MessageError("not a progress message")
+    if isinstance(raw[1], bool) or not isinstance(raw[1], int):
+        raise MessageError(f"progress: expected an integer, got {raw[1]!r}")
+    return raw[1]
+
+
+def encode_float(value: float) -> bytes:
+    return msgpack.packb([SCHEMA_VERSION, float(value)])
+
+
+def decode_float(data: bytes) -> float:
+    try:
+        raw = msgpack.unpackb(data)
+    except Exception as exc:
+        raise MessageError(f"not msgpack: {exc}") from exc
+    if not isinstance(raw, list) or len(raw) != 2 or raw[0] != SCHEMA_VERSION:
+        raise MessageError("not a number message")
+    return _float(raw[1], "value")

@@ -105,6 +105,21 @@ def follower_decide(
     return msg, FollowerMemory(s, out.psi, jerk)
 
 
+def follower_hold(
+    setup: FollowerSetup, mem: FollowerMemory, step: int, wall: float = 0.0
+) -> tuple[StateMessage, FollowerMemory]:
+    """A step with no usable neighbour data: no thrust, the vessel drifts (law "hold")."""
+    s = mem.state
+    t = step * setup.dt
+    qdd = rotate(s.theta, body_acceleration(setup.model, s, 0.0, 0.0, setup.disturbance(t)))
+    jerk = update_jerk(mem.jerk, qdd, setup.dt, setup.gains.jerk_filter_s)
+    msg = StateMessage(
+        setup.vessel, step, t, wall, s.pose, (s.vx, s.vy, s.omega), inertial_velocity(s), qdd,
+        jerk.jerk, Diagnostics(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, "hold"),
+    )
+    return msg, FollowerMemory(s, None, jerk)
+
+
 def follower_advance(
     setup: FollowerSetup, mem: FollowerMemory, msg: StateMessage
 ) -> FollowerMemory:

@@ -10,7 +10,7 @@ import sys
 from collections.abc import Sequence
 
 from common.config import ScenarioError
-from launch import simulate_cmd
+from launch import process_cmds, run_cmd, simulate_cmd
 from launch.errors import UsageError
 
 EXIT_CONVERGED, EXIT_NOT_CONVERGED, EXIT_BAD_INPUT = 0, 1, 2
@@ -24,6 +24,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     simulate_cmd.add_parser(sub)
+    run_cmd.add_parser(sub)
+    process_cmds.add_parsers(sub)
     return parser
 
 

@@ -1,0 +1,392 @@
+"""The shell every vessel process runs, leader or follower: Zenoh, the two clocks, the log.
+
+The step itself is pure (`common.vessel`, behind a `Stepper`); this module only moves messages
+between Zenoh and the stepper, keeps time, and records.
+
+Lockstep protocol (deterministic; equals `flotilla simulate`):
+- A vessel computes step k only from its in-neighbours' step-k messages.
+- Flow control: a vessel publishes step k only once every out-neighbour has reported consuming
+  step k - WINDOW (on its `progress` key), so nothing runs more than WINDOW steps ahead of the
+  vessels that consume it, however long the run. A consumer reports -1 ("subscribed, ready") until
+  its producers' first messages arrive, so that no producer publishes into the void.
+- State streams use congestion control BLOCK: every step's message is needed exactly once.
+- Nothing is assumed delivered: a consumer that waits repeats where it is, and a producer held by
+  flow control re-sends the messages its slowest consumer has not reported (it keeps the last
+  WINDOW + PROGRESS_EVERY of them). Zenoh may deliver a sample before it has processed a newly
+  declared subscription; this makes the start, and any loss, harmless. Duplicates are dropped.
+- A producer lingers at the end until its consumers report the last step.
+
+Realtime: every vessel steps on the wall clock at dt from a common start time, using the latest
+message it has from each in-neighbour; state streams use congestion control DROP.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import signal
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal, Protocol
+
+import zenoh
+
+from agents import transport
+from agents.vessel_log import VesselLog, write_stats
+from common import keys
+from common.messages import (
+    MessageError,
+    StateMessage,
+    decode,
+    decode_float,
+    decode_int,
+    encode,
+    encode_int,
+)
+from common.stats import Histogram
+
+Clock = Literal["lockstep", "realtime"]
+
+WINDOW = 50  # lockstep: steps a producer may run ahead of its slowest consumer
+PROGRESS_EVERY = 10  # lockstep: steps between progress reports
+READY_REPEAT_S = 0.1  # lockstep: how often a waiting consumer repeats where it is
+RESEND_AFTER_S = 0.2  # lockstep: a producer held this long re-sends what its consumers lack
+STALL_REPORT_S = 5.0  # report a wait this long on stderr (and again every as long)
+LINGER_S = 10.0  # at the end, how long a producer waits for its consumers to finish
+STOP_GRACE_S = 3.0  # after a stop request, how long before the process exits regardless
+START_WAIT_S = 120.0  # realtime: how long to wait for a start time
+
+
+class Stepper(Protocol):
+    """One vessel's pure step, as the runtime drives it."""
+
+    vessel: int
+    in_neighbours: tuple[int, ...]
+
+    def decide(self, step: int, inbox: Mapping[int, StateMessage], wall: float) -> StateMessage:
+        """The vessel's message of `step`, computed from its in-neighbours' messages."""
+        ...
+
+    def hold(self, step: int, wall: float) -> StateMessage:
+        """The message of a step with no usable neighbour data (no thrust)."""
+        ...
+
+    def advance(self, msg: StateMessage) -> None:
+        """Integrate over the step whose message is `msg`."""
+        ...
+
+
+@dataclass(frozen=True)
+class ProcessOptions:
+    vessel: int
+    fleet: str
+    clock: Clock
+    steps: int
+    dt: float
+    out_neighbours: tuple[int, ...]
+    zenoh: transport.ZenohOptions
+    out: Path
+    start_at: float | None = None  # realtime: wall-clock start; None waits for the launcher's
+    exit_with_parent: int | None = None  # the launcher's pid: exit if it goes away
+
+
+class Stopped(Exception):
+    """A stop was requested (signal, or the launching process went away)."""
+
+
+@dataclass
+class Stop:
+    """Stop requests from signals and from the parent watchdog, checked by the main loop."""
+
+    event: threading.Event = field(default_factory=threading.Event)
+    reason: str = ""
+
+    def request(self, reason: str) -> None:
+        if not self.event.is_set():
+            self.reason = reason
+            self.event.set()
+            # A main loop blocked inside Zenoh (a BLOCK put to a dead link) cannot notice the
+            # request: make sure the process still ends.
+            t = threading.Timer(STOP_GRACE_S, _hard_exit, args=(reason,))
+            t.daemon = True
+            t.start()
+
+    def check(self) -> None:
+        if self.event.is_set():
+            raise Stopped(self.reason)
+
+
+def _hard_exit(reason: str) -> None:
+    print(f"flotilla: {reason}; not stopped after {STOP_GRACE_S} s, exiting", file=sys.stderr)
+    os._exit(3)
+
+
+def install_stop_handlers(stop: Stop, parent: int | None) -> None:
+    for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+        signal.signal(sig, lambda s, _f: stop.request(f"received {signal.Signals(s).name}"))
+    if parent is not None:
+
+        def watch() -> None:
+            while not stop.event.wait(0.2):
+                if os.getppid() != parent:
+                    stop.request(f"launcher (pid {parent}) went away")
+                    return
+
+        threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
+
+
+class Inbox:
+    """Everything arriving from Zenoh, handed from Zenoh's threads to the main loop."""
+
+    def __init__(self) -> None:
+        self.q: queue.SimpleQueue[tuple[str, int, bytes]] = queue.SimpleQueue()
+        self.bad = 0
+
+    def callback(self, kind: str) -> Callable[[str, bytes], None]:
+        def on_sample(key: str, payload: bytes) -> None:
+            self.q.put((kind, keys.vessel_of(key) if kind != "start" else -1, payload))
+
+        return on_sample
+
+    def get(self, timeout: float) -> tuple[str, int, bytes] | None:
+        try:
+            return self.q.get(timeout=timeout) if timeout > 0 else self.q.get_nowait()
+        except queue.Empty:
+            return None
+
+
+class VesselProcess:
+    """Runs one Stepper under one clock, over one Zenoh session."""
+
+    def __init__(self, opts: ProcessOptions, stepper: Stepper, session: zenoh.Session,
+                 stop: Stop) -> None:
+        self.o = opts
+        self.s = stepper
+        self.session = session
+        self.stop = stop
+        self.inbox = Inbox()
+        self.log = VesselLog(opts.out, opts.vessel)
+        lock = opts.clock == "lockstep"
+        self.state_pub = transport.declare_state_publisher(
+            session, keys.state_key(opts.fleet, opts.vessel), block=lock)
+        self.telemetry_pub = transport.declare_state_publisher(
+            session, keys.telemetry_key(opts.fleet, opts.vessel))
+        self.progress_pub = session.declare_publisher(keys.progress_key(opts.fleet, opts.vessel))
+        self.subs = [
+            transport.subscribe(
+                session, keys.state_key(opts.fleet, j), self.inbox.callback("state")
+            )
+            for j in stepper.in_neighbours
+        ] + [
+            transport.subscribe(session, keys.progress_key(opts.fleet, j),
+                                self.inbox.callback("progress"))
+            for j in opts.out_neighbours
+        ]
+        if opts.clock == "realtime" and opts.start_at is None:
+            self.subs.append(transport.subscribe(session, keys.start_key(opts.fleet),
+                                                 self.inbox.callback("start")))
+        self.pending: dict[int, dict[int, StateMessage]] = {}
+        self.next_step = 0  # lockstep: messages of earlier steps are duplicates
+        self.history: deque[tuple[int, bytes]] = deque(maxlen=WINDOW + PROGRESS_EVERY + 2)
+        self.latest: dict[int, StateMessage] = {}
+        self.progress: dict[int, int] = {}
+        self.start_wall: float | None = opts.start_at
+        self.ages = {j: Histogram() for j in stepper.in_neighbours}
+        self.deadline_misses = 0
+        self.worst_overrun = 0.0
+        self.first_step_wall: float | None = None
+        self.token = transport.declare_token(session, keys.alive_key(opts.fleet, opts.vessel))
+
+    # -- receiving -------------------------------------------------------------------------
+
+    def _take(self, item: tuple[str, int, bytes]) -> None:
+        kind, vessel, payload = item
+        try:
+            if kind == "state":
+                m = decode(payload)
+                if m.vessel != vessel:
+                    raise MessageError(f"message of vessel {m.vessel} on vessel {vessel}'s key")
+                if self.o.clock == "lockstep":
+                    if m.step >= self.next_step:
+                        self.pending.setdefault(m.step, {})[vessel] = m
+                elif vessel not in self.latest or m.step > self.latest[vessel].step:
+                    self.latest[vessel] = m
+            elif kind == "progress":
+                self.progress[vessel] = max(self.progress.get(vessel, -2), decode_int(payload))
+            elif kind == "start" and self.start_wall is None:
+                self.start_wall = decode_float(payload)
+        except MessageError as exc:
+            self.inbox.bad += 1
+            if self.inbox.bad <= 3:
+                print(f"vessel {self.o.vessel}: dropped a bad {kind} message: {exc}",
+                      file=sys.stderr)
+
+    def _drain(self, timeout: float) -> None:
+        """Take everything queued, waiting up to `timeout` for the first item."""
+        item = self.inbox.get(timeout)
+        while item is not None:
+            self._take(item)
+            item = self.inbox.get(0.0)
+        self.stop.check()
+
+    # -- lockstep --------------------------------------------------------------------------
+
+    def _consumers_allow(self, step: int) -> bool:
+        return all(self.progress.get(c, -2) >= step - WINDOW for c in self.o.out_neighbours)
+
+    def _inputs_ready(self, step: int) -> bool:
+        have = self.pending.get(step, {})
+        return all(j in have for j in self.s.in_neighbours)
+
+    def _wait_lockstep(self, step: int) -> None:
+        waited_since = time.monotonic()
+        next_report = waited_since + STALL_REPORT_S
+        next_ready = 0.0 if step == 0 else waited_since + READY_REPEAT_S
+        next_resend = waited_since + RESEND_AFTER_S
+        while not (self._inputs_ready(step) and self._consumers_allow(step)):
+            now = time.monotonic()
+            if self.s.in_neighbours and not self._inputs_ready(step) and now >= next_ready:
+                self.progress_pub.put(encode_int(step - 1))
+                next_ready = now + READY_REPEAT_S
+            if not self._consumers_allow(step) and now >= next_resend:
+                self._resend()
+                next_resend = now + RESEND_AFTER_S
+            if now >= next_report:
+                print(f"vessel {self.o.vessel}: {now - waited_since:.0f} s at step {step}, "
+                      f"{self._waiting_for(step)}", file=sys.stderr)
+                next_report = now + STALL_REPORT_S
+            self._drain(0.02)
+
+    def _resend(self) -> None:
+        """Publish again every kept message that some consumer has not reported."""
+        lowest = min((self.progress.get(c, -2) for c in self.o.out_neighbours), default=0)
+        for step, data in self.history:
+            if step > lowest:
+                self.state_pub.put(data)
+
+    def _waiting_for(self, step: int) -> str:
+        have = self.pending.get(step, {})
+        missing = [j for j in self.s.in_neighbours if j not in have]
+        slow = [c for c in self.o.out_neighbours if self.progress.get(c, -2) < step - WINDOW]
+        parts = []
+        if missing:
+            parts.append(f"waiting for step {step} of vessel(s) {missing}")
+        if slow:
+            parts.append(f"waiting for vessel(s) {slow} to catch up")
+        return "; ".join(parts)
+
+    def run_lockstep(self) -> None:
+        for k in range(self.o.steps + 1):
+            self._wait_lockstep(k)
+            wall = time.time()
+            msg = self.s.decide(k, self.pending.pop(k, {}), wall)
+            self.next_step = k + 1
+            self._publish(msg)
+            if k % PROGRESS_EVERY == 0 or k == self.o.steps:
+                self.progress_pub.put(encode_int(k))
+            if k < self.o.steps:
+                self.s.advance(msg)
+        self._linger()
+
+    def _linger(self) -> None:
+        """Wait for the consumers to take the last step, so that nothing is cut off in flight."""
+        deadline = time.monotonic() + LINGER_S
+        next_resend = time.monotonic() + RESEND_AFTER_S
+        while not all(self.progress.get(c, -2) >= self.o.steps for c in self.o.out_neighbours):
+            now = time.monotonic()
+            if now > deadline:
+                print(f"vessel {self.o.vessel}: consumers did not report the last step",
+                      file=sys.stderr)
+                return
+            if now >= next_resend:
+                self._resend()
+                next_resend = now + RESEND_AFTER_S
+            self._drain(0.02)
+
+    # -- realtime --------------------------------------------------------------------------
+
+    def _wait_start(self) -> float:
+        deadline = time.monotonic() + START_WAIT_S
+        while self.start_wall is None:
+            if time.monotonic() > deadline:
+                raise Stopped(f"no start time received in {START_WAIT_S:.0f} s")
+            self._drain(0.05)
+        return self.start_wall
+
+    def run_realtime(self) -> None:
+        start = self._wait_start()
+        dt = self.o.dt
+        for k in range(self.o.steps + 1):
+            slot = start + k * dt
+            delay = slot - time.time()
+            self._drain(max(0.0, delay))
+            while time.time() < slot:  # queue items woke us early: wait out the slot
+                self._drain(max(0.0, slot - time.time()))
+            wall = time.time()
+            usable = all(j in self.latest for j in self.s.in_neighbours)
+            if usable:
+                for j in self.s.in_neighbours:
+                    self.ages[j].add(wall - self.latest[j].sent_wall)
+                msg = self.s.decide(k, self.latest, wall)
+            else:
+                msg = self.s.hold(k, wall)
+            self._publish(msg)
+            if k % PROGRESS_EVERY == 0 or k == self.o.steps:
+                self.progress_pub.put(encode_int(k))
+            if k < self.o.steps:
+                self.s.advance(msg)
+            overrun = time.time() - (slot + dt)
+            if overrun > 0:
+                self.deadline_misses += 1
+                self.worst_overrun = max(self.worst_overrun, overrun)
+
+    # -- both ------------------------------------------------------------------------------
+
+    def _publish(self, msg: StateMessage) -> None:
+        if self.first_step_wall is None:
+            self.first_step_wall = time.time()
+        data = encode(msg)
+        if self.o.clock == "lockstep":
+            self.history.append((msg.step, data))
+        self.state_pub.put(data)
+        self.telemetry_pub.put(data)
+        self.log.append(data)
+
+    def run(self) -> None:
+        try:
+            if self.o.clock == "lockstep":
+                self.run_lockstep()
+            else:
+                self.run_realtime()
+        finally:
+            self.log.close()
+            write_stats(self.o.out, self.o.vessel, {
+                "vessel": self.o.vessel,
+                "clock": self.o.clock,
+                "bad_messages": self.inbox.bad,
+                "first_step_wall": self.first_step_wall,
+                "start_wall": self.start_wall,
+                "deadline_misses": self.deadline_misses,
+                "worst_overrun_ms": round(self.worst_overrun * 1000.0, 3),
+                "link_age": {f"{self.o.vessel}<-{j}": h.summary_ms()
+                             for j, h in self.ages.items()},
+            })
+
+
+def run_process(opts: ProcessOptions, stepper: Stepper) -> int:
+    """Open the session, run, close. Returns the process exit code."""
+    stop = Stop()
+    install_stop_handlers(stop, opts.exit_with_parent)
+    with transport.session_scope(opts.zenoh) as session:
+        proc = VesselProcess(opts, stepper, session, stop)
+        try:
+            proc.run()
+        except Stopped as exc:
+            print(f"vessel {opts.vessel}: stopped: {exc}", file=sys.stderr)
+            return 143
+    return 0

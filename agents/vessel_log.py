@@ -1,0 +1,65 @@
+"""A vessel's own record of its run: every message it published, appended as it goes.
+
+`DIR/vessels/<id>.msgs` is a msgpack stream of the wire-encoded messages, flushed every
+FLUSH_EVERY messages and at exit, so a run's trajectory is complete whatever a live observer saw;
+`DIR/vessels/<id>.json` holds the process's figures (link ages, deadline misses, ...).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import msgpack
+
+from common.messages import StateMessage, decode
+
+FLUSH_EVERY = 100
+
+
+def log_path(out: Path, vessel: int) -> Path:
+    return out / "vessels" / f"{vessel}.msgs"
+
+
+def stats_path(out: Path, vessel: int) -> Path:
+    return out / "vessels" / f"{vessel}.json"
+
+
+class VesselLog:
+    def __init__(self, out: Path, vessel: int) -> None:
+        path = log_path(out, vessel)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.f = path.open("ab")
+        self.unflushed = 0
+
+    def append(self, encoded: bytes) -> None:
+        self.f.write(msgpack.packb(encoded, use_bin_type=True))
+        self.unflushed += 1
+        if self.unflushed >= FLUSH_EVERY:
+            self.f.flush()
+            self.unflushed = 0
+
+    def close(self) -> None:
+        self.f.close()
+
+
+def read_log(out: Path, vessel: int) -> list[StateMessage]:
+    """The messages of a vessel's log; a record cut short by a crash ends the list."""
+    path = log_path(out, vessel)
+    if not path.exists():
+        return []
+    unpacker = msgpack.Unpacker(raw=False)
+    unpacker.feed(path.read_bytes())
+    return [decode(item) for item in unpacker]
+
+
+def write_stats(out: Path, vessel: int, stats: dict[str, Any]) -> None:
+    path = stats_path(out, vessel)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(stats, indent=2) + "\n")
+
+
+def read_stats(out: Path, vessel: int) -> dict[str, Any] | None:
+    path = stats_path(out, vessel)
+    return json.loads(path.read_text()) if path.exists() else None

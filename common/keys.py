@@ -1,0 +1,46 @@
+"""The Zenoh key layout of a fleet, derived from vessel ids (pure).
+
+    flotilla/<fleet>/<id>/state      state stream to the vessel's out-neighbours
+    flotilla/<fleet>/<id>/telemetry  the same messages for observers (never flow-controlled)
+    flotilla/<fleet>/<id>/progress   lockstep flow control: the last step the vessel consumed
+    flotilla/<fleet>/<id>/alive      liveliness token while the vessel process runs
+    flotilla/<fleet>/start           realtime: the wall-clock start time, from the launcher
+"""
+
+from __future__ import annotations
+
+import re
+
+PREFIX = "flotilla"
+_FLEET = re.compile(r"^[A-Za-z0-9_-]+$")
+
+
+def check_fleet(fleet: str) -> str:
+    if not _FLEET.match(fleet):
+        raise ValueError(f"fleet name {fleet!r}: use letters, digits, '-' and '_' only")
+    return fleet
+
+
+def state_key(fleet: str, vessel: int) -> str:
+    return f"{PREFIX}/{fleet}/{vessel}/state"
+
+
+def telemetry_key(fleet: str, vessel: int | str) -> str:
+    return f"{PREFIX}/{fleet}/{vessel}/telemetry"
+
+
+def progress_key(fleet: str, vessel: int) -> str:
+    return f"{PREFIX}/{fleet}/{vessel}/progress"
+
+
+def alive_key(fleet: str, vessel: int | str) -> str:
+    return f"{PREFIX}/{fleet}/{vessel}/alive"
+
+
+def start_key(fleet: str) -> str:
+    return f"{PREFIX}/{fleet}/start"
+
+
+def vessel_of(key: str) -> int:
+    """The vessel id in a fleet key (`flotilla/<fleet>/<id>/...`)."""
+    return int(key.split("/")[2])

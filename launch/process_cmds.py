@@ -1,0 +1,137 @@
+"""`flotilla leader`, `flotilla vessel`, `flotilla router`: one process each, startable by hand
+on any machine; `flotilla run` only starts them for you."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from agents import transport
+from agents.follower import FollowerStepper
+from agents.runtime import ProcessOptions, Stepper, run_process
+from common import keys
+from common.config import Scenario
+from common.graph import LEADER
+from launch.errors import UsageError
+from launch.scenario_file import load_scenario
+from leader.virtual import VirtualLeader
+
+
+def _common_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="scenario file, or the name of a bundled one")
+    p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
+                   help="lockstep: step k from the neighbours' step-k messages (deterministic); "
+                   "realtime: step on the wall clock (default lockstep)")
+    p.add_argument("--fleet", default=None,
+                   help="fleet name in the Zenoh keys flotilla/<fleet>/<id>/... "
+                   "(default: the scenario's name)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="run directory; the vessel writes DIR/vessels/<id>.* (default runs/NAME)")
+    p.add_argument("--start-at", default=None, metavar="WHEN",
+                   help="realtime: wall-clock start, as Unix time or now+SECONDS "
+                   "(default: wait for the launcher's start message)")
+    p.add_argument("--exit-with-parent", type=int, default=None, help=argparse.SUPPRESS)
+    transport.add_zenoh_arguments(p)
+
+
+def add_parsers(sub: Any) -> None:
+    p = sub.add_parser(
+        "vessel", help="run one follower vessel (plant + controller) as this process",
+        description="One follower vessel: simulates its own plant, runs its own controller, "
+        "subscribes to its in-neighbours' state and publishes its own over Zenoh.",
+    )
+    _common_arguments(p)
+    p.add_argument("--id", type=int, required=True, help="the follower's vessel id")
+    p.set_defaults(handler=run_vessel)
+
+    p = sub.add_parser(
+        "leader", help="run the virtual leader as this process",
+        description="The virtual leader (vessel 0): publishes the feasible reference trajectory "
+        "(eqs. 2-3) with its first three derivatives over Zenoh.",
+    )
+    _common_arguments(p)
+    p.set_defaults(handler=run_leader)
+
+    p = sub.add_parser(
+        "router", help="run a Zenoh router for a fleet whose vessels are clients",
+        description="A Zenoh router: vessels started with --mode client --connect <its "
+        "endpoint> exchange state through it. Runs until interrupted.",
+    )
+    transport.add_zenoh_arguments(p)
+    p.set_defaults(handler=run_router)
+
+
+def parse_start(when: str | None) -> float | None:
+    if when is None:
+        return None
+    try:
+        if when.startswith("now+"):
+            return time.time() + float(when[4:])
+        return float(when)
+    except ValueError:
+        raise UsageError(f"--start-at {when!r}: expected Unix time or now+SECONDS") from None
+
+
+def _options(args: argparse.Namespace, scenario: Scenario, vessel: int) -> ProcessOptions:
+    try:
+        fleet = keys.check_fleet(args.fleet or scenario.name)
+    except ValueError as exc:
+        raise UsageError(f"--fleet: {exc}") from None
+    return ProcessOptions(
+        vessel=vessel,
+        fleet=fleet,
+        clock=args.clock,
+        steps=scenario.steps,
+        dt=scenario.dt,
+        out_neighbours=scenario.formation.out_neighbours(vessel),
+        zenoh=transport.options_from_args(args),
+        out=args.out or Path("runs") / scenario.name,
+        start_at=parse_start(args.start_at),
+        exit_with_parent=args.exit_with_parent,
+    )
+
+
+def _run(opts: ProcessOptions, stepper: Stepper) -> int:
+    try:
+        return run_process(opts, stepper)
+    except transport.TransportError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def run_vessel(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario)
+    if args.id == LEADER:
+        raise UsageError("--id 0 is the leader: run `flotilla leader` for it")
+    if args.id not in scenario.followers:
+        raise UsageError(
+            f"--id {args.id}: no such follower in scenario {scenario.name!r} "
+            f"(followers: {', '.join(map(str, sorted(scenario.followers)))})"
+        )
+    return _run(_options(args, scenario, args.id), FollowerStepper.from_scenario(scenario, args.id))
+
+
+def run_leader(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario)
+    return _run(_options(args, scenario, LEADER), VirtualLeader.from_scenario(scenario))
+
+
+def run_router(args: argparse.Namespace) -> int:
+    opts = transport.options_from_args(args)
+    opts = transport.ZenohOptions("router", opts.listen, opts.connect, opts.config_file)
+    import signal
+    import threading
+
+    done = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: done.set())
+    try:
+        with transport.session_scope(opts):
+            print(f"zenoh router listening on {', '.join(opts.listen) or '(config)'}",
+                  file=sys.stderr, flush=True)
+            done.wait()
+    except transport.TransportError as exc:
+        raise UsageError(str(exc)) from None
+    return 0

@@ -1,0 +1,344 @@
+"""`flotilla run`: the fleet as one OS process per vessel, over Zenoh, started for you.
+
+The launcher starts the leader and every follower (and, with --zenoh router, a router), watches
+them, and when they are done merges their own logs into the same trajectory.csv and
+metrics.json as `flotilla simulate`. It never steps a vessel itself.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+from agents import transport
+from agents.vessel_log import read_log, read_stats
+from common import keys
+from common.config import Scenario
+from common.graph import LEADER
+from common.messages import MessageError, StateMessage, decode_int, encode_float
+from launch.errors import UsageError
+from launch.results import (
+    metrics_document,
+    run_metrics,
+    summary_table,
+    write_metrics,
+    write_trajectory,
+)
+from launch.scenario_file import load_scenario, resolve
+
+TERM_GRACE_S = 3.0  # SIGTERM, then this long before SIGKILL
+START_MARGIN_S = 0.5  # realtime: start this long after the last vessel is up
+UP_TIMEOUT_S = 60.0  # realtime: how long the vessels may take to come up
+STALL_TIMEOUT_S = 60.0  # no progress for this long: stop the run
+
+
+def add_parser(sub: Any) -> None:
+    p = sub.add_parser(
+        "run",
+        help="run the fleet as one OS process per vessel over Zenoh",
+        description="Start the leader and one process per follower, exchanging state over "
+        "Zenoh on loopback, wait for the end, and write DIR/trajectory.csv and "
+        "DIR/metrics.json. Exit code 0 converged, 1 not converged, 2 bad input, "
+        "3 a vessel process failed.",
+    )
+    p.add_argument("scenario", help="scenario file, or the name of a bundled one")
+    p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
+                   help="lockstep (deterministic, as fast as possible, equals `simulate`) or "
+                   "realtime (every vessel on the wall clock at dt)")
+    p.add_argument("--out", type=Path, default=None, help="output directory (default runs/NAME)")
+    p.add_argument("--fleet", default=None,
+                   help="fleet name in the Zenoh keys (default: scenario name and launcher pid)")
+    p.add_argument("--zenoh", choices=("peer", "router"), default="peer",
+                   help="peer: every vessel listens on its own endpoint and connects to its "
+                   "in-neighbours (the links are the graph); router: a router process, vessels "
+                   "as clients (default peer)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(handler=run)
+
+
+@dataclass
+class Child:
+    name: str
+    vessel: int | None
+    proc: subprocess.Popen[bytes]
+    stderr_path: Path
+
+    def describe_exit(self) -> str:
+        rc = self.proc.returncode
+        if rc is None:
+            return "still running"
+        if rc < 0:
+            return f"killed by {signal.Signals(-rc).name}"
+        tail = _tail(self.stderr_path)
+        return f"exited with code {rc}" + (f": {tail}" if tail else "")
+
+
+def _tail(path: Path, lines: int = 1) -> str:
+    try:
+        text = path.read_text(errors="replace").strip().splitlines()
+    except OSError:
+        return ""
+    return " | ".join(text[-lines:])
+
+
+@dataclass
+class Launch:
+    scenario: Scenario
+    scenario_path: Path
+    clock: str
+    out: Path
+    fleet: str
+    zenoh_mode: str
+    quiet: bool
+    children: list[Child] = field(default_factory=list)
+    progress: dict[int, int] = field(default_factory=dict)
+    alive: set[int] = field(default_factory=set)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    started: float = field(default_factory=time.time)
+    stop_signal: int | None = None
+
+    # -- processes -------------------------------------------------------------------------
+
+    def spawn(self, name: str, vessel: int | None, argv: list[str]) -> Child:
+        err_path = self.out / "vessels" / f"{name}.stderr"
+        with err_path.open("wb") as err:
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "launch", *argv],
+                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err,
+                # own session: a Ctrl-C in the terminal reaches the launcher only, which then
+                # stops every child by its pid
+                start_new_session=True,
+            )
+        child = Child(name, vessel, proc, err_path)
+        self.children.append(child)
+        return child
+
+    def stop_all(self) -> None:
+        live = [c for c in self.children if c.proc.poll() is None]
+        for c in live:
+            c.proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + TERM_GRACE_S
+        for c in live:
+            try:
+                c.proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                c.proc.kill()
+                c.proc.wait()
+
+    def vessel_argv(self, vessel: int, zenoh_args: list[str]) -> list[str]:
+        cmd = ["leader"] if vessel == LEADER else ["vessel", "--id", str(vessel)]
+        return [
+            *cmd, str(self.scenario_path), "--clock", self.clock, "--fleet", self.fleet,
+            "--out", str(self.out), "--exit-with-parent", str(os.getpid()), *zenoh_args,
+        ]
+
+    # -- Zenoh observation -----------------------------------------------------------------
+
+    def on_progress(self, key: str, payload: bytes) -> None:
+        try:
+            step = decode_int(payload)
+        except MessageError:
+            return
+        with self.lock:
+            v = keys.vessel_of(key)
+            self.progress[v] = max(step, self.progress.get(v, -1))
+
+    def on_alive(self, key: str, alive: bool) -> None:
+        with self.lock:
+            (self.alive.add if alive else self.alive.discard)(keys.vessel_of(key))
+
+
+def run(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario)
+    fleet = args.fleet or f"{scenario.name}-{os.getpid()}"
+    try:
+        keys.check_fleet(fleet)
+    except ValueError as exc:
+        raise UsageError(f"--fleet: {exc}") from None
+    out: Path = args.out or Path("runs") / scenario.name
+    shutil.rmtree(out / "vessels", ignore_errors=True)  # logs append: start from none
+    (out / "vessels").mkdir(parents=True, exist_ok=True)
+    launch = Launch(scenario, resolve(args.scenario).resolve(), args.clock, out, fleet,
+                    args.zenoh, args.quiet)
+    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def on_signal(sig: int, _frame: object) -> None:
+        launch.stop_signal = sig
+
+    for s in previous:
+        signal.signal(s, on_signal)
+    try:
+        return _run(launch)
+    finally:
+        launch.stop_all()
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+def _run(launch: Launch) -> int:
+    sc = launch.scenario
+    vessels = list(sc.formation.order)
+    endpoints: dict[int, str] = {}
+    if launch.zenoh_mode == "router":
+        router_ep = transport.loopback_endpoint(transport.free_tcp_port())
+        launch.spawn("router", None, ["router", "--listen", router_ep])
+        _wait_listening(launch, router_ep)
+        zenoh_args = {v: ["--mode", "client", "--connect", router_ep] for v in vessels}
+        observer = transport.ZenohOptions("client", (), (router_ep,))
+    else:
+        endpoints = {v: transport.loopback_endpoint(transport.free_tcp_port()) for v in vessels}
+        zenoh_args = {}
+        for v in vessels:
+            argv = ["--listen", endpoints[v]]
+            for j in sc.formation.in_neighbours(v):
+                argv += ["--connect", endpoints[j]]
+            zenoh_args[v] = argv
+        observer = transport.ZenohOptions("peer", (), tuple(endpoints.values()))
+
+    with transport.session_scope(observer) as session:
+        transport.subscribe(session, keys.progress_key(launch.fleet, "*"),  # type: ignore[arg-type]
+                            launch.on_progress)
+        transport.watch_liveliness(session, keys.alive_key(launch.fleet, "*"), launch.on_alive)
+        start_pub = session.declare_publisher(keys.start_key(launch.fleet))
+        for v in vessels:
+            name = "leader" if v == LEADER else f"vessel-{v}"
+            launch.spawn(name, v, launch.vessel_argv(v, zenoh_args[v]))
+        failed = _watch(launch, vessels, start_pub)
+    if launch.stop_signal is not None:
+        name = signal.Signals(launch.stop_signal).name
+        print(f"flotilla run: {name}: stopping every vessel", file=sys.stderr)
+        launch.stop_all()
+        _write_results(launch, partial=True)
+        return 128 + launch.stop_signal
+    if failed is not None:
+        who = "the router" if failed.vessel is None else f"vessel {failed.vessel}"
+        print(f"flotilla run: {who} (pid {failed.proc.pid}) {failed.describe_exit()}; "
+              "stopping the rest", file=sys.stderr)
+        launch.stop_all()
+        _write_results(launch, partial=True)
+        return 3
+    return _write_results(launch, partial=False)
+
+
+def _wait_listening(launch: Launch, endpoint: str, timeout: float = 20.0) -> None:
+    import socket
+
+    host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if launch.children[-1].proc.poll() is not None:
+            raise UsageError(f"the router {launch.children[-1].describe_exit()}")
+        try:
+            with socket.create_connection((host, int(port)), timeout=0.2):
+                return
+        except OSError:
+            time.sleep(0.05)
+    raise UsageError(f"the router did not listen on {endpoint} within {timeout:.0f} s")
+
+
+def _watch(launch: Launch, vessels: list[int], start_pub: Any) -> Child | None:
+    """Wait until every vessel process ends; the first failure (or a signal) ends the wait."""
+    sc = launch.scenario
+    start_at: float | None = None
+    next_line = time.monotonic() + 2.0
+    last_progress, last_change = -2, time.monotonic()
+    up_deadline = time.monotonic() + UP_TIMEOUT_S
+    while True:
+        if launch.stop_signal is not None:
+            return None
+        running = False
+        for c in launch.children:
+            rc = c.proc.poll()
+            if rc is None:
+                running = running or c.vessel is not None
+            elif rc != 0 or c.vessel is None:
+                return c
+        if not running:
+            return None
+        with launch.lock:
+            alive = set(launch.alive)
+            slowest = min((launch.progress.get(v, -1) for v in vessels), default=-1)
+        now = time.monotonic()
+        if launch.clock == "realtime":
+            if start_at is None and alive >= set(vessels):
+                start_at = time.time() + START_MARGIN_S
+            if start_at is None and now > up_deadline:
+                raise UsageError(f"vessels {sorted(set(vessels) - alive)} did not come up "
+                                 f"within {UP_TIMEOUT_S:.0f} s")
+            if start_at is not None and time.time() < start_at + 2.0:
+                start_pub.put(encode_float(start_at))  # repeated: a late link still gets it
+        if slowest != last_progress:
+            last_progress, last_change = slowest, now
+        elif now - last_change > STALL_TIMEOUT_S and (start_at or launch.clock == "lockstep"):
+            raise UsageError(f"no progress for {STALL_TIMEOUT_S:.0f} s at step {slowest}")
+        if not launch.quiet and now >= next_line:
+            t = max(slowest, 0) * sc.dt
+            print(f"  t = {t:6.2f} / {sc.duration:.2f} s   ({len(alive)}/{len(vessels)} vessels "
+                  "up)", file=sys.stderr, flush=True)
+            next_line = now + 2.0
+        time.sleep(0.05)
+
+
+def _write_results(launch: Launch, partial: bool) -> int:
+    sc = launch.scenario
+    rows: list[StateMessage] = []
+    stats: dict[int, dict[str, Any]] = {}
+    for v in sc.formation.vessels:
+        rows += read_log(launch.out, v)
+        s = read_stats(launch.out, v)
+        if s is not None:
+            stats[v] = s
+    if not rows:
+        return 3
+    write_trajectory(launch.out / "trajectory.csv", rows)
+    counts = {v: sum(1 for r in rows if r.vessel == v) for v in sc.formation.vessels}
+    complete = all(n == sc.steps + 1 for n in counts.values())
+    firsts = [s["first_step_wall"] for s in stats.values() if s.get("first_step_wall")]
+    wall = max(0.0, _last_wall(rows) - min(firsts)) if firsts else 0.0
+    extra: dict[str, Any] = {
+        "complete": complete,
+        "rows_per_vessel": {str(v): n for v, n in counts.items()},
+        "launch_to_first_step_s": (max(firsts) - launch.started) if firsts else None,
+        "zenoh": launch.zenoh_mode,
+    }
+    if launch.clock == "realtime":
+        extra["links"] = {e: a for s in stats.values() for e, a in s["link_age"].items()}
+        extra["vessels"] = {
+            str(v): {k: s[k] for k in ("deadline_misses", "worst_overrun_ms", "bad_messages")}
+            for v, s in stats.items()
+        }
+    doc = metrics_document(sc, launch.clock, run_metrics(sc, rows), wall, extra)
+    if partial or not complete:
+        doc["converged"] = False
+    write_metrics(launch.out / "metrics.json", doc)
+    _print_summary(doc, launch.quiet, sys.stdout)
+    print(f"wrote {launch.out / 'trajectory.csv'} and {launch.out / 'metrics.json'}"
+          + ("" if complete else " (incomplete: some steps are missing)"))
+    if partial:
+        return 3
+    return 0 if doc["converged"] else 1
+
+
+def _last_wall(rows: list[StateMessage]) -> float:
+    return max(r.sent_wall for r in rows)
+
+
+def _print_summary(doc: dict[str, Any], quiet: bool, f: TextIO) -> None:
+    print(summary_table(doc), file=f)
+    if doc["mode"] == "realtime":
+        print(f"{'link':>8}  {'age p50':>9}  {'p99':>9}  {'max':>9}", file=f)
+        for name, a in doc["links"].items():
+            print(f"{name:>8}  {a['p50_ms']:>6} ms  {a['p99_ms']:>6} ms  {a['max_ms']:>6} ms",
+                  file=f)
+        for v, s in doc["vessels"].items():
+            print(f"vessel {v}: {s['deadline_misses']} deadline misses, worst overrun "
+                  f"{s['worst_overrun_ms']} ms, {s['bad_messages']} bad messages", file=f)
