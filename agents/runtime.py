@@ -200,6 +200,8 @@ class VesselProcess:
         self.deadline_misses = 0
         self.worst_overrun = 0.0
         self.first_step_wall: float | None = None
+        self.received_from: dict[int, int] = {}
+        self.peers: set[str] = set()  # every Zenoh peer linked at some progress report
         self.token = transport.declare_token(session, keys.alive_key(opts.fleet, opts.vessel))
 
     # -- receiving -------------------------------------------------------------------------
@@ -209,6 +211,7 @@ class VesselProcess:
         try:
             if kind == "state":
                 m = decode(payload)
+                self.received_from[m.vessel] = self.received_from.get(m.vessel, 0) + 1
                 if m.vessel != vessel:
                     raise MessageError(f"message of vessel {m.vessel} on vessel {vessel}'s key")
                 if self.o.clock == "lockstep":
@@ -288,7 +291,7 @@ class VesselProcess:
             self.next_step = k + 1
             self._publish(msg)
             if k % PROGRESS_EVERY == 0 or k == self.o.steps:
-                self.progress_pub.put(encode_int(k))
+                self._report(k)
             if k < self.o.steps:
                 self.s.advance(msg)
         self._linger()
@@ -337,7 +340,7 @@ class VesselProcess:
                 msg = self.s.hold(k, wall)
             self._publish(msg)
             if k % PROGRESS_EVERY == 0 or k == self.o.steps:
-                self.progress_pub.put(encode_int(k))
+                self._report(k)
             if k < self.o.steps:
                 self.s.advance(msg)
             overrun = time.time() - (slot + dt)
@@ -346,6 +349,11 @@ class VesselProcess:
                 self.worst_overrun = max(self.worst_overrun, overrun)
 
     # -- both ------------------------------------------------------------------------------
+
+    def _report(self, step: int) -> None:
+        self.progress_pub.put(encode_int(step))
+        if step % (10 * PROGRESS_EVERY) == 0:
+            self.peers.update(str(z) for z in self.session.info.peers_zid())
 
     def _publish(self, msg: StateMessage) -> None:
         if self.first_step_wall is None:
@@ -373,6 +381,8 @@ class VesselProcess:
                 "start_wall": self.start_wall,
                 "deadline_misses": self.deadline_misses,
                 "worst_overrun_ms": round(self.worst_overrun * 1000.0, 3),
+                "received_from": {str(v): n for v, n in sorted(self.received_from.items())},
+                "zenoh_peers": len(self.peers),
                 "link_age": {f"{self.o.vessel}<-{j}": h.summary_ms()
                              for j, h in self.ages.items()},
             })

@@ -212,6 +212,7 @@ def _run(launch: Launch) -> int:
         for v in vessels:
             name = "leader" if v == LEADER else f"vessel-{v}"
             launch.spawn(name, v, launch.vessel_argv(v, zenoh_args[v]))
+        _write_pids(launch)
         failed = _watch(launch, vessels, start_pub)
     if launch.stop_signal is not None:
         name = signal.Signals(launch.stop_signal).name
@@ -227,6 +228,16 @@ def _run(launch: Launch) -> int:
         _write_results(launch, partial=True)
         return 3
     return _write_results(launch, partial=False)
+
+
+def _write_pids(launch: Launch) -> None:
+    """DIR/processes.json: every process of the run by name, for a user (or test) to find."""
+    import json
+
+    pids = {c.name: c.proc.pid for c in launch.children}
+    (launch.out / "processes.json").write_text(
+        json.dumps({"launcher": os.getpid(), **pids}, indent=2) + "\n"
+    )
 
 
 def _wait_listening(launch: Launch, endpoint: str, timeout: float = 20.0) -> None:

@@ -11,41 +11,8 @@ from typing import Any
 import pytest
 
 from launch.results import COLUMNS, read_trajectory
-from tests.cli_helpers import flotilla
+from tests.cli_helpers import flotilla, to_toml
 from tests.conftest import scenario_data
-
-
-def to_toml(data: dict[str, Any]) -> str:
-    """A small TOML writer for the tests' scenario variants (tables, arrays of tables)."""
-
-    def value(v: Any) -> str:
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, float):
-            return "nan" if math.isnan(v) else ("inf" if v == math.inf else repr(v))
-        if isinstance(v, str):
-            return json.dumps(v)
-        if isinstance(v, list):
-            return "[" + ", ".join(value(x) for x in v) + "]"
-        if isinstance(v, dict):
-            return "{" + ", ".join(f"{k} = {value(x)}" for k, x in v.items()) + "}"
-        return str(v)
-
-    lines = [
-        f"{k} = {value(v)}"
-        for k, v in data.items()
-        if not isinstance(v, dict | list)
-        or (isinstance(v, list) and not (v and isinstance(v[0], dict)))
-    ]
-    for k, v in data.items():
-        if isinstance(v, dict):
-            lines.append(f"[{k}]")
-            lines += [f"{a} = {value(b)}" for a, b in v.items()]
-        elif isinstance(v, list) and v and isinstance(v[0], dict):
-            for item in v:
-                lines.append(f"[[{k}]]")
-                lines += [f"{a} = {value(b)}" for a, b in item.items()]
-    return "\n".join(lines) + "\n"
 
 
 def test_help_lists_the_subcommands() -> None:

@@ -1,0 +1,271 @@
+"""The fleet as real OS processes over real Zenoh sessions on loopback."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agents import transport
+from agents.vessel_log import read_stats
+from common import keys
+from common.config import Scenario, parse_scenario
+from common.messages import StateMessage
+from common.simulation import simulate
+from launch.results import read_trajectory
+from tests.cli_helpers import ROOT, flotilla, to_toml, variant
+from tests.conftest import scenario_data
+
+pytestmark = pytest.mark.slow
+
+
+def _table(rows: list[StateMessage]) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    ordered = sorted(rows, key=lambda m: (m.step, m.vessel))
+    ids = np.array([(m.step, m.vessel) for m in ordered])
+    nan6 = (np.nan,) * 6
+    values = np.array([(*m.pose, *m.nu, *(m.diagnostics[:6] if m.diagnostics else nan6))
+                       for m in ordered])
+    laws = [m.diagnostics.law if m.diagnostics else "" for m in ordered]
+    return ids, values, laws
+
+
+def assert_equal_to_reference(run_dir: Path, rows: list[StateMessage], dt: float) -> None:
+    """Every trajectory column of the run equals the reference to 1e-9."""
+    got_ids, got, got_laws = _table(read_trajectory(run_dir / "trajectory.csv", dt))
+    ref_ids, ref, ref_laws = _table(rows)
+    assert np.array_equal(got_ids, ref_ids)
+    assert np.array_equal(np.isnan(got), np.isnan(ref))
+    assert np.nanmax(np.abs(got - ref)) <= 1e-9
+    assert got_laws == ref_laws
+
+
+def test_lockstep_paper_equals_the_reference(
+    tmp_path: Path, paper: Scenario, paper_rows: list[StateMessage]
+) -> None:
+    r = flotilla("run", "paper", "--out", str(tmp_path), "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert_equal_to_reference(tmp_path, paper_rows, paper.dt)
+    doc = json.loads((tmp_path / "metrics.json").read_text())
+    assert doc["mode"] == "lockstep" and doc["converged"] and doc["complete"]
+
+    # the Zenoh links are the communication graph, and a follower hears its in-neighbours only
+    for v in paper.formation.followers:
+        stats = read_stats(tmp_path, v)
+        assert stats is not None
+        heard = {int(k) for k in stats["received_from"]}
+        assert heard == set(paper.formation.in_neighbours(v)), v
+        linked = len(paper.formation.in_neighbours(v)) + len(paper.formation.out_neighbours(v))
+        assert stats["zenoh_peers"] == linked + 1, v  # + the launcher's observer session
+
+
+def test_lockstep_large_fleet_equals_the_reference(tmp_path: Path) -> None:
+    sc = parse_scenario(scenario_data("large_fleet"), "large_fleet")
+    r = flotilla("run", "large_fleet", "--out", str(tmp_path), "--quiet", timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert_equal_to_reference(tmp_path, simulate(sc), sc.dt)
+
+
+def test_router_mode_lockstep_equals_the_reference(tmp_path: Path) -> None:
+    path = variant(tmp_path, "paper", duration=3.0)
+    sc = parse_scenario(scenario_data("paper") | {"duration": 3.0})
+    r = flotilla("run", str(path), "--zenoh", "router", "--out", str(tmp_path / "run"), "--quiet")
+    assert r.returncode == 1, r.stderr  # 3 s is too short to converge: exit 1, honestly
+    assert_equal_to_reference(tmp_path / "run", simulate(sc), sc.dt)
+
+
+def test_realtime_paper_converges(tmp_path: Path) -> None:
+    r = flotilla("run", "paper", "--clock", "realtime", "--out", str(tmp_path), "--quiet")
+    assert r.returncode == 0, r.stdout + r.stderr
+    doc = json.loads((tmp_path / "metrics.json").read_text())
+    assert doc["mode"] == "realtime" and doc["converged"] and doc["complete"]
+    assert doc["final_error_m"] < 0.05
+    assert set(doc["links"]) == {"1<-0", "2<-1", "3<-0", "4<-2", "4<-3"}
+    for link in doc["links"].values():
+        assert link["n"] > 2900 and 0 < link["p50_ms"] <= link["p99_ms"] <= link["max_ms"]
+    assert set(doc["vessels"]) == {"0", "1", "2", "3", "4"}
+    assert "age p50" in r.stdout and "deadline misses" in r.stdout
+
+
+# -- lifetimes -----------------------------------------------------------------------------
+
+
+def alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return state != "Z"
+
+
+def start_run(out: Path, *extra: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "launch", "run", "paper", "--out", str(out), "--quiet", *extra],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+
+
+def wait_until_stepping(out: Path, launcher: subprocess.Popen[str]) -> dict[str, int]:
+    """The run's pids, once every vessel has written its first messages."""
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        assert launcher.poll() is None, launcher.communicate()
+        pids_file = out / "processes.json"
+        if pids_file.exists():
+            logs = [out / "vessels" / f"{v}.msgs" for v in range(5)]
+            if all(p.exists() and p.stat().st_size > 0 for p in logs):
+                return json.loads(pids_file.read_text())
+        time.sleep(0.1)
+    raise AssertionError("the fleet did not start stepping")
+
+
+def wait_gone(pids: list[int], timeout: float) -> list[int]:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        left = [p for p in pids if alive(p)]
+        if not left:
+            return []
+        time.sleep(0.05)
+    return [p for p in pids if alive(p)]
+
+
+def test_no_process_survives_a_killed_launcher(tmp_path: Path) -> None:
+    launcher = start_run(tmp_path, "--clock", "realtime")
+    try:
+        pids = wait_until_stepping(tmp_path, launcher)
+        children = [p for name, p in pids.items() if name != "launcher"]
+        assert len(children) == 5
+        launcher.kill()
+        launcher.wait()
+        assert wait_gone(children, timeout=5.0) == []
+    finally:
+        launcher.kill()
+        launcher.communicate()
+        for p in [p for n, p in json.loads((tmp_path / "processes.json").read_text()).items()
+                  if n != "launcher"]:
+            if alive(p):
+                os.kill(p, signal.SIGKILL)
+
+
+def test_a_crashed_vessel_is_reported_by_id(tmp_path: Path) -> None:
+    launcher = start_run(tmp_path, "--clock", "realtime")
+    try:
+        pids = wait_until_stepping(tmp_path, launcher)
+        os.kill(pids["vessel-3"], signal.SIGKILL)
+        _, err = launcher.communicate(timeout=20)
+        assert launcher.returncode == 3
+        assert f"vessel 3 (pid {pids['vessel-3']}) killed by SIGKILL; stopping the rest" in err
+        assert wait_gone(list(pids.values()), timeout=5.0) == []
+        # nothing recorded before the crash is lost
+        assert (tmp_path / "trajectory.csv").exists()
+        doc = json.loads((tmp_path / "metrics.json").read_text())
+        assert not doc["complete"] and not doc["converged"]
+        assert int(doc["rows_per_vessel"]["3"]) > 0
+    finally:
+        launcher.kill()
+
+
+def test_sigterm_stops_everything_cleanly(tmp_path: Path) -> None:
+    launcher = start_run(tmp_path, "--clock", "realtime")
+    try:
+        pids = wait_until_stepping(tmp_path, launcher)
+        launcher.send_signal(signal.SIGTERM)
+        _, err = launcher.communicate(timeout=20)
+        assert launcher.returncode == 128 + signal.SIGTERM
+        assert "SIGTERM: stopping every vessel" in err
+        assert wait_gone(list(pids.values()), timeout=5.0) == []
+        for v in range(1, 5):  # each vessel ended by closing its session, not by being killed
+            assert "stopped: received SIGTERM" in (tmp_path / "vessels" /
+                                                   f"vessel-{v}.stderr").read_text()
+    finally:
+        launcher.kill()
+
+
+# -- bad input -----------------------------------------------------------------------------
+
+
+def test_unknown_vessel_id(tmp_path: Path) -> None:
+    r = flotilla("vessel", "paper", "--id", "9", "--out", str(tmp_path))
+    assert r.returncode == 2
+    assert "--id 9: no such follower in scenario 'paper' (followers: 1, 2, 3, 4)" in r.stderr
+    r = flotilla("vessel", "paper", "--id", "0", "--out", str(tmp_path))
+    assert r.returncode == 2 and "is the leader" in r.stderr
+
+
+def test_scenario_errors_through_run(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text(to_toml(scenario_data("paper") | {"dt": -0.01}))
+    r = flotilla("run", str(bad), "--out", str(tmp_path / "out"))
+    assert r.returncode == 2 and "dt: must be positive" in r.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_port_already_taken(tmp_path: Path) -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        r = flotilla("vessel", "paper", "--id", "1", "--out", str(tmp_path),
+                     "--listen", f"tcp/127.0.0.1:{port}", timeout=30)
+    assert r.returncode == 2
+    assert f"cannot listen on tcp/127.0.0.1:{port}: address already in use" in r.stderr
+
+
+def test_bad_fleet_name(tmp_path: Path) -> None:
+    r = flotilla("run", "paper", "--fleet", "a/b", "--out", str(tmp_path))
+    assert r.returncode == 2 and "fleet name 'a/b'" in r.stderr
+
+
+# -- by hand -------------------------------------------------------------------------------
+
+
+def test_processes_started_by_hand_drop_bad_messages(tmp_path: Path) -> None:
+    """A leader and one follower started by hand; garbage on the follower's input is dropped
+    and counted, and the run still equals the reference."""
+    data = scenario_data("paper") | {"duration": 2.0}
+    data["follower"] = [data["follower"][0]]
+    path = tmp_path / "pair.toml"
+    path.write_text(to_toml(data))
+    sc = parse_scenario(data, "pair")
+    lp, fp = transport.free_tcp_port(), transport.free_tcp_port()
+    common = [str(path), "--out", str(tmp_path), "--fleet", "byhand"]
+    procs = [
+        subprocess.Popen([sys.executable, "-m", "launch", "vessel", "--id", "1", *common,
+                          "--listen", f"tcp/127.0.0.1:{fp}", "--connect",
+                          f"tcp/127.0.0.1:{lp}"], cwd=ROOT, stderr=subprocess.PIPE, text=True),
+    ]
+    rogue = transport.open_session(transport.ZenohOptions(connect=(f"tcp/127.0.0.1:{fp}",)))
+    try:
+        garbage = rogue.declare_publisher(keys.state_key("byhand", 0))
+        deadline = time.monotonic() + 10
+        while not transport.has_subscribers(garbage) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        for _ in range(5):
+            garbage.put(b"\x93not a state message")
+        time.sleep(0.3)
+        procs.append(subprocess.Popen(
+            [sys.executable, "-m", "launch", "leader", *common, "--listen",
+             f"tcp/127.0.0.1:{lp}"], cwd=ROOT, stderr=subprocess.PIPE, text=True))
+        for p in procs:
+            _, err = p.communicate(timeout=60)
+            assert p.returncode == 0, err
+    finally:
+        rogue.close()
+        for p in procs:
+            p.kill()
+    stats = read_stats(tmp_path, 1)
+    assert stats is not None and stats["bad_messages"] == 5
+    from agents.vessel_log import read_log
+
+    got = sorted(read_log(tmp_path, 0) + read_log(tmp_path, 1), key=lambda m: (m.step, m.vessel))
+    ref = simulate(sc)
+    assert [(m.step, m.vessel, m.pose, m.nu) for m in got] == [
+        (m.step, m.vessel, m.pose, m.nu) for m in ref
+    ]
