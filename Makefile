@@ -16,7 +16,7 @@ $(STAMP): $(PY) pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(VENV)/bin/flotilla simulate $(SCENARIO) --out $(OUT)
+	$(VENV)/bin/flotilla run $(SCENARIO) --clock realtime --out $(OUT)
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
@@ -28,6 +28,7 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_reference.py
+	$(PY) benchmarks/bench_processes.py
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

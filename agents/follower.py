@@ -25,8 +25,9 @@ class FollowerStepper:
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, vessel: int) -> FollowerStepper:
-        return cls(follower_setup(scenario, vessel),
-                   start_memory(scenario.followers[vessel].initial))
+        return cls(
+            follower_setup(scenario, vessel), start_memory(scenario.followers[vessel].initial)
+        )
 
     @property
     def vessel(self) -> int:

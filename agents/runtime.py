@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import os
 import queue
+import resource
 import signal
 import sys
 import threading
@@ -52,10 +53,10 @@ from common.stats import Histogram
 
 Clock = Literal["lockstep", "realtime"]
 
-WINDOW = 50  # lockstep: steps a producer may run ahead of its slowest consumer
-PROGRESS_EVERY = 10  # lockstep: steps between progress reports
+WINDOW = 200  # lockstep: steps a producer may run ahead of its slowest consumer
+PROGRESS_EVERY = 25  # lockstep: steps between progress reports
 READY_REPEAT_S = 0.1  # lockstep: how often a waiting consumer repeats where it is
-RESEND_AFTER_S = 0.2  # lockstep: a producer held this long re-sends what its consumers lack
+RESEND_AFTER_S = 0.05  # lockstep: a producer held this long re-sends what its consumers lack
 STALL_REPORT_S = 5.0  # report a wait this long on stderr (and again every as long)
 LINGER_S = 10.0  # at the end, how long a producer waits for its consumers to finish
 STOP_GRACE_S = 3.0  # after a stop request, how long before the process exits regardless
@@ -163,8 +164,9 @@ class Inbox:
 class VesselProcess:
     """Runs one Stepper under one clock, over one Zenoh session."""
 
-    def __init__(self, opts: ProcessOptions, stepper: Stepper, session: zenoh.Session,
-                 stop: Stop) -> None:
+    def __init__(
+        self, opts: ProcessOptions, stepper: Stepper, session: zenoh.Session, stop: Stop
+    ) -> None:
         self.o = opts
         self.s = stepper
         self.session = session
@@ -173,9 +175,11 @@ class VesselProcess:
         self.log = VesselLog(opts.out, opts.vessel)
         lock = opts.clock == "lockstep"
         self.state_pub = transport.declare_state_publisher(
-            session, keys.state_key(opts.fleet, opts.vessel), block=lock)
+            session, keys.state_key(opts.fleet, opts.vessel), block=lock
+        )
         self.telemetry_pub = transport.declare_state_publisher(
-            session, keys.telemetry_key(opts.fleet, opts.vessel))
+            session, keys.telemetry_key(opts.fleet, opts.vessel)
+        )
         self.progress_pub = session.declare_publisher(keys.progress_key(opts.fleet, opts.vessel))
         self.subs = [
             transport.subscribe(
@@ -183,13 +187,17 @@ class VesselProcess:
             )
             for j in stepper.in_neighbours
         ] + [
-            transport.subscribe(session, keys.progress_key(opts.fleet, j),
-                                self.inbox.callback("progress"))
+            transport.subscribe(
+                session, keys.progress_key(opts.fleet, j), self.inbox.callback("progress")
+            )
             for j in opts.out_neighbours
         ]
         if opts.clock == "realtime" and opts.start_at is None:
-            self.subs.append(transport.subscribe(session, keys.start_key(opts.fleet),
-                                                 self.inbox.callback("start")))
+            self.subs.append(
+                transport.subscribe(
+                    session, keys.start_key(opts.fleet), self.inbox.callback("start")
+                )
+            )
         self.pending: dict[int, dict[int, StateMessage]] = {}
         self.next_step = 0  # lockstep: messages of earlier steps are duplicates
         self.history: deque[tuple[int, bytes]] = deque(maxlen=WINDOW + PROGRESS_EVERY + 2)
@@ -226,8 +234,9 @@ class VesselProcess:
         except MessageError as exc:
             self.inbox.bad += 1
             if self.inbox.bad <= 3:
-                print(f"vessel {self.o.vessel}: dropped a bad {kind} message: {exc}",
-                      file=sys.stderr)
+                print(
+                    f"vessel {self.o.vessel}: dropped a bad {kind} message: {exc}", file=sys.stderr
+                )
 
     def _drain(self, timeout: float) -> None:
         """Take everything queued, waiting up to `timeout` for the first item."""
@@ -240,6 +249,8 @@ class VesselProcess:
     # -- lockstep --------------------------------------------------------------------------
 
     def _consumers_allow(self, step: int) -> bool:
+        if step == 0 and self.o.out_neighbours and not transport.has_subscribers(self.state_pub):
+            return False  # a consumer's "ready" can arrive before its subscription is in force
         return all(self.progress.get(c, -2) >= step - WINDOW for c in self.o.out_neighbours)
 
     def _inputs_ready(self, step: int) -> bool:
@@ -260,8 +271,11 @@ class VesselProcess:
                 self._resend()
                 next_resend = now + RESEND_AFTER_S
             if now >= next_report:
-                print(f"vessel {self.o.vessel}: {now - waited_since:.0f} s at step {step}, "
-                      f"{self._waiting_for(step)}", file=sys.stderr)
+                print(
+                    f"vessel {self.o.vessel}: {now - waited_since:.0f} s at step {step}, "
+                    f"{self._waiting_for(step)}",
+                    file=sys.stderr,
+                )
                 next_report = now + STALL_REPORT_S
             self._drain(0.02)
 
@@ -303,8 +317,10 @@ class VesselProcess:
         while not all(self.progress.get(c, -2) >= self.o.steps for c in self.o.out_neighbours):
             now = time.monotonic()
             if now > deadline:
-                print(f"vessel {self.o.vessel}: consumers did not report the last step",
-                      file=sys.stderr)
+                print(
+                    f"vessel {self.o.vessel}: consumers did not report the last step",
+                    file=sys.stderr,
+                )
                 return
             if now >= next_resend:
                 self._resend()
@@ -373,19 +389,28 @@ class VesselProcess:
                 self.run_realtime()
         finally:
             self.log.close()
-            write_stats(self.o.out, self.o.vessel, {
-                "vessel": self.o.vessel,
-                "clock": self.o.clock,
-                "bad_messages": self.inbox.bad,
-                "first_step_wall": self.first_step_wall,
-                "start_wall": self.start_wall,
-                "deadline_misses": self.deadline_misses,
-                "worst_overrun_ms": round(self.worst_overrun * 1000.0, 3),
-                "received_from": {str(v): n for v, n in sorted(self.received_from.items())},
-                "zenoh_peers": len(self.peers),
-                "link_age": {f"{self.o.vessel}<-{j}": h.summary_ms()
-                             for j, h in self.ages.items()},
-            })
+            write_stats(
+                self.o.out,
+                self.o.vessel,
+                {
+                    "vessel": self.o.vessel,
+                    "clock": self.o.clock,
+                    "bad_messages": self.inbox.bad,
+                    "first_step_wall": self.first_step_wall,
+                    "start_wall": self.start_wall,
+                    "deadline_misses": self.deadline_misses,
+                    "worst_overrun_ms": round(self.worst_overrun * 1000.0, 3),
+                    "cpu_s": round(sum(resource.getrusage(resource.RUSAGE_SELF)[:2]), 3),
+                    "max_rss_mb": round(
+                        resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1
+                    ),
+                    "received_from": {str(v): n for v, n in sorted(self.received_from.items())},
+                    "zenoh_peers": len(self.peers),
+                    "link_age": {
+                        f"{self.o.vessel}<-{j}": h.summary_ms() for j, h in self.ages.items()
+                    },
+                },
+            )
 
 
 def run_process(opts: ProcessOptions, stepper: Stepper) -> int:

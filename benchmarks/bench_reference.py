@@ -23,8 +23,10 @@ def main(repeats: int = 5) -> None:
             walls.append(time.perf_counter() - start)
         wall = statistics.median(walls)
         per = wall / (sc.steps * len(sc.formation.vessels)) * 1e6
-        print(f"{name:>14} {len(sc.formation.vessels):>7} {sc.steps:>6} {wall:>12.3f} s "
-              f"{sc.duration / wall:>11.1f}x   ({per:.1f} us per vessel-step)")
+        print(
+            f"{name:>14} {len(sc.formation.vessels):>7} {sc.steps:>6} {wall:>12.3f} s "
+            f"{sc.duration / wall:>11.1f}x   ({per:.1f} us per vessel-step)"
+        )
 
 
 if __name__ == "__main__":

@@ -190,8 +190,14 @@ def _vec3(t: tuple[float, ...]) -> Vec3:
     return (t[0], t[1], t[2])
 
 
-def parse_scenario(data: Mapping[str, Any], default_name: str = "scenario") -> Scenario:
-    """Build a Scenario from a parsed TOML document; raise ScenarioError on the first problem."""
+def parse_scenario(
+    data: Mapping[str, Any], default_name: str = "scenario", check_reference: bool = True
+) -> Scenario:
+    """Build a Scenario from a parsed TOML document; raise ScenarioError on the first problem.
+
+    check_reference walks the leader's reference over the whole run (eq. 2 must stay regular);
+    a follower process, which never evaluates the reference, may skip it.
+    """
     top = _Table(data, "")
     name = top.string("name", default_name)
     description = top.string("description", "")
@@ -248,7 +254,8 @@ def parse_scenario(data: Mapping[str, Any], default_name: str = "scenario") -> S
         formation = build_formation(slots, neighbours)
     except GraphError as exc:
         raise ScenarioError("follower", str(exc)) from exc
-    _check_reference(model, leader, dt, duration)
+    if check_reference:
+        _check_reference(model, leader, dt, duration)
     return Scenario(
         name, description, dt, duration, model, gains, leader, formation, followers, metrics
     )

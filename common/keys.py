@@ -1,10 +1,10 @@
 """The Zenoh key layout of a fleet, derived from vessel ids (pure).
 
-    flotilla/<fleet>/<id>/state      state stream to the vessel's out-neighbours
-    flotilla/<fleet>/<id>/telemetry  the same messages for observers (never flow-controlled)
-    flotilla/<fleet>/<id>/progress   lockstep flow control: the last step the vessel consumed
-    flotilla/<fleet>/<id>/alive      liveliness token while the vessel process runs
-    flotilla/<fleet>/start           realtime: the wall-clock start time, from the launcher
+flotilla/<fleet>/<id>/state      state stream to the vessel's out-neighbours
+flotilla/<fleet>/<id>/telemetry  the same messages for observers (never flow-controlled)
+flotilla/<fleet>/<id>/progress   lockstep flow control: the last step the vessel consumed
+flotilla/<fleet>/<id>/alive      liveliness token while the vessel process runs
+flotilla/<fleet>/start           realtime: the wall-clock start time, from the launcher
 """
 
 from __future__ import annotations

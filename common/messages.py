@@ -110,6 +110,13 @@ def _float(v: Any, name: str) -> float:
 
 
 def _vec3(v: Any, name: str) -> Vec3:
+    # Fast path for what every well-formed sender writes (three doubles): this runs for every
+    # received message. A sum of finite doubles is finite unless it overflows, which only
+    # absurd values do; anything else takes the field-by-field check.
+    if type(v) is list and len(v) == 3:
+        a, b, c = v
+        if type(a) is float and type(b) is float and type(c) is float and math.isfinite(a + b + c):
+            return (a, b, c)
     if not isinstance(v, list) or len(v) != 3:
         raise MessageError(f"{name}: expected 3 numbers")
     return (_float(v[0], name), _float(v[1], name), _float(v[2], name))

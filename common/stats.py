@@ -38,8 +38,12 @@ class Histogram:
         def ms(x: float | None) -> float | None:
             return None if x is None else round(x * 1000.0, 3)
 
-        return {"n": self.n, "p50_ms": ms(self.quantile(0.5)), "p99_ms": ms(self.quantile(0.99)),
-                "max_ms": ms(self.max if self.n else None)}
+        return {
+            "n": self.n,
+            "p50_ms": ms(self.quantile(0.5)),
+            "p99_ms": ms(self.quantile(0.99)),
+            "max_ms": ms(self.max if self.n else None),
+        }
 
 
 def _bin(value: float) -> int:

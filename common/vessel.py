@@ -114,8 +114,16 @@ def follower_hold(
     qdd = rotate(s.theta, body_acceleration(setup.model, s, 0.0, 0.0, setup.disturbance(t)))
     jerk = update_jerk(mem.jerk, qdd, setup.dt, setup.gains.jerk_filter_s)
     msg = StateMessage(
-        setup.vessel, step, t, wall, s.pose, (s.vx, s.vy, s.omega), inertial_velocity(s), qdd,
-        jerk.jerk, Diagnostics(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, "hold"),
+        setup.vessel,
+        step,
+        t,
+        wall,
+        s.pose,
+        (s.vx, s.vy, s.omega),
+        inertial_velocity(s),
+        qdd,
+        jerk.jerk,
+        Diagnostics(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, "hold"),
     )
     return msg, FollowerMemory(s, None, jerk)
 

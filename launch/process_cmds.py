@@ -22,24 +22,40 @@ from leader.virtual import VirtualLeader
 
 def _common_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario file, or the name of a bundled one")
-    p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
-                   help="lockstep: step k from the neighbours' step-k messages (deterministic); "
-                   "realtime: step on the wall clock (default lockstep)")
-    p.add_argument("--fleet", default=None,
-                   help="fleet name in the Zenoh keys flotilla/<fleet>/<id>/... "
-                   "(default: the scenario's name)")
-    p.add_argument("--out", type=Path, default=None,
-                   help="run directory; the vessel writes DIR/vessels/<id>.* (default runs/NAME)")
-    p.add_argument("--start-at", default=None, metavar="WHEN",
-                   help="realtime: wall-clock start, as Unix time or now+SECONDS "
-                   "(default: wait for the launcher's start message)")
+    p.add_argument(
+        "--clock",
+        choices=("lockstep", "realtime"),
+        default="lockstep",
+        help="lockstep: step k from the neighbours' step-k messages (deterministic); "
+        "realtime: step on the wall clock (default lockstep)",
+    )
+    p.add_argument(
+        "--fleet",
+        default=None,
+        help="fleet name in the Zenoh keys flotilla/<fleet>/<id>/... "
+        "(default: the scenario's name)",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="run directory; the vessel writes DIR/vessels/<id>.* (default runs/NAME)",
+    )
+    p.add_argument(
+        "--start-at",
+        default=None,
+        metavar="WHEN",
+        help="realtime: wall-clock start, as Unix time or now+SECONDS "
+        "(default: wait for the launcher's start message)",
+    )
     p.add_argument("--exit-with-parent", type=int, default=None, help=argparse.SUPPRESS)
     transport.add_zenoh_arguments(p)
 
 
 def add_parsers(sub: Any) -> None:
     p = sub.add_parser(
-        "vessel", help="run one follower vessel (plant + controller) as this process",
+        "vessel",
+        help="run one follower vessel (plant + controller) as this process",
         description="One follower vessel: simulates its own plant, runs its own controller, "
         "subscribes to its in-neighbours' state and publishes its own over Zenoh.",
     )
@@ -48,7 +64,8 @@ def add_parsers(sub: Any) -> None:
     p.set_defaults(handler=run_vessel)
 
     p = sub.add_parser(
-        "leader", help="run the virtual leader as this process",
+        "leader",
+        help="run the virtual leader as this process",
         description="The virtual leader (vessel 0): publishes the feasible reference trajectory "
         "(eqs. 2-3) with its first three derivatives over Zenoh.",
     )
@@ -56,7 +73,8 @@ def add_parsers(sub: Any) -> None:
     p.set_defaults(handler=run_leader)
 
     p = sub.add_parser(
-        "router", help="run a Zenoh router for a fleet whose vessels are clients",
+        "router",
+        help="run a Zenoh router for a fleet whose vessels are clients",
         description="A Zenoh router: vessels started with --mode client --connect <its "
         "endpoint> exchange state through it. Runs until interrupted.",
     )
@@ -102,7 +120,7 @@ def _run(opts: ProcessOptions, stepper: Stepper) -> int:
 
 
 def run_vessel(args: argparse.Namespace) -> int:
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario, check_reference=False)  # the leader's business
     if args.id == LEADER:
         raise UsageError("--id 0 is the leader: run `flotilla leader` for it")
     if args.id not in scenario.followers:
@@ -129,8 +147,11 @@ def run_router(args: argparse.Namespace) -> int:
         signal.signal(sig, lambda *_: done.set())
     try:
         with transport.session_scope(opts):
-            print(f"zenoh router listening on {', '.join(opts.listen) or '(config)'}",
-                  file=sys.stderr, flush=True)
+            print(
+                f"zenoh router listening on {', '.join(opts.listen) or '(config)'}",
+                file=sys.stderr,
+                flush=True,
+            )
             done.wait()
     except transport.TransportError as exc:
         raise UsageError(str(exc)) from None

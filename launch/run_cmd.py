@@ -51,16 +51,27 @@ def add_parser(sub: Any) -> None:
         "3 a vessel process failed.",
     )
     p.add_argument("scenario", help="scenario file, or the name of a bundled one")
-    p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
-                   help="lockstep (deterministic, as fast as possible, equals `simulate`) or "
-                   "realtime (every vessel on the wall clock at dt)")
+    p.add_argument(
+        "--clock",
+        choices=("lockstep", "realtime"),
+        default="lockstep",
+        help="lockstep (deterministic, as fast as possible, equals `simulate`) or "
+        "realtime (every vessel on the wall clock at dt)",
+    )
     p.add_argument("--out", type=Path, default=None, help="output directory (default runs/NAME)")
-    p.add_argument("--fleet", default=None,
-                   help="fleet name in the Zenoh keys (default: scenario name and launcher pid)")
-    p.add_argument("--zenoh", choices=("peer", "router"), default="peer",
-                   help="peer: every vessel listens on its own endpoint and connects to its "
-                   "in-neighbours (the links are the graph); router: a router process, vessels "
-                   "as clients (default peer)")
+    p.add_argument(
+        "--fleet",
+        default=None,
+        help="fleet name in the Zenoh keys (default: scenario name and launcher pid)",
+    )
+    p.add_argument(
+        "--zenoh",
+        choices=("peer", "router"),
+        default="peer",
+        help="peer: every vessel listens on its own endpoint and connects to its "
+        "in-neighbours (the links are the graph); router: a router process, vessels "
+        "as clients (default peer)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(handler=run)
 
@@ -113,7 +124,9 @@ class Launch:
         with err_path.open("wb") as err:
             proc = subprocess.Popen(
                 [sys.executable, "-m", "launch", *argv],
-                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err,
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                stderr=err,
                 # own session: a Ctrl-C in the terminal reaches the launcher only, which then
                 # stops every child by its pid
                 start_new_session=True,
@@ -137,8 +150,17 @@ class Launch:
     def vessel_argv(self, vessel: int, zenoh_args: list[str]) -> list[str]:
         cmd = ["leader"] if vessel == LEADER else ["vessel", "--id", str(vessel)]
         return [
-            *cmd, str(self.scenario_path), "--clock", self.clock, "--fleet", self.fleet,
-            "--out", str(self.out), "--exit-with-parent", str(os.getpid()), *zenoh_args,
+            *cmd,
+            str(self.scenario_path),
+            "--clock",
+            self.clock,
+            "--fleet",
+            self.fleet,
+            "--out",
+            str(self.out),
+            "--exit-with-parent",
+            str(os.getpid()),
+            *zenoh_args,
         ]
 
     # -- Zenoh observation -----------------------------------------------------------------
@@ -167,8 +189,9 @@ def run(args: argparse.Namespace) -> int:
     out: Path = args.out or Path("runs") / scenario.name
     shutil.rmtree(out / "vessels", ignore_errors=True)  # logs append: start from none
     (out / "vessels").mkdir(parents=True, exist_ok=True)
-    launch = Launch(scenario, resolve(args.scenario).resolve(), args.clock, out, fleet,
-                    args.zenoh, args.quiet)
+    launch = Launch(
+        scenario, resolve(args.scenario).resolve(), args.clock, out, fleet, args.zenoh, args.quiet
+    )
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
 
     def on_signal(sig: int, _frame: object) -> None:
@@ -205,8 +228,11 @@ def _run(launch: Launch) -> int:
         observer = transport.ZenohOptions("peer", (), tuple(endpoints.values()))
 
     with transport.session_scope(observer) as session:
-        transport.subscribe(session, keys.progress_key(launch.fleet, "*"),  # type: ignore[arg-type]
-                            launch.on_progress)
+        transport.subscribe(
+            session,
+            keys.progress_key(launch.fleet, "*"),  # type: ignore[arg-type]
+            launch.on_progress,
+        )
         transport.watch_liveliness(session, keys.alive_key(launch.fleet, "*"), launch.on_alive)
         start_pub = session.declare_publisher(keys.start_key(launch.fleet))
         for v in vessels:
@@ -222,8 +248,11 @@ def _run(launch: Launch) -> int:
         return 128 + launch.stop_signal
     if failed is not None:
         who = "the router" if failed.vessel is None else f"vessel {failed.vessel}"
-        print(f"flotilla run: {who} (pid {failed.proc.pid}) {failed.describe_exit()}; "
-              "stopping the rest", file=sys.stderr)
+        print(
+            f"flotilla run: {who} (pid {failed.proc.pid}) {failed.describe_exit()}; "
+            "stopping the rest",
+            file=sys.stderr,
+        )
         launch.stop_all()
         _write_results(launch, partial=True)
         return 3
@@ -283,8 +312,10 @@ def _watch(launch: Launch, vessels: list[int], start_pub: Any) -> Child | None:
             if start_at is None and alive >= set(vessels):
                 start_at = time.time() + START_MARGIN_S
             if start_at is None and now > up_deadline:
-                raise UsageError(f"vessels {sorted(set(vessels) - alive)} did not come up "
-                                 f"within {UP_TIMEOUT_S:.0f} s")
+                raise UsageError(
+                    f"vessels {sorted(set(vessels) - alive)} did not come up "
+                    f"within {UP_TIMEOUT_S:.0f} s"
+                )
             if start_at is not None and time.time() < start_at + 2.0:
                 start_pub.put(encode_float(start_at))  # repeated: a late link still gets it
         if slowest != last_progress:
@@ -293,8 +324,11 @@ def _watch(launch: Launch, vessels: list[int], start_pub: Any) -> Child | None:
             raise UsageError(f"no progress for {STALL_TIMEOUT_S:.0f} s at step {slowest}")
         if not launch.quiet and now >= next_line:
             t = max(slowest, 0) * sc.dt
-            print(f"  t = {t:6.2f} / {sc.duration:.2f} s   ({len(alive)}/{len(vessels)} vessels "
-                  "up)", file=sys.stderr, flush=True)
+            print(
+                f"  t = {t:6.2f} / {sc.duration:.2f} s   ({len(alive)}/{len(vessels)} vessels up)",
+                file=sys.stderr,
+                flush=True,
+            )
             next_line = now + 2.0
         time.sleep(0.05)
 
@@ -332,8 +366,10 @@ def _write_results(launch: Launch, partial: bool) -> int:
         doc["converged"] = False
     write_metrics(launch.out / "metrics.json", doc)
     _print_summary(doc, launch.quiet, sys.stdout)
-    print(f"wrote {launch.out / 'trajectory.csv'} and {launch.out / 'metrics.json'}"
-          + ("" if complete else " (incomplete: some steps are missing)"))
+    print(
+        f"wrote {launch.out / 'trajectory.csv'} and {launch.out / 'metrics.json'}"
+        + ("" if complete else " (incomplete: some steps are missing)")
+    )
     if partial:
         return 3
     return 0 if doc["converged"] else 1
@@ -348,8 +384,12 @@ def _print_summary(doc: dict[str, Any], quiet: bool, f: TextIO) -> None:
     if doc["mode"] == "realtime":
         print(f"{'link':>8}  {'age p50':>9}  {'p99':>9}  {'max':>9}", file=f)
         for name, a in doc["links"].items():
-            print(f"{name:>8}  {a['p50_ms']:>6} ms  {a['p99_ms']:>6} ms  {a['max_ms']:>6} ms",
-                  file=f)
+            print(
+                f"{name:>8}  {a['p50_ms']:>6} ms  {a['p99_ms']:>6} ms  {a['max_ms']:>6} ms", file=f
+            )
         for v, s in doc["vessels"].items():
-            print(f"vessel {v}: {s['deadline_misses']} deadline misses, worst overrun "
-                  f"{s['worst_overrun_ms']} ms, {s['bad_messages']} bad messages", file=f)
+            print(
+                f"vessel {v}: {s['deadline_misses']} deadline misses, worst overrun "
+                f"{s['worst_overrun_ms']} ms, {s['bad_messages']} bad messages",
+                file=f,
+            )

@@ -18,7 +18,7 @@ def resolve(name_or_path: str) -> Path:
     return SCENARIO_DIR / f"{name_or_path}.toml"
 
 
-def load_scenario(name_or_path: str) -> Scenario:
+def load_scenario(name_or_path: str, check_reference: bool = True) -> Scenario:
     path = resolve(name_or_path)
     try:
         with path.open("rb") as f:
@@ -29,4 +29,4 @@ def load_scenario(name_or_path: str) -> Scenario:
         raise ScenarioError("", f"{path}: not valid TOML: {exc}") from None
     except OSError as exc:
         raise ScenarioError("", f"{path}: cannot read: {exc.strerror}") from None
-    return parse_scenario(data, path.stem)
+    return parse_scenario(data, path.stem, check_reference)

@@ -31,8 +31,9 @@ def _table(rows: list[StateMessage]) -> tuple[np.ndarray, np.ndarray, list[str]]
     ordered = sorted(rows, key=lambda m: (m.step, m.vessel))
     ids = np.array([(m.step, m.vessel) for m in ordered])
     nan6 = (np.nan,) * 6
-    values = np.array([(*m.pose, *m.nu, *(m.diagnostics[:6] if m.diagnostics else nan6))
-                       for m in ordered])
+    values = np.array(
+        [(*m.pose, *m.nu, *(m.diagnostics[:6] if m.diagnostics else nan6)) for m in ordered]
+    )
     laws = [m.diagnostics.law if m.diagnostics else "" for m in ordered]
     return ids, values, laws
 
@@ -108,7 +109,10 @@ def alive(pid: int) -> bool:
 def start_run(out: Path, *extra: str) -> subprocess.Popen[str]:
     return subprocess.Popen(
         [sys.executable, "-m", "launch", "run", "paper", "--out", str(out), "--quiet", *extra],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
 
 
@@ -148,8 +152,11 @@ def test_no_process_survives_a_killed_launcher(tmp_path: Path) -> None:
     finally:
         launcher.kill()
         launcher.communicate()
-        for p in [p for n, p in json.loads((tmp_path / "processes.json").read_text()).items()
-                  if n != "launcher"]:
+        for p in [
+            p
+            for n, p in json.loads((tmp_path / "processes.json").read_text()).items()
+            if n != "launcher"
+        ]:
             if alive(p):
                 os.kill(p, signal.SIGKILL)
 
@@ -182,8 +189,10 @@ def test_sigterm_stops_everything_cleanly(tmp_path: Path) -> None:
         assert "SIGTERM: stopping every vessel" in err
         assert wait_gone(list(pids.values()), timeout=5.0) == []
         for v in range(1, 5):  # each vessel ended by closing its session, not by being killed
-            assert "stopped: received SIGTERM" in (tmp_path / "vessels" /
-                                                   f"vessel-{v}.stderr").read_text()
+            assert (
+                "stopped: received SIGTERM"
+                in (tmp_path / "vessels" / f"vessel-{v}.stderr").read_text()
+            )
     finally:
         launcher.kill()
 
@@ -212,8 +221,17 @@ def test_a_port_already_taken(tmp_path: Path) -> None:
         s.bind(("127.0.0.1", 0))
         s.listen()
         port = s.getsockname()[1]
-        r = flotilla("vessel", "paper", "--id", "1", "--out", str(tmp_path),
-                     "--listen", f"tcp/127.0.0.1:{port}", timeout=30)
+        r = flotilla(
+            "vessel",
+            "paper",
+            "--id",
+            "1",
+            "--out",
+            str(tmp_path),
+            "--listen",
+            f"tcp/127.0.0.1:{port}",
+            timeout=30,
+        )
     assert r.returncode == 2
     assert f"cannot listen on tcp/127.0.0.1:{port}: address already in use" in r.stderr
 
@@ -237,9 +255,24 @@ def test_processes_started_by_hand_drop_bad_messages(tmp_path: Path) -> None:
     lp, fp = transport.free_tcp_port(), transport.free_tcp_port()
     common = [str(path), "--out", str(tmp_path), "--fleet", "byhand"]
     procs = [
-        subprocess.Popen([sys.executable, "-m", "launch", "vessel", "--id", "1", *common,
-                          "--listen", f"tcp/127.0.0.1:{fp}", "--connect",
-                          f"tcp/127.0.0.1:{lp}"], cwd=ROOT, stderr=subprocess.PIPE, text=True),
+        subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "launch",
+                "vessel",
+                "--id",
+                "1",
+                *common,
+                "--listen",
+                f"tcp/127.0.0.1:{fp}",
+                "--connect",
+                f"tcp/127.0.0.1:{lp}",
+            ],
+            cwd=ROOT,
+            stderr=subprocess.PIPE,
+            text=True,
+        ),
     ]
     rogue = transport.open_session(transport.ZenohOptions(connect=(f"tcp/127.0.0.1:{fp}",)))
     try:
@@ -250,9 +283,22 @@ def test_processes_started_by_hand_drop_bad_messages(tmp_path: Path) -> None:
         for _ in range(5):
             garbage.put(b"\x93not a state message")
         time.sleep(0.3)
-        procs.append(subprocess.Popen(
-            [sys.executable, "-m", "launch", "leader", *common, "--listen",
-             f"tcp/127.0.0.1:{lp}"], cwd=ROOT, stderr=subprocess.PIPE, text=True))
+        procs.append(
+            subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "launch",
+                    "leader",
+                    *common,
+                    "--listen",
+                    f"tcp/127.0.0.1:{lp}",
+                ],
+                cwd=ROOT,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+        )
         for p in procs:
             _, err = p.communicate(timeout=60)
             assert p.returncode == 0, err
