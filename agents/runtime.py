@@ -128,14 +128,23 @@ def _hard_exit(reason: str) -> None:
 
 
 def install_stop_handlers(stop: Stop, parent: int | None) -> None:
+    """Signals stop the main loop where it is: the handler raises Stopped in the main thread, so
+    a wait in progress ends at once (a flag alone was seen to be missed under load)."""
+
+    def on_signal(sig: int, _frame: object) -> None:
+        reason = stop.reason if stop.event.is_set() else f"received {signal.Signals(sig).name}"
+        stop.request(reason)
+        raise Stopped(reason)
+
     for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
-        signal.signal(sig, lambda s, _f: stop.request(f"received {signal.Signals(s).name}"))
+        signal.signal(sig, on_signal)
     if parent is not None:
 
         def watch() -> None:
             while not stop.event.wait(0.2):
                 if os.getppid() != parent:
                     stop.request(f"launcher (pid {parent}) went away")
+                    os.kill(os.getpid(), signal.SIGTERM)  # into the main thread's handler
                     return
 
         threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
@@ -417,11 +426,10 @@ def run_process(opts: ProcessOptions, stepper: Stepper) -> int:
     """Open the session, run, close. Returns the process exit code."""
     stop = Stop()
     install_stop_handlers(stop, opts.exit_with_parent)
-    with transport.session_scope(opts.zenoh) as session:
-        proc = VesselProcess(opts, stepper, session, stop)
-        try:
-            proc.run()
-        except Stopped as exc:
-            print(f"vessel {opts.vessel}: stopped: {exc}", file=sys.stderr)
-            return 143
+    try:
+        with transport.session_scope(opts.zenoh) as session:
+            VesselProcess(opts, stepper, session, stop).run()
+    except Stopped as exc:
+        print(f"vessel {opts.vessel}: stopped: {exc}", file=sys.stderr)
+        return 143
     return 0

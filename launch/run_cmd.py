@@ -33,7 +33,7 @@ from launch.results import (
     write_metrics,
     write_trajectory,
 )
-from launch.scenario_file import load_scenario, resolve
+from launch.scenario_file import keep_with_run, load_scenario, resolve
 
 TERM_GRACE_S = 3.0  # SIGTERM, then this long before SIGKILL
 START_MARGIN_S = 0.5  # realtime: start this long after the last vessel is up
@@ -189,6 +189,7 @@ def run(args: argparse.Namespace) -> int:
     out: Path = args.out or Path("runs") / scenario.name
     shutil.rmtree(out / "vessels", ignore_errors=True)  # logs append: start from none
     (out / "vessels").mkdir(parents=True, exist_ok=True)
+    keep_with_run(args.scenario, out)
     launch = Launch(
         scenario, resolve(args.scenario).resolve(), args.clock, out, fleet, args.zenoh, args.quiet
     )

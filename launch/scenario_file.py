@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import tomllib
 from pathlib import Path
 
@@ -30,3 +31,20 @@ def load_scenario(name_or_path: str, check_reference: bool = True) -> Scenario:
     except OSError as exc:
         raise ScenarioError("", f"{path}: cannot read: {exc.strerror}") from None
     return parse_scenario(data, path.stem, check_reference)
+
+
+RUN_SCENARIO = "scenario.toml"
+
+
+def keep_with_run(name_or_path: str, out: Path) -> None:
+    """Copy the scenario into the run directory, so that a run can be read (plotted, viewed,
+    re-run) on its own."""
+    shutil.copyfile(resolve(name_or_path), out / RUN_SCENARIO)
+
+
+def load_run_scenario(run_dir: Path) -> Scenario:
+    """The scenario a run directory was made with."""
+    path = run_dir / RUN_SCENARIO
+    if not path.exists():
+        raise ScenarioError("", f"{run_dir}: not a run directory (no {RUN_SCENARIO})")
+    return load_scenario(str(path), check_reference=False)

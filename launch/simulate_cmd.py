@@ -24,7 +24,7 @@ from launch.results import (
     write_metrics,
     write_trajectory,
 )
-from launch.scenario_file import load_scenario
+from launch.scenario_file import keep_with_run, load_scenario
 
 
 def add_parser(sub: Any) -> None:
@@ -91,6 +91,7 @@ def run(args: argparse.Namespace) -> int:
             scenario, output_dir(args, scenario), box, args.seed, args.monte_carlo, args.jobs
         )
     out = output_dir(args, scenario)
+    keep_with_run(args.scenario, out)
     start = time.perf_counter()
     rows = simulate(scenario)
     wall = time.perf_counter() - start
