@@ -42,6 +42,7 @@ from agents.vessel_log import VesselLog, write_stats
 from common import keys
 from common.messages import (
     MessageError,
+    RuntimeInfo,
     StateMessage,
     decode,
     decode_float,
@@ -358,11 +359,14 @@ class VesselProcess:
             wall = time.time()
             usable = all(j in self.latest for j in self.s.in_neighbours)
             if usable:
-                for j in self.s.in_neighbours:
-                    self.ages[j].add(wall - self.latest[j].sent_wall)
+                ages = tuple((j, wall - self.latest[j].sent_wall) for j in self.s.in_neighbours)
+                for j, age in ages:
+                    self.ages[j].add(age)
                 msg = self.s.decide(k, self.latest, wall)
             else:
+                ages = ()
                 msg = self.s.hold(k, wall)
+            msg = msg._replace(runtime=RuntimeInfo(self.deadline_misses, ages))
             self._publish(msg)
             if k % PROGRESS_EVERY == 0 or k == self.o.steps:
                 self._report(k)

@@ -41,6 +41,10 @@ def start_key(fleet: str) -> str:
     return f"{PREFIX}/{fleet}/start"
 
 
+def observer_key(fleet: str) -> str:
+    return f"{PREFIX}/{fleet}/observer"
+
+
 def vessel_of(key: str) -> int:
     """The vessel id in a fleet key (`flotilla/<fleet>/<id>/...`)."""
     return int(key.split("/")[2])

@@ -32,6 +32,14 @@ class Diagnostics(NamedTuple):
     law: str
 
 
+class RuntimeInfo(NamedTuple):
+    """Realtime figures of the sending vessel: its deadline misses so far, and the age (s) of
+    the message of each in-neighbour it used for this step."""
+
+    deadline_misses: int
+    link_ages: tuple[tuple[int, float], ...]
+
+
 class StateMessage(NamedTuple):
     vessel: int
     step: int
@@ -43,6 +51,7 @@ class StateMessage(NamedTuple):
     qdd: Vec3
     qddd: Vec3
     diagnostics: Diagnostics | None
+    runtime: RuntimeInfo | None = None
 
 
 def encode(msg: StateMessage) -> bytes:
@@ -60,6 +69,9 @@ def encode(msg: StateMessage) -> bytes:
             msg.qdd,
             msg.qddd,
             None if d is None else [d.tau1, d.tau2, d.z1, d.z2, d.z3, d.s, d.law],
+            None
+            if msg.runtime is None
+            else [msg.runtime.deadline_misses, [list(a) for a in msg.runtime.link_ages]],
         ],
         use_bin_type=True,
     )
@@ -71,8 +83,8 @@ def decode(data: bytes) -> StateMessage:
         raw = msgpack.unpackb(data, raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several unrelated types for garbage
         raise MessageError(f"not msgpack: {exc}") from exc
-    if not isinstance(raw, list) or len(raw) != 11:
-        raise MessageError("not a state message (expected an array of 11 fields)")
+    if not isinstance(raw, list) or len(raw) != 12:
+        raise MessageError("not a state message (expected an array of 12 fields)")
     if raw[0] != SCHEMA_VERSION:
         raise MessageError(f"schema version {raw[0]!r}, expected {SCHEMA_VERSION}")
     vessel, step = _int(raw[1], "vessel"), _int(raw[2], "step")
@@ -83,6 +95,16 @@ def decode(data: bytes) -> StateMessage:
         if diag[6] not in LAWS:
             raise MessageError(f"diagnostics.law: unknown law {diag[6]!r}")
         diag = Diagnostics(*(_float(v, "diagnostics") for v in diag[:6]), diag[6])
+    runtime = raw[11]
+    if runtime is not None:
+        if not isinstance(runtime, list) or len(runtime) != 2 or not isinstance(runtime[1], list):
+            raise MessageError("runtime: expected [deadline_misses, [[vessel, age], ...]]")
+        ages = []
+        for a in runtime[1]:
+            if not isinstance(a, list) or len(a) != 2:
+                raise MessageError("runtime: expected [vessel, age] pairs")
+            ages.append((_int(a[0], "runtime.vessel"), _float(a[1], "runtime.age")))
+        runtime = RuntimeInfo(_int(runtime[0], "runtime.deadline_misses"), tuple(ages))
     return StateMessage(
         vessel,
         step,
@@ -94,6 +116,7 @@ def decode(data: bytes) -> StateMessage:
         _vec3(raw[8], "qdd"),
         _vec3(raw[9], "qddd"),
         diag,
+        runtime,
     )
 
 

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 from matplotlib.artist import Artist
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.legend_handler import HandlerPatch
@@ -68,13 +69,15 @@ _FOLLOWER_PALETTE = (
 # below a nanometre only squeeze the decades where convergence happens.
 _LOG_FLOOR_M = 1e-9
 
-# Dash-dot, so the tolerance never reads as a dashed (second in-neighbour) edge.
 _FORMATION_FILL = "#ececec"
 _FORMATION_EDGE = "#b0b0b0"
 _LINK_ARROW = "-|>,head_length=5,head_width=2.5"
 _LINK_COLOUR = "0.25"
 _LINK_WIDTH = 0.8
-_HYBRID_SHADE = "#fbeec1"
+# Amber: apart from every vessel colour and from the greys of the reference lines.
+_HYBRID_SHADE = "#f2b134"
+_HYBRID_STRIP = 0.045  # of the panel height
+# Dash-dot, so the tolerance never reads as a dashed (second in-neighbour) edge.
 _TOLERANCE_DASH = (0, (7, 2, 1.5, 2))
 
 # Points, for the pose markers' size (their area, as matplotlib's `s` wants it, is the square).
@@ -261,9 +264,19 @@ def _errors_figure(
             label=f"fleet settled {settle:.2f} s",
         )
 
+    # A strip along each panel's top edge, not a full-height band: on the straight line the law
+    # is hybrid throughout, and a band would tint the whole plot.
     for t0, t1 in hybrid:
         for ax in (ax_pos, ax_log, ax_head):
-            ax.axvspan(t0, t1, facecolor=_HYBRID_SHADE, edgecolor="none", zorder=0)
+            ax.axvspan(
+                t0,
+                t1,
+                ymin=1.0 - _HYBRID_STRIP,
+                ymax=1.0,
+                facecolor=_HYBRID_SHADE,
+                edgecolor="none",
+                zorder=0.6,
+            )
     if hybrid:
         ax_pos.fill_between([], [], facecolor=_HYBRID_SHADE, label="hybrid law (any follower)")
 
@@ -281,6 +294,7 @@ def _errors_figure(
     t_end = max((float(s.t[-1]) for s in series if len(s.t)), default=scenario.duration)
     ax_head.set_xlim(0.0, t_end)
     for ax in (ax_pos, ax_log, ax_head):
+        _headroom(ax, 2.0 * _HYBRID_STRIP)
         ax.grid(True, which="major", color="0.9", linewidth=0.8)
         ax.set_axisbelow(True)
     ax_log.grid(True, which="minor", axis="y", color="0.95", linewidth=0.5)
@@ -300,6 +314,15 @@ def _errors_figure(
         frameon=False,
     )
     return fig
+
+
+def _headroom(ax: Axes, fraction: float) -> None:
+    # Room above the data for the hybrid-law strip, so that it never sits on a curve.
+    lo, hi = ax.get_ylim()
+    if ax.get_yscale() == "log":
+        ax.set_ylim(lo, hi * (hi / lo) ** fraction)
+    else:
+        ax.set_ylim(lo, hi + fraction * (hi - lo))
 
 
 def _legend_columns(entries: int) -> int:
@@ -361,7 +384,8 @@ def _paths_figure(
     ax.set_aspect("equal", adjustable="datalim")
     marker_area = _POSE_MARKER_PT**2
 
-    # Draw order, bottom to top: paths, formation outline and links, slots, then poses on top.
+    # Bottom to top: formation fill, paths, links, slots, poses; the poses are what a reader
+    # compares with the slots, so nothing may hide them.
     for v, p in poses.items():
         colour = vessel_colour(v)
         if v == LEADER:

@@ -34,6 +34,7 @@ from launch.results import (
     write_trajectory,
 )
 from launch.scenario_file import keep_with_run, load_scenario, resolve
+from launch.viewer import VIEWERS, Viewer, default_viewer, start_viewer
 
 TERM_GRACE_S = 3.0  # SIGTERM, then this long before SIGKILL
 START_MARGIN_S = 0.5  # realtime: start this long after the last vessel is up
@@ -72,6 +73,11 @@ def add_parser(sub: Any) -> None:
         "in-neighbours (the links are the graph); router: a router process, vessels "
         "as clients (default peer)",
     )
+    p.add_argument("--viewer", choices=VIEWERS, default=None,
+                   help="native: spawn the Rerun viewer; web: serve the web viewer on 127.0.0.1 "
+                   "and print its URL; none: only record DIR/recording.rrd (default: native "
+                   "where a display exists, otherwise none)")
+    p.add_argument("--plot", action="store_true", help="write DIR/errors.png and DIR/paths.png")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(handler=run)
 
@@ -79,7 +85,7 @@ def add_parser(sub: Any) -> None:
 @dataclass
 class Child:
     name: str
-    vessel: int | None
+    vessel: int | None  # None: the router or the observer
     proc: subprocess.Popen[bytes]
     stderr_path: Path
 
@@ -113,6 +119,10 @@ class Launch:
     children: list[Child] = field(default_factory=list)
     progress: dict[int, int] = field(default_factory=dict)
     alive: set[int] = field(default_factory=set)
+    observer_up: bool = False
+    viewer_kind: str = "none"
+    viewer: Viewer | None = None
+    plot: bool = False
     lock: threading.Lock = field(default_factory=threading.Lock)
     started: float = field(default_factory=time.time)
     stop_signal: int | None = None
@@ -174,6 +184,9 @@ class Launch:
             v = keys.vessel_of(key)
             self.progress[v] = max(step, self.progress.get(v, -1))
 
+    def on_observer(self, _key: str, alive: bool) -> None:
+        self.observer_up = alive
+
     def on_alive(self, key: str, alive: bool) -> None:
         with self.lock:
             (self.alive.add if alive else self.alive.discard)(keys.vessel_of(key))
@@ -193,6 +206,8 @@ def run(args: argparse.Namespace) -> int:
     launch = Launch(
         scenario, resolve(args.scenario).resolve(), args.clock, out, fleet, args.zenoh, args.quiet
     )
+    launch.viewer_kind = args.viewer or default_viewer()
+    launch.plot = args.plot
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
 
     def on_signal(sig: int, _frame: object) -> None:
@@ -204,6 +219,8 @@ def run(args: argparse.Namespace) -> int:
         return _run(launch)
     finally:
         launch.stop_all()
+        if launch.viewer is not None and launch.viewer.kind == "web":
+            launch.viewer.stop()  # a native viewer is the user's window: it stays
         for s, h in previous.items():
             signal.signal(s, h)
 
@@ -211,36 +228,46 @@ def run(args: argparse.Namespace) -> int:
 def _run(launch: Launch) -> int:
     sc = launch.scenario
     vessels = list(sc.formation.order)
-    endpoints: dict[int, str] = {}
     if launch.zenoh_mode == "router":
         router_ep = transport.loopback_endpoint(transport.free_tcp_port())
         launch.spawn("router", None, ["router", "--listen", router_ep])
         _wait_listening(launch, router_ep)
         zenoh_args = {v: ["--mode", "client", "--connect", router_ep] for v in vessels}
-        observer = transport.ZenohOptions("client", (), (router_ep,))
+        own = transport.ZenohOptions("client", (), (router_ep,))
+        observer_argv = ["--mode", "client", "--connect", router_ep]
     else:
+        # The graph's links, plus one from every vessel to the launcher and to the observer:
+        # a vessel dials them as it opens its session, so they are up before its first step.
+        launcher_ep, observer_ep = (
+            transport.loopback_endpoint(transport.free_tcp_port()) for _ in range(2)
+        )
         endpoints = {v: transport.loopback_endpoint(transport.free_tcp_port()) for v in vessels}
         zenoh_args = {}
         for v in vessels:
             argv = ["--listen", endpoints[v]]
             for j in sc.formation.in_neighbours(v):
                 argv += ["--connect", endpoints[j]]
-            zenoh_args[v] = argv
-        observer = transport.ZenohOptions("peer", (), tuple(endpoints.values()))
+            zenoh_args[v] = [*argv, "--connect", observer_ep, "--connect", launcher_ep]
+        own = transport.ZenohOptions("peer", (launcher_ep,), ())
+        observer_argv = ["--listen", observer_ep, "--connect", launcher_ep]
 
-    with transport.session_scope(observer) as session:
+    with transport.session_scope(own) as session:
         transport.subscribe(
             session,
             keys.progress_key(launch.fleet, "*"),  # type: ignore[arg-type]
             launch.on_progress,
         )
         transport.watch_liveliness(session, keys.alive_key(launch.fleet, "*"), launch.on_alive)
+        transport.watch_liveliness(session, keys.observer_key(launch.fleet), launch.on_observer)
         start_pub = session.declare_publisher(keys.start_key(launch.fleet))
+        _start_observer(launch, observer_argv)
         for v in vessels:
             name = "leader" if v == LEADER else f"vessel-{v}"
             launch.spawn(name, v, launch.vessel_argv(v, zenoh_args[v]))
         _write_pids(launch)
         failed = _watch(launch, vessels, start_pub)
+        if failed is None and launch.stop_signal is None:
+            _finish_observer(launch)
     if launch.stop_signal is not None:
         name = signal.Signals(launch.stop_signal).name
         print(f"flotilla run: {name}: stopping every vessel", file=sys.stderr)
@@ -258,6 +285,51 @@ def _run(launch: Launch) -> int:
         _write_results(launch, partial=True)
         return 3
     return _write_results(launch, partial=False)
+
+
+OBSERVER_UP_TIMEOUT_S = 30.0
+OBSERVER_FINISH_S = 15.0
+
+
+def _start_observer(launch: Launch, zenoh_argv: list[str]) -> None:
+    """The viewer (if any), then the observer, which must be up before the first step."""
+    if launch.viewer_kind != "none":
+        launch.viewer = start_viewer(launch.viewer_kind, launch.out / "vessels" / "viewer.log")
+        if launch.viewer.web_url:
+            print(f"web viewer: {launch.viewer.web_url}", file=sys.stderr, flush=True)
+    elif not launch.quiet:
+        print(f"no viewer: recording to {launch.out / 'recording.rrd'}; open it with "
+              f"`flotilla view {launch.out}` (add --web without a display)", file=sys.stderr)
+    argv = ["observe", str(launch.scenario_path), "--fleet", launch.fleet, "--out",
+            str(launch.out), "--exit-with-parent", str(os.getpid()), *zenoh_argv]
+    if launch.viewer is not None:
+        argv += ["--connect-viewer", launch.viewer.grpc_url]
+    child = launch.spawn("observer", None, argv)
+    deadline = time.monotonic() + OBSERVER_UP_TIMEOUT_S
+    while not launch.observer_up:
+        if child.proc.poll() is not None or time.monotonic() > deadline:
+            print(f"flotilla run: the observer {child.describe_exit()}; running without a "
+                  "recording", file=sys.stderr)
+            return
+        if launch.stop_signal is not None:
+            return
+        time.sleep(0.02)
+
+
+def _finish_observer(launch: Launch) -> None:
+    """Let the observer take the last messages and close the recording."""
+    for c in launch.children:
+        if c.name != "observer" or c.proc.poll() is not None:
+            continue
+        try:
+            c.proc.wait(OBSERVER_FINISH_S)
+        except subprocess.TimeoutExpired:
+            c.proc.terminate()  # it missed some last step: it records what it has and ends
+            try:
+                c.proc.wait(TERM_GRACE_S * 2)
+            except subprocess.TimeoutExpired:
+                c.proc.kill()
+                c.proc.wait()
 
 
 def _write_pids(launch: Launch) -> None:
@@ -293,12 +365,19 @@ def _watch(launch: Launch, vessels: list[int], start_pub: Any) -> Child | None:
     next_line = time.monotonic() + 2.0
     last_progress, last_change = -2, time.monotonic()
     up_deadline = time.monotonic() + UP_TIMEOUT_S
+    warned: list[Child] = []
     while True:
         if launch.stop_signal is not None:
             return None
         running = False
         for c in launch.children:
             rc = c.proc.poll()
+            if c.name == "observer":
+                if rc not in (None, 0) and c not in warned:
+                    print(f"flotilla run: the observer (pid {c.proc.pid}) {c.describe_exit()}; "
+                          "the fleet goes on without a live view", file=sys.stderr)
+                    warned.append(c)
+                continue
             if rc is None:
                 running = running or c.vessel is not None
             elif rc != 0 or c.vessel is None:

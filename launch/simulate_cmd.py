@@ -32,10 +32,11 @@ def add_parser(sub: Any) -> None:
         "simulate",
         help="run the whole fleet in one process (the reference)",
         description="Run the reference simulation: every vessel in one process, stepped in "
-        "topological order. Writes DIR/trajectory.csv and DIR/metrics.json.",
+        "topological order. Writes DIR/trajectory.csv, DIR/metrics.json and DIR/recording.rrd.",
     )
     p.add_argument("scenario", help="scenario file, or the name of a bundled one (paper, ...)")
     p.add_argument("--out", type=Path, default=None, help="output directory (default runs/NAME)")
+    p.add_argument("--plot", action="store_true", help="write DIR/errors.png and DIR/paths.png")
     mc = p.add_argument_group("Monte Carlo")
     mc.add_argument(
         "--monte-carlo",
@@ -99,7 +100,15 @@ def run(args: argparse.Namespace) -> int:
     write_trajectory(out / "trajectory.csv", rows)
     write_metrics(out / "metrics.json", doc)
     print(summary_table(doc))
-    print(f"wrote {out / 'trajectory.csv'} and {out / 'metrics.json'}")
+    from launch.rerun_log import write_recording  # rerun is heavy: only where it is used
+
+    write_recording(scenario, rows, out / "recording.rrd")
+    written = ["trajectory.csv", "metrics.json", "recording.rrd"]
+    if args.plot:
+        from launch.figures import write_figures
+
+        written += [p.name for p in write_figures(out)]
+    print(f"wrote {', '.join(str(out / w) for w in written)}")
     return 0 if doc["converged"] else 1
 
 

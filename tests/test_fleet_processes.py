@@ -64,7 +64,7 @@ def test_lockstep_paper_equals_the_reference(
         heard = {int(k) for k in stats["received_from"]}
         assert heard == set(paper.formation.in_neighbours(v)), v
         linked = len(paper.formation.in_neighbours(v)) + len(paper.formation.out_neighbours(v))
-        assert stats["zenoh_peers"] == linked + 1, v  # + the launcher's observer session
+        assert stats["zenoh_peers"] == linked + 2, v  # + the launcher's and the observer's
 
 
 def test_lockstep_large_fleet_equals_the_reference(tmp_path: Path) -> None:
@@ -145,7 +145,7 @@ def test_no_process_survives_a_killed_launcher(tmp_path: Path) -> None:
     try:
         pids = wait_until_stepping(tmp_path, launcher)
         children = [p for name, p in pids.items() if name != "launcher"]
-        assert len(children) == 5
+        assert len(children) == 6  # leader, 4 followers, observer
         launcher.kill()
         launcher.wait()
         assert wait_gone(children, timeout=5.0) == []

@@ -4,7 +4,14 @@ import msgpack
 import numpy as np
 import pytest
 
-from common.messages import Diagnostics, MessageError, StateMessage, decode, encode
+from common.messages import (
+    Diagnostics,
+    MessageError,
+    RuntimeInfo,
+    StateMessage,
+    decode,
+    encode,
+)
 from common.metrics import EdgeSeries, edge_metrics, settle_time
 
 MSG = StateMessage(
@@ -23,6 +30,8 @@ MSG = StateMessage(
 
 def test_round_trip_is_exact() -> None:
     assert decode(encode(MSG)) == MSG
+    timed = MSG._replace(runtime=RuntimeInfo(2, ((1, 0.0101), (2, 0.0099))))
+    assert decode(encode(timed)) == timed
     leader = MSG._replace(vessel=0, diagnostics=None)
     assert decode(encode(leader)) == leader
 

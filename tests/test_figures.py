@@ -1,0 +1,141 @@
+"""The static figures (launch/figures.py) from a real run directory."""
+
+from __future__ import annotations
+
+import shutil
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from matplotlib.image import imread
+
+from launch.errors import UsageError
+from launch.figures import PIXELS, edge_styles, hybrid_intervals, vessel_colour, write_figures
+from launch.results import read_trajectory
+from launch.scenario_file import load_run_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("figures") / "paper"
+    # The real command line, so the figures read exactly what a user's run directory holds.
+    proc = subprocess.run(
+        [sys.executable, "-m", "launch", "simulate", "paper", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+@pytest.fixture(scope="module")
+def figures(run_dir: Path) -> list[Path]:
+    return write_figures(run_dir)
+
+
+def png_size(path: Path) -> tuple[int, int]:
+    """Width and height from the IHDR chunk, which a valid PNG has first."""
+    head = path.read_bytes()[:24]
+    assert head[:8] == PNG_SIGNATURE, f"{path.name} is not a PNG"
+    assert head[12:16] == b"IHDR"
+    width, height = struct.unpack(">II", head[16:24])
+    return width, height
+
+
+def test_writes_both_figures_into_the_run_directory(run_dir: Path, figures: list[Path]) -> None:
+    assert figures == [run_dir / "errors.png", run_dir / "paths.png"]
+    assert all(p.is_file() for p in figures)
+
+
+def test_figures_are_pngs_of_the_fixed_size(figures: list[Path]) -> None:
+    assert PIXELS == (1600, 1000)
+    for p in figures:
+        assert png_size(p) == PIXELS, p.name
+        img = imread(p)
+        assert img.shape[:2] == (PIXELS[1], PIXELS[0]), p.name
+
+
+def test_figures_are_not_blank(figures: list[Path]) -> None:
+    for p in figures:
+        rgb = imread(p)[:, :, :3]
+        assert rgb.std() > 0.05, f"{p.name} is nearly uniform"
+        # Quantised to 8 bits, a drawing with coloured curves, text and antialiasing has many
+        # distinct colours; a blank or single-colour canvas has one or two.
+        q = (rgb * 255).round().astype(np.int64)
+        colours = np.unique((q[..., 0] << 16) | (q[..., 1] << 8) | q[..., 2])
+        assert len(colours) > 200, p.name
+        drawn = np.stack([(colours >> 16) & 255, (colours >> 8) & 255, colours & 255], axis=1)
+        # Every follower's colour is drawn somewhere (as a curve or a marker).
+        for v in (1, 2, 3, 4):
+            target = np.array([int(vessel_colour(v)[k : k + 2], 16) for k in (1, 3, 5)])
+            assert (np.abs(drawn - target).max(axis=1) <= 3).any(), (p.name, v)
+
+
+def test_vessel_colours() -> None:
+    assert vessel_colour(0) == "#000000"
+    followers = [vessel_colour(v) for v in range(1, 16)]
+    assert len(set(followers)) == 15
+    assert all(c.startswith("#") and len(c) == 7 for c in followers)
+    assert "#000000" not in followers
+    # Stable by id, whatever the fleet: the Rerun viewer relies on it.
+    assert vessel_colour(3) == vessel_colour(3)
+
+
+def test_edge_styles_are_distinct_and_follow_the_follower(run_dir: Path) -> None:
+    formation = load_run_scenario(run_dir).formation
+    styles = edge_styles(formation)
+    assert set(styles) == {e.name for e in formation.edges}
+    assert len(set(styles.values())) == len(styles)
+    # Each follower's first in-edge wears the follower's colour, as its path does.
+    for v in formation.followers:
+        assert styles[formation.in_edges[v][0].name][0] == vessel_colour(v)
+    vessel_colours = {vessel_colour(v) for v in formation.vessels}
+    assert styles["4<-3"][0] not in vessel_colours
+
+
+def test_hybrid_intervals_of_the_paper_run(run_dir: Path) -> None:
+    scenario = load_run_scenario(run_dir)
+    rows = read_trajectory(run_dir / "trajectory.csv", scenario.dt)
+    spans = hybrid_intervals(rows, scenario.dt)
+    # At rest (omega = 0) every follower starts on the hybrid law and leaves it within a second.
+    assert spans and spans[0][0] == 0.0
+    assert all(t0 < t1 <= 1.0 for t0, t1 in spans)
+
+
+def test_missing_directory_is_a_usage_error(tmp_path: Path) -> None:
+    with pytest.raises(UsageError, match="no such run directory"):
+        write_figures(tmp_path / "nowhere")
+
+
+def test_empty_directory_is_a_usage_error(tmp_path: Path) -> None:
+    with pytest.raises(UsageError, match=r"trajectory\.csv.*scenario\.toml"):
+        write_figures(tmp_path)
+
+
+def test_directory_without_trajectory_is_a_usage_error(tmp_path: Path, run_dir: Path) -> None:
+    shutil.copyfile(run_dir / "scenario.toml", tmp_path / "scenario.toml")
+    with pytest.raises(UsageError, match=r"no trajectory\.csv"):
+        write_figures(tmp_path)
+    assert not (tmp_path / "errors.png").exists()
+
+
+def test_directory_without_scenario_is_a_usage_error(tmp_path: Path, run_dir: Path) -> None:
+    shutil.copyfile(run_dir / "trajectory.csv", tmp_path / "trajectory.csv")
+    with pytest.raises(UsageError, match=r"no scenario\.toml"):
+        write_figures(tmp_path)
+
+
+def test_figures_without_metrics_json(tmp_path: Path, run_dir: Path) -> None:
+    # A run stopped before its metrics were written can still be plotted.
+    for name in ("trajectory.csv", "scenario.toml"):
+        shutil.copyfile(run_dir / name, tmp_path / name)
+    for p in write_figures(tmp_path):
+        assert png_size(p) == PIXELS
