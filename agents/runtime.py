@@ -413,7 +413,8 @@ class VesselProcess:
                     "start_wall": self.start_wall,
                     "deadline_misses": self.deadline_misses,
                     "worst_overrun_ms": round(self.worst_overrun * 1000.0, 3),
-                    "cpu_s": round(sum(resource.getrusage(resource.RUSAGE_SELF)[:2]), 3),
+                    "rerun_imported": "rerun" in sys.modules,
+                "cpu_s": round(sum(resource.getrusage(resource.RUSAGE_SELF)[:2]), 3),
                     "max_rss_mb": round(
                         resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1
                     ),

@@ -7,10 +7,10 @@ Entities (2D, metres, the inertial frame):
     map/slots              desired formation slots around the leader
     map/formation          the formation polygon (followers in slot order)
     map/graph              communication graph: arrows neighbour -> follower
-    errors/position/<edge> |(q~_ij)_xy| (m), errors/heading/<edge> (rad), as in the paper's Fig. 3
+    errors/position/<i>_from_<j>   |(q~_ij)_xy| (m), and errors/heading/... (rad): Fig. 3
     vessels/<id>/z         z1, z2, z3;  vessels/<id>/s;  vessels/<id>/tau  tau1, tau2
     vessels/<id>/law       0 sliding, 1 hybrid, 2 hold
-    links/<edge>/age_ms    realtime: age of the neighbour message a follower used
+    links/<i>_from_<j>/age_ms      realtime: age of the neighbour message a follower used
     vessels/<id>/deadline_misses   realtime: deadline misses so far
 Timelines: `sim_time` (s) and `step`.
 """
@@ -40,6 +40,11 @@ HULL = ((0.7, 0.0), (0.35, 0.3), (-0.55, 0.3), (-0.55, -0.3), (0.35, -0.3), (0.7
 TRAIL_EVERY = 10  # steps between trail updates
 SHAPE_EVERY = 10  # steps between formation polygon / graph updates
 KEEP_STEPS = 64  # steps of poses kept for pairing the ends of an edge
+
+
+def edge_path(follower: int, neighbour: int) -> str:
+    """An edge's entity path part: `4_from_2` (Rerun escapes "<" in paths; the label keeps it)."""
+    return f"{follower}_from_{neighbour}"
 
 
 def rgb(vessel: int) -> tuple[int, int, int]:
@@ -135,9 +140,10 @@ class FleetLogger:
                     static=True)
         for e in sc.formation.edges:
             for kind in ("position", "heading"):
-                rec.log(f"errors/{kind}/{e.name}",
+                rec.log(f"errors/{kind}/{edge_path(e.follower, e.neighbour)}",
                         rr.SeriesLines(colors=[rgb(e.follower)], names=[e.name]), static=True)
-            rec.log(f"links/{e.name}/age_ms", rr.SeriesLines(names=[e.name]), static=True)
+            rec.log(f"links/{edge_path(e.follower, e.neighbour)}/age_ms",
+                    rr.SeriesLines(names=[e.name]), static=True)
         for v in sc.formation.followers:
             rec.log(f"vessels/{v}/z", rr.SeriesLines(names=["z1", "z2", "z3"]), static=True)
             rec.log(f"vessels/{v}/tau", rr.SeriesLines(names=["tau1", "tau2"]), static=True)
@@ -163,7 +169,7 @@ class FleetLogger:
         if m.runtime is not None:
             self._add(f"vessels/{v}/deadline_misses", m, float(m.runtime.deadline_misses))
             for j, age in m.runtime.link_ages:
-                self._add(f"links/{v}<-{j}/age_ms", m, age * 1000.0)
+                self._add(f"links/{edge_path(v, j)}/age_ms", m, age * 1000.0)
         self.logged[v] = self.logged.get(v, 0) + 1
         at = self.poses.setdefault(m.step, {})
         at[v] = m.pose
@@ -171,8 +177,9 @@ class FleetLogger:
             if v in (e.follower, e.neighbour) and e.follower in at and e.neighbour in at:
                 a, b = at[e.follower], at[e.neighbour]
                 dx, dy = a[0] - b[0] - e.offset[0], a[1] - b[1] - e.offset[1]
-                self._add(f"errors/position/{e.name}", m, math.hypot(dx, dy))
-                self._add(f"errors/heading/{e.name}", m, a[2] - b[2])
+                path = edge_path(e.follower, e.neighbour)
+                self._add(f"errors/position/{path}", m, math.hypot(dx, dy))
+                self._add(f"errors/heading/{path}", m, a[2] - b[2])
         if len(at) == len(self.scenario.formation.vessels):
             self.last_complete = m.step
         for old in [k for k in self.poses if k < m.step - KEEP_STEPS]:

@@ -77,6 +77,9 @@ def add_parser(sub: Any) -> None:
                    help="native: spawn the Rerun viewer; web: serve the web viewer on 127.0.0.1 "
                    "and print its URL; none: only record DIR/recording.rrd (default: native "
                    "where a display exists, otherwise none)")
+    p.add_argument("--connect-viewer", default=None, metavar="URL",
+                   help="stream to a Rerun viewer already running at this gRPC address "
+                   "(e.g. rerun+http://127.0.0.1:9876/proxy) instead of starting one")
     p.add_argument("--plot", action="store_true", help="write DIR/errors.png and DIR/paths.png")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(handler=run)
@@ -122,6 +125,7 @@ class Launch:
     observer_up: bool = False
     viewer_kind: str = "none"
     viewer: Viewer | None = None
+    viewer_url: str | None = None
     plot: bool = False
     lock: threading.Lock = field(default_factory=threading.Lock)
     started: float = field(default_factory=time.time)
@@ -206,7 +210,8 @@ def run(args: argparse.Namespace) -> int:
     launch = Launch(
         scenario, resolve(args.scenario).resolve(), args.clock, out, fleet, args.zenoh, args.quiet
     )
-    launch.viewer_kind = args.viewer or default_viewer()
+    launch.viewer_kind = "none" if args.connect_viewer else (args.viewer or default_viewer())
+    launch.viewer_url = args.connect_viewer
     launch.plot = args.plot
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
 
@@ -297,13 +302,14 @@ def _start_observer(launch: Launch, zenoh_argv: list[str]) -> None:
         launch.viewer = start_viewer(launch.viewer_kind, launch.out / "vessels" / "viewer.log")
         if launch.viewer.web_url:
             print(f"web viewer: {launch.viewer.web_url}", file=sys.stderr, flush=True)
-    elif not launch.quiet:
+        launch.viewer_url = launch.viewer.grpc_url
+    elif not launch.quiet and launch.viewer_url is None:
         print(f"no viewer: recording to {launch.out / 'recording.rrd'}; open it with "
               f"`flotilla view {launch.out}` (add --web without a display)", file=sys.stderr)
     argv = ["observe", str(launch.scenario_path), "--fleet", launch.fleet, "--out",
             str(launch.out), "--exit-with-parent", str(os.getpid()), *zenoh_argv]
-    if launch.viewer is not None:
-        argv += ["--connect-viewer", launch.viewer.grpc_url]
+    if launch.viewer_url is not None:
+        argv += ["--connect-viewer", launch.viewer_url]
     child = launch.spawn("observer", None, argv)
     deadline = time.monotonic() + OBSERVER_UP_TIMEOUT_S
     while not launch.observer_up:

@@ -6,7 +6,6 @@ import os
 import shutil
 import socket
 import subprocess
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,9 +23,20 @@ def default_viewer() -> str:
 
 
 def rerun_executable() -> str:
-    """The `rerun` CLI of this Python environment (shipped with rerun-sdk)."""
-    beside = Path(sys.executable).with_name("rerun")
-    found = str(beside) if beside.exists() else shutil.which("rerun")
+    """The Rerun viewer binary shipped with rerun-sdk.
+
+    The binary itself, not the `rerun` console script: that script is a Python wrapper whose
+    child would outlive it when the wrapper alone is stopped.
+    """
+    try:
+        import rerun_cli
+
+        binary = Path(rerun_cli.__file__).parent / "rerun"
+        if binary.exists():
+            return str(binary)
+    except ImportError:
+        pass
+    found = shutil.which("rerun")
     if not found:
         raise UsageError("the Rerun viewer (`rerun`, from rerun-sdk) is not installed")
     return found

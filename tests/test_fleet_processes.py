@@ -83,7 +83,8 @@ def test_router_mode_lockstep_equals_the_reference(tmp_path: Path) -> None:
 
 
 def test_realtime_paper_converges(tmp_path: Path) -> None:
-    r = flotilla("run", "paper", "--clock", "realtime", "--out", str(tmp_path), "--quiet")
+    r = flotilla("run", "paper", "--clock", "realtime", "--out", str(tmp_path), "--quiet",
+                 "--viewer", "none")
     assert r.returncode == 0, r.stdout + r.stderr
     doc = json.loads((tmp_path / "metrics.json").read_text())
     assert doc["mode"] == "realtime" and doc["converged"] and doc["complete"]
@@ -93,6 +94,15 @@ def test_realtime_paper_converges(tmp_path: Path) -> None:
         assert link["n"] > 2900 and 0 < link["p50_ms"] <= link["p99_ms"] <= link["max_ms"]
     assert set(doc["vessels"]) == {"0", "1", "2", "3", "4"}
     assert "age p50" in r.stdout and "deadline misses" in r.stdout
+    # the observer keeps up with the fleet at 100 Hz: it recorded (nearly) every message
+    from tests.rrd_helpers import temporal_rows
+
+    seen = json.loads((tmp_path / "observer.json").read_text())["logged"]
+    rows = temporal_rows(tmp_path / "recording.rrd")
+    for v in range(5):
+        assert seen[str(v)] >= 0.99 * 3001, seen
+        assert rows[f"/map/vessels/{v}"] == seen[str(v)]
+    assert rows["/links/4_from_3/age_ms"] > 2900
 
 
 # -- lifetimes -----------------------------------------------------------------------------

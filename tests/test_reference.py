@@ -50,7 +50,7 @@ def test_heading_derivatives_match_finite_differences(path) -> None:
 @pytest.mark.parametrize("path", PATHS, ids=["circle", "line", "lemniscate"])
 def test_leader_satisfies_the_sway_constraint(path) -> None:
     """The feasible reference obeys eq. 1's unactuated sway equation (eq. 2)."""
-    dt = 0.001  # the circle's heading has a fast start (theta0' = 5 rad/s at t = 0)
+    dt = 0.001  # the circle's heading has a fast start (theta0' = 6.7 rad/s at t = 0)
     th = headings(path, dt, 5000)
     vy = []
     dvy_model = []

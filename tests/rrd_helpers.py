@@ -1,0 +1,32 @@
+"""Reading a recording back with Rerun's own reader."""
+
+from __future__ import annotations
+
+import subprocess
+from collections import Counter
+from pathlib import Path
+
+
+def temporal_rows(rrd: Path) -> Counter[str]:
+    """Rows per entity path over the recording's temporal (non-static) chunks."""
+    from rerun.chunk import RrdReader
+
+    rows: Counter[str] = Counter()
+    for chunk in RrdReader(rrd).stream():
+        if not chunk.is_static:
+            rows[str(chunk.entity_path)] += chunk.num_rows
+    return rows
+
+
+def static_entities(rrd: Path) -> set[str]:
+    from rerun.chunk import RrdReader
+
+    return {str(c.entity_path) for c in RrdReader(rrd).stream() if c.is_static}
+
+
+def verify(rrd: Path) -> subprocess.CompletedProcess[str]:
+    """`rerun rrd verify FILE`, with the viewer binary that rerun-sdk ships."""
+    from launch.viewer import rerun_executable
+
+    return subprocess.run([rerun_executable(), "rrd", "verify", str(rrd)], capture_output=True,
+                          text=True, timeout=120)
