@@ -30,6 +30,7 @@ from common.graph import LEADER, Formation
 from common.messages import StateMessage
 from common.metrics import EdgeSeries, edge_series
 from launch.errors import UsageError
+from launch.palette import vessel_colour
 from launch.results import read_trajectory
 from launch.scenario_file import RUN_SCENARIO, load_run_scenario
 
@@ -43,27 +44,6 @@ METRICS_JSON = "metrics.json"
 FIGSIZE_IN = (10.0, 6.25)
 DPI = 160
 PIXELS = (round(FIGSIZE_IN[0] * DPI), round(FIGSIZE_IN[1] * DPI))
-
-LEADER_COLOUR = "#000000"
-# Dark, mutually distinct colours that read on white; the follower colour depends only on the
-# vessel id (never on the fleet's size), so every view of any run colours vessel i alike.
-_FOLLOWER_PALETTE = (
-    "#1f77b4",
-    "#ff7f0e",
-    "#2ca02c",
-    "#d62728",
-    "#9467bd",
-    "#8c564b",
-    "#e377c2",
-    "#7f7f7f",
-    "#bcbd22",
-    "#17becf",
-    "#393b79",
-    "#637939",
-    "#7b4173",
-    "#843c39",
-    "#8c6d31",
-)
 
 # The log panel's floor: the leader's own edges reach 1e-12 m, and decades of rounding noise
 # below a nanometre only squeeze the decades where convergence happens.
@@ -84,14 +64,6 @@ _TOLERANCE_DASH = (0, (7, 2, 1.5, 2))
 _POSE_MARKER_PT = 11.0
 # A boat-like triangle pointing along +x; rotated by theta it shows the heading.
 _BOAT = np.array([[1.0, 0.0], [-0.7, 0.6], [-0.4, 0.0], [-0.7, -0.6], [1.0, 0.0]])
-
-
-def vessel_colour(vessel: int) -> str:
-    """The colour of `vessel` in every view of a run (hex "#rrggbb"): black for the leader, a
-    fixed palette by id for the followers (repeating beyond 15 followers)."""
-    if vessel == LEADER:
-        return LEADER_COLOUR
-    return _FOLLOWER_PALETTE[(vessel - 1) % len(_FOLLOWER_PALETTE)]
 
 
 def write_figures(run_dir: Path) -> list[Path]:

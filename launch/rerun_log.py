@@ -31,7 +31,7 @@ from common.graph import LEADER
 from common.messages import StateMessage
 from common.model import Vec3
 from common.simulation import LeaderStepper
-from launch.figures import vessel_colour
+from launch.palette import vessel_colour
 
 APP_ID = "flotilla"
 LAW_CODES = {"sliding": 0.0, "hybrid": 1.0, "hold": 2.0, "leader": 3.0}

@@ -13,7 +13,8 @@ import pytest
 from matplotlib.image import imread
 
 from launch.errors import UsageError
-from launch.figures import PIXELS, edge_styles, hybrid_intervals, vessel_colour, write_figures
+from launch.figures import PIXELS, edge_styles, hybrid_intervals, write_figures
+from launch.palette import vessel_colour
 from launch.results import read_trajectory
 from launch.scenario_file import load_run_scenario
 
