@@ -59,27 +59,32 @@ def hull(pose: Vec3) -> list[tuple[float, float]]:
 
 def blueprint(scenario: Scenario) -> rrb.Blueprint:
     """The map large on the left, the error plots and per-vessel series beside it."""
-    followers = scenario.formation.followers
+    whole_run = rrb.VisibleTimeRange(
+        "sim_time", start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.infinite()
+    )
+
+    def series(origin: str, name: str) -> rrb.TimeSeriesView:
+        return rrb.TimeSeriesView(origin=origin, name=name, time_ranges=whole_run)
+
     per_vessel = rrb.Tabs(
-        *[
-            rrb.TimeSeriesView(origin=f"/vessels/{v}", name=f"vessel {v}")
-            for v in followers
-        ],
-        rrb.TimeSeriesView(origin="/links", name="link age (ms)"),
+        *[series(f"/vessels/{v}", f"vessel {v}") for v in scenario.formation.followers],
+        series("/links", "link age (ms)"),
     )
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial2DView(origin="/map", name="Map (m)"),
+            # origin "/" so that the y-up transform logged on /map applies (2D views draw y down)
+            rrb.Spatial2DView(origin="/", contents="/map/**", name="Map (m)"),
             rrb.Vertical(
-                rrb.TimeSeriesView(origin="/errors/position", name="position error |q~_ij| (m)"),
-                rrb.TimeSeriesView(origin="/errors/heading", name="heading error (rad)"),
+                series("/errors/position", "position error |q~_ij| (m)"),
+                series("/errors/heading", "heading error (rad)"),
                 per_vessel,
                 row_shares=[2, 1, 2],
             ),
             column_shares=[3, 2],
         ),
-        rrb.TimePanel(state="collapsed"),
-        collapse_panels=False,
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(timeline="sim_time", state="collapsed"),
     )
 
 
@@ -124,6 +129,8 @@ class FleetLogger:
 
     def static(self) -> None:
         sc, rec = self.scenario, self.rec
+        # The inertial frame has y up; Rerun's 2D views draw y down: mirror the map's display.
+        rec.log("map", rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
         leader = LeaderStepper(sc)
         theta, path = sc.leader.theta0, []
         for k in range(sc.steps + 1):
