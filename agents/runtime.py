@@ -30,7 +30,7 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Set
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, Protocol
@@ -38,7 +38,7 @@ from typing import Literal, Protocol
 import zenoh
 
 from agents import transport
-from agents.vessel_log import VesselLog, write_stats
+from agents.vessel_log import FLUSH_EVERY, VesselLog, write_stats
 from common import keys
 from common.messages import (
     MessageError,
@@ -62,24 +62,36 @@ STALL_REPORT_S = 5.0  # report a wait this long on stderr (and again every as lo
 LINGER_S = 10.0  # at the end, how long a producer waits for its consumers to finish
 STOP_GRACE_S = 3.0  # after a stop request, how long before the process exits regardless
 START_WAIT_S = 120.0  # realtime: how long to wait for a start time
+# realtime: behind the clock by more than this, the vessel was down (frozen); a shorter lag is a
+# loaded machine, and the steps are computed late (deadline misses) instead
+CATCH_UP_S = 0.5
 
 
 class Stepper(Protocol):
-    """One vessel's pure step, as the runtime drives it."""
+    """One vessel's pure step, as the runtime drives it (common.vessel.Follower, or the leader).
+
+    Times `now` are the vessel's own clock in seconds since the run's start: step * dt in
+    lockstep, the wall clock minus the start time in realtime.
+    """
 
     vessel: int
     in_neighbours: tuple[int, ...]
 
-    def decide(self, step: int, inbox: Mapping[int, StateMessage], wall: float) -> StateMessage:
-        """The vessel's message of `step`, computed from its in-neighbours' messages."""
+    def receive(self, msg: StateMessage, now: float) -> None:
+        """An in-neighbour's message reached the vessel at `now`."""
         ...
 
-    def hold(self, step: int, wall: float) -> StateMessage:
-        """The message of a step with no usable neighbour data (no thrust)."""
+    def step(self, step: int, now: float, wall: float = 0.0,
+             alive: Set[int] | None = None) -> StateMessage:
+        """The vessel's message of `step` (alive: in-neighbours whose token is up)."""
         ...
 
     def advance(self, msg: StateMessage) -> None:
         """Integrate over the step whose message is `msg`."""
+        ...
+
+    def resume(self, last: StateMessage, step: int) -> list[StateMessage]:
+        """Pick up at `step` after being down since `last`; the messages of the steps between."""
         ...
 
 
@@ -95,6 +107,7 @@ class ProcessOptions:
     out: Path
     start_at: float | None = None  # realtime: wall-clock start; None waits for the launcher's
     exit_with_parent: int | None = None  # the launcher's pid: exit if it goes away
+    resume: bool = False  # realtime: carry on from this vessel's own log (after a crash)
 
 
 class Stopped(Exception):
@@ -182,7 +195,7 @@ class VesselProcess:
         self.session = session
         self.stop = stop
         self.inbox = Inbox()
-        self.log = VesselLog(opts.out, opts.vessel)
+        self.log = VesselLog(opts.out, opts.vessel, 1 if opts.clock == "realtime" else FLUSH_EVERY)
         lock = opts.clock == "lockstep"
         self.state_pub = transport.declare_state_publisher(
             session, keys.state_key(opts.fleet, opts.vessel), block=lock
@@ -211,7 +224,6 @@ class VesselProcess:
         self.pending: dict[int, dict[int, StateMessage]] = {}
         self.next_step = 0  # lockstep: messages of earlier steps are duplicates
         self.history: deque[tuple[int, bytes]] = deque(maxlen=WINDOW + PROGRESS_EVERY + 2)
-        self.latest: dict[int, StateMessage] = {}
         self.progress: dict[int, int] = {}
         self.start_wall: float | None = opts.start_at
         self.ages = {j: Histogram() for j in stepper.in_neighbours}
@@ -220,7 +232,20 @@ class VesselProcess:
         self.first_step_wall: float | None = None
         self.received_from: dict[int, int] = {}
         self.peers: set[str] = set()  # every Zenoh peer linked at some progress report
+        self.alive: set[int] = set()
+        self.statuses: dict[int, str] = {}
+        self.events: list[dict[str, object]] = []  # neighbour status changes, for the record
+        self.down_steps = 0
+        self.last_msg: StateMessage | None = None
+        self.subs += [
+            transport.watch_liveliness(session, keys.alive_key(opts.fleet, j), self._on_alive)
+            for j in stepper.in_neighbours
+        ]
         self.token = transport.declare_token(session, keys.alive_key(opts.fleet, opts.vessel))
+
+    def _on_alive(self, key: str, up: bool) -> None:
+        # a set update from Zenoh's thread: the main loop reads a consistent copy
+        (self.alive.add if up else self.alive.discard)(keys.vessel_of(key))
 
     # -- receiving -------------------------------------------------------------------------
 
@@ -235,8 +260,8 @@ class VesselProcess:
                 if self.o.clock == "lockstep":
                     if m.step >= self.next_step:
                         self.pending.setdefault(m.step, {})[vessel] = m
-                elif vessel not in self.latest or m.step > self.latest[vessel].step:
-                    self.latest[vessel] = m
+                else:
+                    self.s.receive(m, time.time() - (self.start_wall or time.time()))
             elif kind == "progress":
                 self.progress[vessel] = max(self.progress.get(vessel, -2), decode_int(payload))
             elif kind == "start" and self.start_wall is None:
@@ -311,7 +336,10 @@ class VesselProcess:
         for k in range(self.o.steps + 1):
             self._wait_lockstep(k)
             wall = time.time()
-            msg = self.s.decide(k, self.pending.pop(k, {}), wall)
+            now = k * self.o.dt
+            for m in self.pending.pop(k, {}).values():
+                self.s.receive(m, now)
+            msg = self.s.step(k, now, wall)
             self.next_step = k + 1
             self._publish(msg)
             if k % PROGRESS_EVERY == 0 or k == self.o.steps:
@@ -350,22 +378,28 @@ class VesselProcess:
     def run_realtime(self) -> None:
         start = self._wait_start()
         dt = self.o.dt
-        for k in range(self.o.steps + 1):
+        k = self._resume(start) if self.o.resume else 0
+        while k <= self.o.steps:
             slot = start + k * dt
-            delay = slot - time.time()
-            self._drain(max(0.0, delay))
+            self._drain(max(0.0, slot - time.time()))
             while time.time() < slot:  # queue items woke us early: wait out the slot
                 self._drain(max(0.0, slot - time.time()))
+            behind = int((time.time() - start) / dt) - k
+            if behind * dt > CATCH_UP_S:
+                # frozen (SIGSTOP) or starved: the boat drifted on meanwhile, with no thrust
+                k = self._carry_over(self.last_msg, k + behind)
+                continue
             wall = time.time()
-            usable = all(j in self.latest for j in self.s.in_neighbours)
-            if usable:
-                ages = tuple((j, wall - self.latest[j].sent_wall) for j in self.s.in_neighbours)
-                for j, age in ages:
-                    self.ages[j].add(age)
-                msg = self.s.decide(k, self.latest, wall)
-            else:
-                ages = ()
-                msg = self.s.hold(k, wall)
+            now = wall - start
+            msg = self.s.step(k, now, wall, set(self.alive))
+            ages = tuple(
+                (j, now - self.s.view.links[j].newest.t)  # type: ignore[attr-defined]
+                for j in self.s.in_neighbours
+                if self.s.view.links[j].newest is not None  # type: ignore[attr-defined]
+            )
+            for j, age in ages:
+                self.ages[j].add(age)
+            self._note_statuses(now)
             msg = msg._replace(runtime=RuntimeInfo(self.deadline_misses, ages))
             self._publish(msg)
             if k % PROGRESS_EVERY == 0 or k == self.o.steps:
@@ -376,8 +410,40 @@ class VesselProcess:
             if overrun > 0:
                 self.deadline_misses += 1
                 self.worst_overrun = max(self.worst_overrun, overrun)
+            k += 1
 
-    # -- both ------------------------------------------------------------------------------
+    def _note_statuses(self, now: float) -> None:
+        view = getattr(self.s, "view", None)
+        if view is None:
+            return
+        for j in self.s.in_neighbours:
+            st = view.status(j, now, self.alive)
+            if self.statuses.get(j) != st:
+                self.events.append({"neighbour": j, "status": st, "t": round(now, 4)})
+                self.statuses[j] = st
+
+    def _carry_over(self, last: StateMessage | None, step: int) -> int:
+        """Record the steps the vessel was down for, as its plant drifted, and go on at `step`."""
+        if last is None:
+            return step
+        rows = self.s.resume(last, min(step, self.o.steps + 1))
+        for m in rows:
+            self.log.append(encode(m))
+        self.down_steps += len(rows)
+        return min(step, self.o.steps + 1)
+
+    def _resume(self, start: float) -> int:
+        """After a crash: the last message in this vessel's own log is its durable state."""
+        from agents.vessel_log import read_log
+
+        mine = read_log(self.o.out, self.o.vessel)
+        self.last_msg = mine[-1] if mine else None
+        if self.last_msg is None:
+            return 0
+        now_step = int((time.time() - start) / self.o.dt) + 1
+        print(f"vessel {self.o.vessel}: resuming from step {self.last_msg.step} at step "
+              f"{now_step}", file=sys.stderr)
+        return self._carry_over(self.last_msg, now_step)
 
     def _report(self, step: int) -> None:
         self.progress_pub.put(encode_int(step))
@@ -385,6 +451,7 @@ class VesselProcess:
             self.peers.update(str(z) for z in self.session.info.peers_zid())
 
     def _publish(self, msg: StateMessage) -> None:
+        self.last_msg = msg
         if self.first_step_wall is None:
             self.first_step_wall = time.time()
         data = encode(msg)
@@ -412,6 +479,12 @@ class VesselProcess:
                     "first_step_wall": self.first_step_wall,
                     "start_wall": self.start_wall,
                     "deadline_misses": self.deadline_misses,
+                "down_steps": self.down_steps,
+                "neighbour_events": self.events,
+                "links": {
+                    f"{self.o.vessel}<-{j}": vars(c)
+                    for j, c in getattr(getattr(self.s, "view", None), "counters", {}).items()
+                },
                     "worst_overrun_ms": round(self.worst_overrun * 1000.0, 3),
                     "rerun_imported": "rerun" in sys.modules,
                 "cpu_s": round(sum(resource.getrusage(resource.RUSAGE_SELF)[:2]), 3),

@@ -27,21 +27,40 @@ def stats_path(out: Path, vessel: int) -> Path:
 
 
 class VesselLog:
-    def __init__(self, out: Path, vessel: int) -> None:
+    """Appends; flush_every 1 (realtime) makes every step durable as it is taken, so that a
+    killed vessel loses nothing it had recorded."""
+
+    def __init__(self, out: Path, vessel: int, flush_every: int = FLUSH_EVERY) -> None:
         path = log_path(out, vessel)
         path.parent.mkdir(parents=True, exist_ok=True)
+        _drop_partial_record(path)
         self.f = path.open("ab")
         self.unflushed = 0
+        self.flush_every = flush_every
 
     def append(self, encoded: bytes) -> None:
         self.f.write(msgpack.packb(encoded, use_bin_type=True))
         self.unflushed += 1
-        if self.unflushed >= FLUSH_EVERY:
+        if self.unflushed >= self.flush_every:
             self.f.flush()
             self.unflushed = 0
 
     def close(self) -> None:
         self.f.close()
+
+
+def _drop_partial_record(path: Path) -> None:
+    """A process killed mid-write leaves a cut record at the end: cut it off before appending."""
+    if not path.exists():
+        return
+    unpacker = msgpack.Unpacker(raw=False)
+    unpacker.feed(path.read_bytes())
+    whole = 0
+    for _ in unpacker:
+        whole = unpacker.tell()
+    if whole != path.stat().st_size:
+        with path.open("r+b") as f:
+            f.truncate(whole)
 
 
 def read_log(out: Path, vessel: int) -> list[StateMessage]:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from common.controller import ControllerParams
@@ -20,7 +20,9 @@ from common.disturbance import (
     SinusoidalDisturbance,
 )
 from common.graph import LEADER, Formation, GraphError, build_formation
+from common.impairments import NOMINAL, Burst, Jitter, LinkChannel, LinkImpairment
 from common.model import Vec3, VesselParams, VesselState
+from common.neighbours import LinkPolicy
 from common.reference import (
     CirclePath,
     LemniscatePath,
@@ -63,6 +65,48 @@ class MetricsConfig:
     final_window_s: float = 5.0
 
 
+FAULT_KINDS = ("kill", "freeze", "cut")
+
+
+@dataclass(frozen=True, slots=True)
+class Fault:
+    """A scripted vessel fault at simulated time at_s, for duration_s (inf: for good).
+
+    kill: SIGKILL the process, restart it after duration_s; freeze: SIGSTOP, SIGCONT after;
+    cut: the vessel's links, in and out, lose every message meanwhile.
+    """
+
+    vessel: int
+    kind: str
+    at_s: float
+    duration_s: float = math.inf
+
+    @property
+    def until_s(self) -> float:
+        return self.at_s + self.duration_s
+
+
+@dataclass(frozen=True, slots=True)
+class NetworkConfig:
+    """Impairments per link (neighbour -> follower) and the followers' neighbour policy."""
+
+    default: LinkImpairment = NOMINAL
+    links: Mapping[tuple[int, int], LinkImpairment] = field(default_factory=dict)
+    seed: int = 0
+    policy: LinkPolicy = field(default_factory=LinkPolicy)
+
+    def impairments(
+        self, follower: int, neighbour: int, faults: tuple[Fault, ...] = ()
+    ) -> tuple[LinkImpairment, ...]:
+        own = self.links.get((follower, neighbour), self.default)
+        cuts = tuple(
+            LinkImpairment(loss=1.0, from_s=f.at_s, until_s=f.until_s)
+            for f in faults
+            if f.kind == "cut" and f.vessel in (follower, neighbour)
+        )
+        return (own, *cuts)
+
+
 @dataclass(frozen=True, slots=True)
 class Scenario:
     name: str
@@ -75,6 +119,17 @@ class Scenario:
     formation: Formation
     followers: Mapping[int, FollowerConfig]
     metrics: MetricsConfig
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    faults: tuple[Fault, ...] = ()
+
+    def channels(self, follower: int) -> dict[int, LinkChannel]:
+        """The impaired links into `follower`, by neighbour (nominal links are left out)."""
+        out = {}
+        for e in self.formation.in_edges[follower]:
+            imps = self.network.impairments(follower, e.neighbour, self.faults)
+            if any(not i.is_nominal for i in imps):
+                out[e.neighbour] = LinkChannel(imps, self.network.seed, follower, e.neighbour)
+        return out
 
     @property
     def steps(self) -> int:
@@ -215,6 +270,8 @@ def parse_scenario(
     _parse_disturbance(_Table(fleet_disturbance, "disturbance"), LEADER)
     leader = _parse_leader(top.table("leader"))
 
+    raw_network = top.raw("network", {})
+    raw_faults = top.raw("fault", [])
     raw_followers = top.raw("follower")
     if not isinstance(raw_followers, list) or not raw_followers:
         raise ScenarioError("follower", "expected one or more [[follower]] tables")
@@ -254,10 +311,13 @@ def parse_scenario(
         formation = build_formation(slots, neighbours)
     except GraphError as exc:
         raise ScenarioError("follower", str(exc)) from exc
+    network = _parse_network(_Table(raw_network, "network"), formation)
+    faults = _parse_faults(raw_faults, formation)
     if check_reference:
         _check_reference(model, leader, dt, duration)
     return Scenario(
-        name, description, dt, duration, model, gains, leader, formation, followers, metrics
+        name, description, dt, duration, model, gains, leader, formation, followers, metrics,
+        network, faults,
     )
 
 
@@ -344,6 +404,123 @@ def _parse_disturbance(t: _Table, vessel: int) -> Disturbance:
         )
     t.done()
     return out
+
+
+IMPAIRMENT_KEYS = ("delay_ms", "jitter", "jitter_ms", "loss", "burst", "duplicate", "reorder",
+                   "reorder_ms")
+
+
+def _parse_impairment(t: _Table, base: LinkImpairment = NOMINAL) -> LinkImpairment:
+    jitter = Jitter(
+        t.string("jitter", base.jitter.kind, ("none", "uniform", "normal", "exponential")),  # type: ignore[arg-type]
+        t.number("jitter_ms", base.jitter.ms, non_negative=True),
+    )
+    if jitter.kind != "none" and jitter.ms == 0.0:
+        raise ScenarioError(t.key("jitter_ms"), f"jitter {jitter.kind!r} needs jitter_ms > 0")
+    burst = base.burst
+    if t.has("burst"):
+        b = t.table("burst")
+        burst = Burst(
+            _probability(b, "p_enter"), _probability(b, "p_exit"),
+            _probability(b, "loss_bad", 1.0), _probability(b, "loss_good", 0.0),
+        )
+        b.done()
+    return LinkImpairment(
+        delay_ms=t.number("delay_ms", base.delay_ms, non_negative=True),
+        jitter=jitter,
+        loss=_probability(t, "loss", base.loss),
+        burst=burst,
+        duplicate=_probability(t, "duplicate", base.duplicate),
+        reorder=_probability(t, "reorder", base.reorder),
+        reorder_ms=t.number("reorder_ms", base.reorder_ms, non_negative=True),
+        from_s=t.number("from_s", base.from_s, non_negative=True),
+        until_s=t.number("until_s", base.until_s, positive=True, allow_inf=True),
+    )
+
+
+def _probability(t: _Table, name: str, default: Any = _MISSING) -> float:
+    p = t.number(name, default, non_negative=True)
+    if p > 1.0:
+        raise ScenarioError(t.key(name), f"a probability must be within [0, 1], got {p}")
+    return p
+
+
+def _parse_network(t: _Table, formation: Formation) -> NetworkConfig:
+    default = _parse_impairment(t)
+    d = LinkPolicy()
+    policy = LinkPolicy(
+        t.number("stale_after_s", d.stale_after_s, positive=True),
+        t.number("lost_after_s", d.lost_after_s, positive=True),
+        _boolean(t, "compensate", d.compensate),
+    )
+    if policy.lost_after_s < policy.stale_after_s:
+        raise ScenarioError(t.key("lost_after_s"), "must not be below stale_after_s")
+    seed = t.integer("seed", 0)
+    links: dict[tuple[int, int], LinkImpairment] = {}
+    raw_links = t.raw("link", [])
+    if not isinstance(raw_links, list):
+        raise ScenarioError(t.key("link"), "expected [[network.link]] tables")
+    edges = {(e.follower, e.neighbour) for e in formation.edges}
+    for n, raw in enumerate(raw_links):
+        lt = _Table(raw, f"network.link[{n}]")
+        key = (lt.integer("follower"), lt.integer("neighbour"))
+        if key not in edges:
+            raise ScenarioError(lt.key("follower"),
+                                f"there is no edge {key[0]}<-{key[1]} in the graph")
+        links[key] = _parse_impairment(lt, default)
+        lt.done()
+    t.done()
+    return NetworkConfig(default, links, seed, policy)
+
+
+def _boolean(t: _Table, name: str, default: bool) -> bool:
+    v = t.raw(name, default)
+    if not isinstance(v, bool):
+        raise ScenarioError(t.key(name), f"expected true or false, got {_kind(v)}")
+    return v
+
+
+def _parse_faults(raw: Any, formation: Formation) -> tuple[Fault, ...]:
+    if not isinstance(raw, list):
+        raise ScenarioError("fault", "expected [[fault]] tables")
+    out = []
+    for n, item in enumerate(raw):
+        t = _Table(item, f"fault[{n}]")
+        vessel = t.integer("vessel")
+        if vessel not in formation.vessels:
+            raise ScenarioError(t.key("vessel"), f"no vessel {vessel} in the fleet")
+        out.append(Fault(vessel, t.string("kind", choices=FAULT_KINDS),
+                         t.number("at_s", non_negative=True),
+                         t.number("duration_s", math.inf, positive=True, allow_inf=True)))
+        t.done()
+    return tuple(out)
+
+
+def with_network(
+    scenario: Scenario,
+    delay_ms: float | None = None,
+    jitter_ms: float | None = None,
+    loss: float | None = None,
+    compensate: bool | None = None,
+    seed: int | None = None,
+) -> Scenario:
+    """The scenario with every link's impairment (and the policy) changed, e.g. for a sweep."""
+    net = scenario.network
+
+    def change(imp: LinkImpairment) -> LinkImpairment:
+        return replace(
+            imp,
+            delay_ms=imp.delay_ms if delay_ms is None else delay_ms,
+            jitter=imp.jitter if jitter_ms is None else Jitter(
+                "uniform" if jitter_ms > 0 else "none", jitter_ms),
+            loss=imp.loss if loss is None else loss,
+        )
+
+    policy = net.policy if compensate is None else replace(net.policy, compensate=compensate)
+    return replace(scenario, network=NetworkConfig(
+        change(net.default), {k: change(v) for k, v in net.links.items()},
+        net.seed if seed is None else seed, policy,
+    ))
 
 
 def _check_reference(model: VesselParams, leader: LeaderConfig, dt: float, duration: float) -> None:

@@ -72,23 +72,38 @@ NOMINAL = LinkImpairment()
 
 
 class LinkChannel:
-    """The impairment of one link with its random state: call once per message, in order."""
+    """The impairments of one link with their random state: call once per message, in order.
 
-    def __init__(self, impairment: LinkImpairment, seed: int, follower: int, neighbour: int):
-        self.imp = impairment
+    Several impairments may apply to one link (a configured one and a scripted cut, say): a
+    message must survive each that is active, and their delays add up.
+    """
+
+    def __init__(
+        self, impairments: tuple[LinkImpairment, ...], seed: int, follower: int, neighbour: int
+    ) -> None:
+        self.imps = tuple(i for i in impairments if not i.is_nominal)
         self.rng = random.Random(f"flotilla-link/{seed}/{follower}<-{neighbour}")
-        self.bad = False
+        self.bad = [False] * len(self.imps)
 
     def deliveries(self, t: float) -> list[float]:
         """Delays (s) after which a message sent at time t arrives; [] if it is lost."""
-        imp = self.imp
-        if imp.is_nominal or not imp.active(t):
-            return [0.0]
+        delays = [0.0]
+        for n, imp in enumerate(self.imps):
+            if not imp.active(t):
+                continue
+            extra = self._one(n, imp)
+            if not extra:
+                return []
+            delays = [d + e for d in delays for e in extra][:2]
+        return delays
+
+    def _one(self, n: int, imp: LinkImpairment) -> list[float]:
         rng = self.rng
         if imp.burst is not None:
             b = imp.burst
-            self.bad = (rng.random() >= b.p_exit) if self.bad else (rng.random() < b.p_enter)
-            if rng.random() < (b.loss_bad if self.bad else b.loss_good):
+            bad = self.bad[n]
+            self.bad[n] = bad = (rng.random() >= b.p_exit) if bad else (rng.random() < b.p_enter)
+            if rng.random() < (b.loss_bad if bad else b.loss_good):
                 return []
         if imp.loss > 0.0 and rng.random() < imp.loss:
             return []
@@ -97,5 +112,5 @@ class LinkChannel:
             delay += imp.reorder_ms / 1000.0
         out = [delay]
         if imp.duplicate > 0.0 and rng.random() < imp.duplicate:
-            out.append(delay + (imp.delay_ms + imp.jitter.draw(rng)) / 1000.0 * 0.5)
+            out.append(delay + imp.jitter.draw(rng) / 1000.0)
         return out

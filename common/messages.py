@@ -15,7 +15,7 @@ import msgpack
 from common.model import Vec3
 
 SCHEMA_VERSION = 1
-LAWS = ("sliding", "hybrid", "hold", "leader")
+LAWS = ("sliding", "hybrid", "hold", "down")
 
 
 class MessageError(ValueError):

@@ -11,15 +11,9 @@ from dataclasses import dataclass
 
 from common.config import Scenario
 from common.messages import StateMessage
+from common.neighbours import NeighbourView
 from common.reference import advance_heading, leader_sample
-from common.vessel import (
-    FollowerMemory,
-    FollowerSetup,
-    follower_advance,
-    follower_decide,
-    leader_message,
-    start_memory,
-)
+from common.vessel import Follower, FollowerSetup, leader_message, start_memory
 
 
 def follower_setup(scenario: Scenario, vessel: int) -> FollowerSetup:
@@ -50,25 +44,37 @@ class LeaderStepper:
         return advance_heading(sc.model, sc.leader.path, theta, step * sc.dt, sc.dt)
 
 
+def make_follower(scenario: Scenario, vessel: int, lockstep: bool = True) -> Follower:
+    """Follower `vessel` at its initial state, with the scenario's links into it (in lockstep,
+    delays count in whole steps; in realtime, in seconds on the wall clock)."""
+    view = NeighbourView(scenario.formation.in_edges[vessel], scenario.channels(vessel),
+                         scenario.network.policy, quantum=scenario.dt if lockstep else 0.0)
+    return Follower(follower_setup(scenario, vessel),
+                    start_memory(scenario.followers[vessel].initial), view)
+
+
 def simulate(scenario: Scenario) -> list[StateMessage]:
-    """Every vessel's message at every step k = 0 .. steps, in step then topological order."""
+    """Every vessel's message at every step k = 0 .. steps, in step then topological order.
+
+    A vessel process's faults (kill, freeze) need processes: here only the network's
+    impairments and cuts apply.
+    """
     leader = LeaderStepper(scenario)
-    setups = {v: follower_setup(scenario, v) for v in scenario.formation.followers}
-    mems: dict[int, FollowerMemory] = {
-        v: start_memory(scenario.followers[v].initial) for v in setups
-    }
+    followers = {v: make_follower(scenario, v) for v in scenario.formation.followers}
     theta = scenario.leader.theta0
     rows: list[StateMessage] = []
     for k in range(scenario.steps + 1):
-        inbox = {0: leader.message(k, theta)}
-        rows.append(inbox[0])
-        for v, setup in setups.items():
-            msg, mems[v] = follower_decide(setup, mems[v], k, inbox)
-            inbox[v] = msg
-            rows.append(msg)
+        now = k * scenario.dt
+        sent = {0: leader.message(k, theta)}
+        rows.append(sent[0])
+        for v, f in followers.items():
+            for j in f.in_neighbours:
+                f.receive(sent[j], now)
+            sent[v] = f.step(k, now)
+            rows.append(sent[v])
         if k == scenario.steps:
             break
         theta = leader.next_heading(k, theta)
-        for v, setup in setups.items():
-            mems[v] = follower_advance(setup, mems[v], inbox[v])
+        for v, f in followers.items():
+            f.advance(sent[v])
     return rows

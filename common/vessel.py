@@ -7,7 +7,7 @@ inputs, publish; then integrate the plant over [t_k, t_k + dt] with the inputs h
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Set
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -31,6 +31,7 @@ from common.model import (
     rk4_step,
     rotate,
 )
+from common.neighbours import NeighbourView
 from common.reference import LeaderSample
 
 
@@ -67,12 +68,14 @@ def follower_decide(
     step: int,
     inbox: Mapping[int, StateMessage],
     wall: float = 0.0,
+    edges: tuple[Edge, ...] | None = None,
 ) -> tuple[StateMessage, FollowerMemory]:
-    """Controls for step `step` from the in-neighbours' messages of that step."""
+    """Controls for step `step` from the in-neighbours' messages in `inbox` (over `edges`, by
+    default all of the follower's, with their weights)."""
     s = mem.state
     t = step * setup.dt
     neighbours = []
-    for e in setup.edges:
+    for e in setup.edges if edges is None else edges:
         m = inbox[e.neighbour]
         neighbours.append(
             NeighbourInput(e.weight, e.offset, relative_pose(s, m.pose), m.qd, m.qdd, m.qddd)
@@ -152,3 +155,56 @@ def leader_message(sample: LeaderSample, step: int, wall: float = 0.0) -> StateM
         sample.qddd,
         None,
     )
+
+
+@dataclass
+class Follower:
+    """A follower as every run mode drives it: messages in, one step out, the plant advanced.
+
+    Between the network and the controller sits its NeighbourView (impairments, staleness,
+    prediction, re-weighting): the reference simulation and the vessel process share all of it.
+    """
+
+    setup: FollowerSetup
+    mem: FollowerMemory
+    view: NeighbourView
+
+    @property
+    def vessel(self) -> int:
+        return self.setup.vessel
+
+    @property
+    def in_neighbours(self) -> tuple[int, ...]:
+        return tuple(e.neighbour for e in self.setup.edges)
+
+    def receive(self, msg: StateMessage, now: float) -> None:
+        self.view.receive(msg, now)
+
+    def step(self, step: int, now: float, wall: float = 0.0,
+             alive: Set[int] | None = None) -> StateMessage:
+        """The follower's message of `step`; `now` is its own time on the clock it runs by."""
+        self.view.release(now)
+        edges, inbox, _ = self.view.inputs(now, alive)
+        if inbox:
+            msg, self.mem = follower_decide(self.setup, self.mem, step, inbox, wall, edges)
+        else:
+            msg, self.mem = follower_hold(self.setup, self.mem, step, wall)
+        return msg
+
+    def advance(self, msg: StateMessage) -> None:
+        self.mem = follower_advance(self.setup, self.mem, msg)
+
+    def resume(self, last: StateMessage, step: int) -> list[StateMessage]:
+        """Carry on from the last recorded message after being down until `step`: the plant
+        drifted with no thrust meanwhile. Returns the reconstructed messages of the steps
+        between (law "down"), so that a record shows the drift."""
+        self.mem = start_memory(VesselState(*last.pose, *last.nu))
+        self.mem = follower_advance(self.setup, self.mem, last)
+        out = []
+        for k in range(last.step + 1, step):
+            msg, self.mem = follower_hold(self.setup, self.mem, k)
+            msg = msg._replace(diagnostics=msg.diagnostics._replace(law="down")  # type: ignore[union-attr]
+                               )
+            out.append(msg)
+            self.mem = follower_advance(self.setup, self.mem, msg)
+        return out

@@ -10,12 +10,13 @@ from pathlib import Path
 from typing import Any
 
 from agents import transport
-from agents.follower import FollowerStepper
 from agents.runtime import ProcessOptions, Stepper, run_process
 from common import keys
 from common.config import Scenario
 from common.graph import LEADER
+from common.simulation import make_follower
 from launch.errors import UsageError
+from launch.network_args import add_network_arguments, apply_network_arguments
 from launch.scenario_file import load_scenario
 from leader.virtual import VirtualLeader
 
@@ -49,7 +50,11 @@ def _common_arguments(p: argparse.ArgumentParser) -> None:
         "(default: wait for the launcher's start message)",
     )
     p.add_argument("--exit-with-parent", type=int, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--resume", action="store_true",
+                   help="realtime: carry on from this vessel's own log in DIR (after a crash); "
+                   "the plant drifted with no thrust while the process was down")
     transport.add_zenoh_arguments(p)
+    add_network_arguments(p)
 
 
 def add_parsers(sub: Any) -> None:
@@ -109,6 +114,7 @@ def _options(args: argparse.Namespace, scenario: Scenario, vessel: int) -> Proce
         out=args.out or Path("runs") / scenario.name,
         start_at=parse_start(args.start_at),
         exit_with_parent=args.exit_with_parent,
+        resume=args.resume,
     )
 
 
@@ -121,6 +127,7 @@ def _run(opts: ProcessOptions, stepper: Stepper) -> int:
 
 def run_vessel(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario, check_reference=False)  # the leader's business
+    scenario = apply_network_arguments(scenario, args)
     if args.id == LEADER:
         raise UsageError("--id 0 is the leader: run `flotilla leader` for it")
     if args.id not in scenario.followers:
@@ -128,7 +135,8 @@ def run_vessel(args: argparse.Namespace) -> int:
             f"--id {args.id}: no such follower in scenario {scenario.name!r} "
             f"(followers: {', '.join(map(str, sorted(scenario.followers)))})"
         )
-    return _run(_options(args, scenario, args.id), FollowerStepper.from_scenario(scenario, args.id))
+    follower = make_follower(scenario, args.id, lockstep=args.clock == "lockstep")
+    return _run(_options(args, scenario, args.id), follower)
 
 
 def run_leader(args: argparse.Namespace) -> int:

@@ -8,6 +8,7 @@ metrics.json as `flotilla simulate`. It never steps a vessel itself.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import shutil
 import signal
@@ -26,6 +27,7 @@ from common.config import Scenario
 from common.graph import LEADER
 from common.messages import MessageError, StateMessage, decode_int, encode_float
 from launch.errors import UsageError
+from launch.network_args import add_network_arguments, apply_network_arguments, network_argv
 from launch.results import (
     metrics_document,
     run_metrics,
@@ -82,6 +84,7 @@ def add_parser(sub: Any) -> None:
                    "(e.g. rerun+http://127.0.0.1:9876/proxy) instead of starting one")
     p.add_argument("--plot", action="store_true", help="write DIR/errors.png and DIR/paths.png")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    add_network_arguments(p)
     p.set_defaults(handler=run)
 
 
@@ -123,6 +126,10 @@ class Launch:
     progress: dict[int, int] = field(default_factory=dict)
     alive: set[int] = field(default_factory=set)
     observer_up: bool = False
+    killed_on_purpose: set[int] = field(default_factory=set)
+    actions: list[tuple[float, str, int]] = field(default_factory=list)  # (wall, what, vessel)
+    fault_log: list[dict[str, Any]] = field(default_factory=list)
+    start_at: float | None = None
     viewer_kind: str = "none"
     viewer: Viewer | None = None
     viewer_url: str | None = None
@@ -152,6 +159,7 @@ class Launch:
     def stop_all(self) -> None:
         live = [c for c in self.children if c.proc.poll() is None]
         for c in live:
+            c.proc.send_signal(signal.SIGCONT)  # a frozen vessel must be able to stop
             c.proc.send_signal(signal.SIGTERM)
         deadline = time.monotonic() + TERM_GRACE_S
         for c in live:
@@ -160,6 +168,20 @@ class Launch:
             except subprocess.TimeoutExpired:
                 c.proc.kill()
                 c.proc.wait()
+
+    def schedule_faults(self, start_at: float) -> None:
+        """Scripted faults, on the wall clock of a realtime run that starts at start_at."""
+        self.start_at = start_at
+        undo = {"kill": "restart", "freeze": "continue"}
+        for f in self.scenario.faults:
+            if f.kind in undo:
+                self.actions.append((start_at + f.at_s, f.kind, f.vessel))
+                if math.isfinite(f.duration_s):
+                    self.actions.append((start_at + f.until_s, undo[f.kind], f.vessel))
+        self.actions.sort()
+
+    def child_of(self, vessel: int) -> Child:
+        return [c for c in self.children if c.vessel == vessel][-1]
 
     def vessel_argv(self, vessel: int, zenoh_args: list[str]) -> list[str]:
         cmd = ["leader"] if vessel == LEADER else ["vessel", "--id", str(vessel)]
@@ -175,6 +197,7 @@ class Launch:
             "--exit-with-parent",
             str(os.getpid()),
             *zenoh_args,
+            *self.network_argv,
         ]
 
     # -- Zenoh observation -----------------------------------------------------------------
@@ -197,12 +220,16 @@ class Launch:
 
 
 def run(args: argparse.Namespace) -> int:
-    scenario = load_scenario(args.scenario)
+    scenario = apply_network_arguments(load_scenario(args.scenario), args)
     fleet = args.fleet or f"{scenario.name}-{os.getpid()}"
     try:
         keys.check_fleet(fleet)
     except ValueError as exc:
         raise UsageError(f"--fleet: {exc}") from None
+    process_faults = sorted({f.kind for f in scenario.faults if f.kind in ("kill", "freeze")})
+    if process_faults and args.clock != "realtime":
+        raise UsageError(f"fault kinds {', '.join(process_faults)} act on processes on the wall "
+                         "clock: run them with --clock realtime (cuts work in both clocks)")
     out: Path = args.out or Path("runs") / scenario.name
     shutil.rmtree(out / "vessels", ignore_errors=True)  # logs append: start from none
     (out / "vessels").mkdir(parents=True, exist_ok=True)
@@ -210,6 +237,7 @@ def run(args: argparse.Namespace) -> int:
     launch = Launch(
         scenario, resolve(args.scenario).resolve(), args.clock, out, fleet, args.zenoh, args.quiet
     )
+    launch.network_argv = network_argv(args)
     launch.viewer_kind = "none" if args.connect_viewer else (args.viewer or default_viewer())
     launch.viewer_url = args.connect_viewer
     launch.plot = args.plot
@@ -266,6 +294,7 @@ def _run(launch: Launch) -> int:
         transport.watch_liveliness(session, keys.observer_key(launch.fleet), launch.on_observer)
         start_pub = session.declare_publisher(keys.start_key(launch.fleet))
         _start_observer(launch, observer_argv)
+        launch.zenoh_args = zenoh_args
         for v in vessels:
             name = "leader" if v == LEADER else f"vessel-{v}"
             launch.spawn(name, v, launch.vessel_argv(v, zenoh_args[v]))
@@ -338,6 +367,31 @@ def _finish_observer(launch: Launch) -> None:
                 c.proc.wait()
 
 
+def _act_on_faults(launch: Launch, start_at: float) -> None:
+    now = time.time()
+    while launch.actions and launch.actions[0][0] <= now:
+        _, what, v = launch.actions.pop(0)
+        child = launch.child_of(v)
+        if what == "kill":
+            launch.killed_on_purpose.add(child.proc.pid)
+            child.proc.send_signal(signal.SIGKILL)
+            child.proc.wait()
+        elif what == "restart":
+            name = "leader" if v == LEADER else f"vessel-{v}"
+            argv = [*launch.vessel_argv(v, launch.zenoh_args[v]), "--resume", "--start-at",
+                    repr(start_at)]
+            child = launch.spawn(name, v, argv)
+            _write_pids(launch)
+        elif what == "freeze":
+            child.proc.send_signal(signal.SIGSTOP)
+        else:
+            child.proc.send_signal(signal.SIGCONT)
+        launch.fault_log.append({"what": what, "vessel": v, "pid": child.proc.pid,
+                                 "t": round(now - start_at, 3)})
+        if not launch.quiet:
+            print(f"  fault: {what} vessel {v} at t = {now - start_at:.2f} s", file=sys.stderr)
+
+
 def _write_pids(launch: Launch) -> None:
     """DIR/processes.json: every process of the run by name, for a user (or test) to find."""
     import json
@@ -376,8 +430,12 @@ def _watch(launch: Launch, vessels: list[int], start_pub: Any) -> Child | None:
         if launch.stop_signal is not None:
             return None
         running = False
+        if start_at is not None:
+            _act_on_faults(launch, start_at)
         for c in launch.children:
             rc = c.proc.poll()
+            if c.proc.pid in launch.killed_on_purpose:
+                continue
             if c.name == "observer":
                 if rc not in (None, 0) and c not in warned:
                     print(f"flotilla run: the observer (pid {c.proc.pid}) {c.describe_exit()}; "
@@ -392,11 +450,15 @@ def _watch(launch: Launch, vessels: list[int], start_pub: Any) -> Child | None:
             return None
         with launch.lock:
             alive = set(launch.alive)
-            slowest = min((launch.progress.get(v, -1) for v in vessels), default=-1)
+            running_vessels = {c.vessel for c in launch.children
+                               if c.vessel is not None and c.proc.poll() is None}
+            slowest = min((launch.progress.get(v, -1) for v in vessels if v in running_vessels),
+                          default=-1)
         now = time.monotonic()
         if launch.clock == "realtime":
             if start_at is None and alive >= set(vessels):
                 start_at = time.time() + START_MARGIN_S
+                launch.schedule_faults(start_at)
             if start_at is None and now > up_deadline:
                 raise UsageError(
                     f"vessels {sorted(set(vessels) - alive)} did not come up "
@@ -440,6 +502,13 @@ def _write_results(launch: Launch, partial: bool) -> int:
         "rows_per_vessel": {str(v): n for v, n in counts.items()},
         "launch_to_first_step_s": (max(firsts) - launch.started) if firsts else None,
         "zenoh": launch.zenoh_mode,
+    }
+    if sc.faults:
+        extra["faults"] = launch.fault_log
+    extra["neighbours"] = {
+        str(v): {"events": s.get("neighbour_events", []), "links": s.get("links", {}),
+                 "down_steps": s.get("down_steps", 0)}
+        for v, s in stats.items() if v != LEADER
     }
     if launch.clock == "realtime":
         extra["links"] = {e: a for s in stats.values() for e, a in s["link_age"].items()}

@@ -17,6 +17,7 @@ from common.config import Scenario, with_initial_poses
 from common.montecarlo import PoseBox, draw_initial_poses
 from common.simulation import simulate
 from launch.errors import UsageError
+from launch.network_args import add_network_arguments, apply_network_arguments
 from launch.results import (
     metrics_document,
     run_metrics,
@@ -37,6 +38,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument("scenario", help="scenario file, or the name of a bundled one (paper, ...)")
     p.add_argument("--out", type=Path, default=None, help="output directory (default runs/NAME)")
     p.add_argument("--plot", action="store_true", help="write DIR/errors.png and DIR/paths.png")
+    add_network_arguments(p)
     mc = p.add_argument_group("Monte Carlo")
     mc.add_argument(
         "--monte-carlo",
@@ -78,7 +80,7 @@ def output_dir(args: argparse.Namespace, scenario: Scenario) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    scenario = load_scenario(args.scenario)
+    scenario = apply_network_arguments(load_scenario(args.scenario), args)
     if args.monte_carlo < 0:
         raise UsageError(f"--monte-carlo {args.monte_carlo}: must be a positive count")
     if args.jobs < 1:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Set
 from dataclasses import dataclass
 
 from common.config import Scenario
@@ -21,11 +21,24 @@ class VirtualLeader:
     def from_scenario(cls, scenario: Scenario) -> VirtualLeader:
         return cls(LeaderStepper(scenario), scenario.leader.theta0)
 
-    def decide(self, step: int, inbox: Mapping[int, StateMessage], wall: float) -> StateMessage:
-        return self.reference.message(step, self.theta, wall)
+    def receive(self, msg: StateMessage, now: float) -> None:
+        raise AssertionError("the leader listens to no one")
 
-    def hold(self, step: int, wall: float) -> StateMessage:
-        return self.decide(step, {}, wall)  # the reference needs no one
+    def step(self, step: int, now: float, wall: float = 0.0,
+             alive: Set[int] | None = None) -> StateMessage:
+        return self.reference.message(step, self.theta, wall)
 
     def advance(self, msg: StateMessage) -> None:
         self.theta = self.reference.next_heading(msg.step, self.theta)
+
+    def resume(self, last: StateMessage, step: int) -> list[StateMessage]:
+        """The reference is a function of time: walk the heading on, and the steps between are
+        the reference's own (a virtual leader has no plant to drift)."""
+        self.theta = last.pose[2]
+        self.advance(last)
+        out = []
+        for k in range(last.step + 1, step):
+            m = self.step(k, k * self.reference.scenario.dt)
+            out.append(m)
+            self.advance(m)
+        return out

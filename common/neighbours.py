@@ -1,0 +1,145 @@
+"""What a follower makes of its in-neighbours' messages: the layer between the network and the
+controller. It applies each link's impairments, orders what arrives, tells fresh from stale and
+lost neighbours, optionally predicts a neighbour forward by its message's age, and re-weights the
+controller over the neighbours that remain.
+
+Policy (documented in the README), with `quiet` the time since a neighbour's newest message
+arrived and `age` how old that message is (own simulated time minus the message's):
+- fresh (quiet <= stale_after_s): used as it is, or predicted forward by its age when
+  `compensate` is on.
+- stale (stale_after_s < quiet <= lost_after_s): extrapolated forward by its age from its
+  velocity, acceleration and jerk.
+- lost (quiet > lost_after_s, never heard, or its liveliness token is gone): left out; the
+  weights of the remaining neighbours are scaled to sum to 1 again.
+- no neighbour left: the follower holds: no thrust, so it drifts to rest ("hold").
+A lost neighbour whose messages come back is fresh again at once.
+"""
+
+from __future__ import annotations
+
+import heapq
+from collections.abc import Mapping, Set
+from dataclasses import dataclass, field
+
+from common.graph import Edge
+from common.impairments import LinkChannel
+from common.messages import StateMessage
+from common.model import Vec3
+
+FRESH, STALE, LOST = "fresh", "stale", "lost"
+
+
+@dataclass(frozen=True, slots=True)
+class LinkPolicy:
+    stale_after_s: float = 0.05
+    lost_after_s: float = 0.5
+    compensate: bool = False
+
+
+def predict(m: StateMessage, h: float) -> StateMessage:
+    """The neighbour h seconds after its message, by a cubic Taylor expansion of q."""
+    if h == 0.0:
+        return m
+    h2, h3 = h * h / 2.0, h * h * h / 6.0
+    q = tuple(p + h * v + h2 * a + h3 * j for p, v, a, j in zip(m.pose, m.qd, m.qdd, m.qddd,
+                                                                 strict=True))
+    qd = tuple(v + h * a + h2 * j for v, a, j in zip(m.qd, m.qdd, m.qddd, strict=True))
+    qdd = tuple(a + h * j for a, j in zip(m.qdd, m.qddd, strict=True))
+    return m._replace(pose=_v3(q), qd=_v3(qd), qdd=_v3(qdd))
+
+
+def _v3(t: tuple[float, ...]) -> Vec3:
+    return (t[0], t[1], t[2])
+
+
+@dataclass
+class _Link:
+    channel: LinkChannel | None
+    newest: StateMessage | None = None
+    arrived: float = 0.0  # when the newest message arrived
+    queue: list[tuple[float, int, StateMessage]] = field(default_factory=list)
+
+
+@dataclass
+class LinkCounters:
+    received: int = 0
+    lost: int = 0
+    duplicated: int = 0
+    out_of_order: int = 0  # arrived after a newer message of the same neighbour: dropped
+
+
+class NeighbourView:
+    """The in-neighbours of one follower as its controller sees them."""
+
+    def __init__(
+        self,
+        edges: tuple[Edge, ...],
+        channels: Mapping[int, LinkChannel] | None = None,
+        policy: LinkPolicy | None = None,
+        quantum: float = 0.0,
+    ) -> None:
+        """quantum: in lockstep, dt; delays are then rounded to whole steps (0: realtime)."""
+        self.edges = edges
+        self.quantum = quantum
+        self.policy = policy or LinkPolicy()
+        channels = channels or {}
+        self.links = {e.neighbour: _Link(channels.get(e.neighbour)) for e in edges}
+        self.counters = {e.neighbour: LinkCounters() for e in edges}
+        self._seq = 0
+
+    def receive(self, m: StateMessage, now: float) -> None:
+        """A message of in-neighbour m.vessel reached this vessel's network stack at `now`."""
+        link = self.links[m.vessel]
+        c = self.counters[m.vessel]
+        c.received += 1
+        delays = [0.0] if link.channel is None else link.channel.deliveries(m.t)
+        if not delays:
+            c.lost += 1
+        c.duplicated += max(0, len(delays) - 1)
+        for d in delays:
+            if self.quantum > 0.0:
+                d = round(d / self.quantum) * self.quantum
+            self._seq += 1
+            heapq.heappush(link.queue, (now + d, self._seq, m))
+
+    def release(self, now: float) -> None:
+        """Hand over every delivery due by `now`, in the order it arrives."""
+        for j, link in self.links.items():
+            q = link.queue
+            while q and q[0][0] <= now + 1e-12:
+                at, _, m = heapq.heappop(q)
+                if link.newest is not None and m.step <= link.newest.step:
+                    if m.step < link.newest.step:
+                        self.counters[j].out_of_order += 1
+                    continue
+                link.newest, link.arrived = m, at
+
+    def status(self, j: int, now: float, alive: Set[int] | None = None) -> str:
+        link = self.links[j]
+        if link.newest is None or (alive is not None and j not in alive):
+            return LOST
+        quiet = now - link.arrived
+        if quiet > self.policy.lost_after_s + 1e-12:
+            return LOST
+        return STALE if quiet > self.policy.stale_after_s + 1e-12 else FRESH
+
+    def inputs(
+        self, now: float, alive: Set[int] | None = None
+    ) -> tuple[tuple[Edge, ...], dict[int, StateMessage], dict[int, str]]:
+        """Edges (re-weighted over the neighbours not lost), their messages as the controller
+        should use them, and every neighbour's status. `now` is the follower's own time."""
+        statuses = {e.neighbour: self.status(e.neighbour, now, alive) for e in self.edges}
+        inbox: dict[int, StateMessage] = {}
+        for j, st in statuses.items():
+            if st == LOST:
+                continue
+            m = self.links[j].newest
+            assert m is not None
+            age = now - m.t
+            inbox[j] = predict(m, age) if (st == STALE or self.policy.compensate) else m
+        edges = self.edges
+        if len(inbox) < len(edges):
+            kept = [e for e in edges if e.neighbour in inbox]
+            total = sum(e.weight for e in kept)
+            edges = tuple(Edge(e.follower, e.neighbour, e.weight / total, e.offset) for e in kept)
+        return edges, inbox, statuses
