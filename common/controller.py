@@ -41,7 +41,7 @@ class ControllerParams:
     singularity_eps: float = 0.1
     tau1_max: float = 5.0
     tau2_max: float = 2.0
-    jerk_filter_s: float = 0.0
+    jerk_filter_s: float = 0.02
 
 
 class NeighbourInput(NamedTuple):

@@ -1,0 +1,131 @@
+"""Impairments and the neighbour policy, as pure functions."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from common.graph import Edge
+from common.impairments import Burst, Jitter, LinkChannel, LinkImpairment
+from common.messages import StateMessage
+from common.neighbours import FRESH, LOST, STALE, LinkPolicy, NeighbourView, predict
+
+
+def deliveries(imp: LinkImpairment, n: int = 20000, seed: int = 1) -> list[list[float]]:
+    ch = LinkChannel((imp,), seed, 2, 1)
+    return [ch.deliveries(k * 0.01) for k in range(n)]
+
+
+def test_same_seed_same_faults_other_seed_other_faults() -> None:
+    imp = LinkImpairment(delay_ms=20, jitter=Jitter("normal", 5), loss=0.2, duplicate=0.1,
+                         reorder=0.1, reorder_ms=30, burst=Burst(0.05, 0.3))
+    assert deliveries(imp, 500, 7) == deliveries(imp, 500, 7)
+    assert deliveries(imp, 500, 7) != deliveries(imp, 500, 8)
+    other_link = LinkChannel((imp,), 7, 3, 1)
+    assert [other_link.deliveries(k * 0.01) for k in range(500)] != deliveries(imp, 500, 7)
+
+
+def test_random_loss_rate() -> None:
+    lost = sum(not d for d in deliveries(LinkImpairment(loss=0.3)))
+    assert lost / 20000 == pytest.approx(0.3, abs=0.015)
+
+
+def test_gilbert_elliott_bursts() -> None:
+    d = deliveries(LinkImpairment(burst=Burst(p_enter=0.02, p_exit=0.25)))
+    runs, run = [], 0
+    for x in d:
+        if not x:
+            run += 1
+        elif run:
+            runs.append(run)
+            run = 0
+    # stationary loss share p_enter / (p_enter + p_exit); mean burst length 1 / p_exit
+    assert sum(runs) / len(d) == pytest.approx(0.02 / 0.27, abs=0.01)
+    assert sum(runs) / len(runs) == pytest.approx(4.0, rel=0.15)
+
+
+@pytest.mark.parametrize("kind", ["uniform", "normal", "exponential"])
+def test_delay_and_jitter(kind: str) -> None:
+    d = [x[0] for x in deliveries(LinkImpairment(delay_ms=50, jitter=Jitter(kind, 10)), 5000)]
+    assert min(d) >= 0.050
+    mean_extra = sum(d) / len(d) - 0.050
+    expected = {"uniform": 0.005, "normal": 0.010 * math.sqrt(2 / math.pi), "exponential": 0.010}
+    assert mean_extra == pytest.approx(expected[kind], rel=0.1)
+
+
+def test_duplication_and_windows() -> None:
+    d = deliveries(LinkImpairment(duplicate=0.25))
+    assert sum(len(x) == 2 for x in d) / len(d) == pytest.approx(0.25, abs=0.015)
+    cut = LinkChannel((LinkImpairment(loss=1.0, from_s=1.0, until_s=2.0),), 0, 2, 1)
+    assert [bool(cut.deliveries(t)) for t in (0.99, 1.0, 1.5, 1.99, 2.0)] == [
+        True, False, False, False, True]
+
+
+def msg(step: int, t: float, x: float = 0.0) -> StateMessage:
+    z = (0.0, 0.0, 0.0)
+    return StateMessage(1, step, t, 0.0, (x, 0.0, 0.0), (1.0, 0.0, 0.0), (0.0, 2.0, 0.0),
+                        (0.0, 0.0, 6.0), z, None)
+
+
+EDGES = (Edge(2, 1, 0.5, (1.0, 0.0, 0.0)), Edge(2, 3, 0.5, (-1.0, 0.0, 0.0)))
+
+
+def test_statuses_reweighting_and_hold() -> None:
+    view = NeighbourView(EDGES, policy=LinkPolicy(stale_after_s=0.05, lost_after_s=0.5))
+    edges, inbox, st = view.inputs(0.0)
+    assert (edges, inbox, st) == ((), {}, {1: LOST, 3: LOST})  # never heard: hold
+    view.receive(msg(0, 0.0), 0.0)
+    view.receive(msg(0, 0.0)._replace(vessel=3), 0.0)
+    view.release(0.0)
+    assert view.inputs(0.0)[2] == {1: FRESH, 3: FRESH}
+    assert view.inputs(0.0)[0] == EDGES  # all there: the weights as configured
+    view.receive(msg(10, 0.1), 0.1)  # vessel 3 goes quiet
+    view.release(0.3)
+    assert view.status(3, 0.3) == STALE
+    edges, inbox, st = view.inputs(0.6)
+    assert st == {1: STALE, 3: LOST}
+    assert [(e.neighbour, e.weight) for e in edges] == [(1, 1.0)]  # re-weighted to sum 1
+    # a stale neighbour is extrapolated by its age
+    assert inbox[1].pose[0] == pytest.approx(predict(msg(10, 0.1), 0.5).pose[0])
+    # the liveliness token going away makes a neighbour lost at once
+    assert view.inputs(0.1, alive={3})[2][1] == LOST
+
+
+def test_out_of_order_messages_are_dropped() -> None:
+    view = NeighbourView(EDGES[:1])
+    view.receive(msg(5, 0.05), 0.05)
+    view.receive(msg(4, 0.04), 0.06)  # overtaken
+    view.release(0.1)
+    assert view.links[1].newest.step == 5
+    assert view.counters[1].out_of_order == 1
+
+
+def test_lockstep_delays_count_in_whole_steps() -> None:
+    ch = {1: LinkChannel((LinkImpairment(delay_ms=43),), 0, 2, 1)}
+    view = NeighbourView(EDGES[:1], ch, quantum=0.01)
+    view.receive(msg(0, 0.0), 0.0)
+    view.release(0.039)
+    assert view.links[1].newest is None
+    view.release(0.04)
+    assert view.links[1].newest is not None  # 43 ms -> 4 steps
+
+
+def test_prediction_is_exact_for_cubic_motion() -> None:
+    # x(t) = t + t^2 (qdd 2) + t^3 (jerk 6), from the message's state
+    p = predict(msg(0, 0.0)._replace(qd=(1.0, 0.0, 0.0), qdd=(2.0, 0.0, 0.0),
+                                     qddd=(6.0, 0.0, 0.0)), 0.3)
+    assert p.pose[0] == pytest.approx(0.3 + 0.09 + 0.027)
+    assert p.qd[0] == pytest.approx(1.0 + 2 * 0.3 + 3 * 0.09)
+    assert p.qdd[0] == pytest.approx(2.0 + 6 * 0.3)
+
+
+def test_counters_of_a_lossy_duplicating_link() -> None:
+    ch = {1: LinkChannel((LinkImpairment(loss=0.2, duplicate=0.2),), 3, 2, 1)}
+    view = NeighbourView(EDGES[:1], ch)
+    for k in range(2000):
+        view.receive(msg(k, k * 0.01), k * 0.01)
+    c = view.counters[1]
+    assert c.received == 2000
+    assert c.lost / 2000 == pytest.approx(0.2, abs=0.03)
+    assert c.duplicated / 2000 == pytest.approx(0.16, abs=0.03)
