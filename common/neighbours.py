@@ -92,7 +92,10 @@ class NeighbourView:
         link = self.links[m.vessel]
         c = self.counters[m.vessel]
         c.received += 1
-        delays = [0.0] if link.channel is None else link.channel.deliveries(m.t)
+        if link.channel is None:  # a nominal link: delivered as it arrives (the common case)
+            self._deliver(m.vessel, link, m, now)
+            return
+        delays = link.channel.deliveries(m.t)
         if not delays:
             c.lost += 1
         c.duplicated += max(0, len(delays) - 1)
@@ -108,11 +111,14 @@ class NeighbourView:
             q = link.queue
             while q and q[0][0] <= now + 1e-12:
                 at, _, m = heapq.heappop(q)
-                if link.newest is not None and m.step <= link.newest.step:
-                    if m.step < link.newest.step:
-                        self.counters[j].out_of_order += 1
-                    continue
-                link.newest, link.arrived = m, at
+                self._deliver(j, link, m, at)
+
+    def _deliver(self, j: int, link: _Link, m: StateMessage, at: float) -> None:
+        if link.newest is not None and m.step <= link.newest.step:
+            if m.step < link.newest.step:
+                self.counters[j].out_of_order += 1
+            return
+        link.newest, link.arrived = m, at
 
     def status(self, j: int, now: float, alive: Set[int] | None = None) -> str:
         link = self.links[j]
