@@ -150,27 +150,26 @@ def encode_int(value: int) -> bytes:
     return msgpack.packb([SCHEMA_VERSION, value])
 
 
-def decode_int(data: bytes) -> int:
-    try:
-        raw = msgpack.unpackb(data)
-    except Exception as exc:
-        raise MessageError(f"not msgpack: {exc}") from exc
-    if not isinstance(raw, list) or len(raw) != 2 or raw[0] != SCHEMA_VERSION:
-        raise MessageError("not a progress message")
-    if isinstance(raw[1], bool) or not isinstance(raw[1], int):
-        raise MessageError(f"progress: expected an integer, got {raw[1]!r}")
-    return raw[1]
-
-
 def encode_float(value: float) -> bytes:
     return msgpack.packb([SCHEMA_VERSION, float(value)])
 
 
-def decode_float(data: bytes) -> float:
+def _single(data: bytes) -> Any:
     try:
         raw = msgpack.unpackb(data)
     except Exception as exc:
         raise MessageError(f"not msgpack: {exc}") from exc
     if not isinstance(raw, list) or len(raw) != 2 or raw[0] != SCHEMA_VERSION:
-        raise MessageError("not a number message")
-    return _float(raw[1], "value")
+        raise MessageError("not a single-number message")
+    return raw[1]
+
+
+def decode_int(data: bytes) -> int:
+    v = _single(data)
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise MessageError(f"progress: expected an integer, got {v!r}")
+    return v
+
+
+def decode_float(data: bytes) -> float:
+    return _float(_single(data), "value")

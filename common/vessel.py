@@ -73,7 +73,6 @@ def follower_decide(
     """Controls for step `step` from the in-neighbours' messages in `inbox` (over `edges`, by
     default all of the follower's, with their weights)."""
     s = mem.state
-    t = step * setup.dt
     neighbours = []
     for e in setup.edges if edges is None else edges:
         m = inbox[e.neighbour]
@@ -89,9 +88,24 @@ def follower_decide(
         setup.dt,
         mem.prev_psi,
     )
-    qdd = rotate(
-        s.theta, body_acceleration(setup.model, s, out.tau1, out.tau2, setup.disturbance(t))
-    )
+    diag = Diagnostics(out.tau1, out.tau2, out.z1, out.z2, out.z3, out.s, out.law)
+    return _measured(setup, mem, step, wall, diag, out.psi)
+
+
+def _measured(
+    setup: FollowerSetup,
+    mem: FollowerMemory,
+    step: int,
+    wall: float,
+    diag: Diagnostics,
+    psi: float | None,
+) -> tuple[StateMessage, FollowerMemory]:
+    """The step's message: the vessel's own acceleration under the step's inputs (what an IMU
+    would measure, disturbance included) and its jerk estimate."""
+    s = mem.state
+    t = step * setup.dt
+    a = body_acceleration(setup.model, s, diag.tau1, diag.tau2, setup.disturbance(t))
+    qdd = rotate(s.theta, a)
     jerk = update_jerk(mem.jerk, qdd, setup.dt, setup.gains.jerk_filter_s)
     msg = StateMessage(
         setup.vessel,
@@ -103,32 +117,18 @@ def follower_decide(
         inertial_velocity(s),
         qdd,
         jerk.jerk,
-        Diagnostics(out.tau1, out.tau2, out.z1, out.z2, out.z3, out.s, out.law),
+        diag,
     )
-    return msg, FollowerMemory(s, out.psi, jerk)
+    return msg, FollowerMemory(s, psi, jerk)
 
 
 def follower_hold(
     setup: FollowerSetup, mem: FollowerMemory, step: int, wall: float = 0.0
 ) -> tuple[StateMessage, FollowerMemory]:
     """A step with no usable neighbour data: no thrust, the vessel drifts (law "hold")."""
-    s = mem.state
-    t = step * setup.dt
-    qdd = rotate(s.theta, body_acceleration(setup.model, s, 0.0, 0.0, setup.disturbance(t)))
-    jerk = update_jerk(mem.jerk, qdd, setup.dt, setup.gains.jerk_filter_s)
-    msg = StateMessage(
-        setup.vessel,
-        step,
-        t,
-        wall,
-        s.pose,
-        (s.vx, s.vy, s.omega),
-        inertial_velocity(s),
-        qdd,
-        jerk.jerk,
-        Diagnostics(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, "hold"),
+    return _measured(
+        setup, mem, step, wall, Diagnostics(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, "hold"), None
     )
-    return msg, FollowerMemory(s, None, jerk)
 
 
 def follower_advance(
@@ -180,8 +180,9 @@ class Follower:
     def receive(self, msg: StateMessage, now: float) -> None:
         self.view.receive(msg, now)
 
-    def step(self, step: int, now: float, wall: float = 0.0,
-             alive: Set[int] | None = None) -> StateMessage:
+    def step(
+        self, step: int, now: float, wall: float = 0.0, alive: Set[int] | None = None
+    ) -> StateMessage:
         """The follower's message of `step`; `now` is its own time on the clock it runs by."""
         self.view.release(now)
         edges, inbox, _ = self.view.inputs(now, alive)
@@ -203,8 +204,9 @@ class Follower:
         out = []
         for k in range(last.step + 1, step):
             msg, self.mem = follower_hold(self.setup, self.mem, k)
-            msg = msg._replace(diagnostics=msg.diagnostics._replace(law="down")  # type: ignore[union-attr]
-                               )
+            msg = msg._replace(
+                diagnostics=msg.diagnostics._replace(law="down")  # type: ignore[union-attr]
+            )
             out.append(msg)
             self.mem = follower_advance(self.setup, self.mem, msg)
         return out
