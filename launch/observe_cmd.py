@@ -110,6 +110,16 @@ def run(args: argparse.Namespace) -> int:
                 ):
                     break
             token.undeclare()
+            # stopped: what has already arrived is still recorded
+            while True:
+                try:
+                    m = decode(inbox.get_nowait())
+                except queue.Empty:
+                    break
+                except MessageError:
+                    bad += 1
+                    continue
+                logger.log(m)
     except transport.TransportError as exc:
         raise UsageError(str(exc)) from None
     finally:

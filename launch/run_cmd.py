@@ -322,7 +322,7 @@ def _run(launch: Launch) -> int:
 
 
 OBSERVER_UP_TIMEOUT_S = 30.0
-OBSERVER_FINISH_S = 15.0
+OBSERVER_FINISH_S = 3.0  # after the vessels end; then SIGTERM: it records what it has
 
 
 def _start_observer(launch: Launch, zenoh_argv: list[str]) -> None:
@@ -521,8 +521,15 @@ def _write_results(launch: Launch, partial: bool) -> int:
         doc["converged"] = False
     write_metrics(launch.out / "metrics.json", doc)
     _print_summary(doc, launch.quiet, sys.stdout)
+    written = ["trajectory.csv", "metrics.json"]
+    if (launch.out / "recording.rrd").exists():
+        written.append("recording.rrd")
+    if launch.plot and not partial:
+        from launch.figures import write_figures
+
+        written += [p.name for p in write_figures(launch.out)]
     print(
-        f"wrote {launch.out / 'trajectory.csv'} and {launch.out / 'metrics.json'}"
+        f"wrote {', '.join(str(launch.out / w) for w in written)}"
         + ("" if complete else " (incomplete: some steps are missing)")
     )
     if partial:

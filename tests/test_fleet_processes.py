@@ -51,9 +51,11 @@ def assert_equal_to_reference(run_dir: Path, rows: list[StateMessage], dt: float
 def test_lockstep_paper_equals_the_reference(
     tmp_path: Path, paper: Scenario, paper_rows: list[StateMessage]
 ) -> None:
-    r = flotilla("run", "paper", "--out", str(tmp_path), "--quiet")
+    r = flotilla("run", "paper", "--out", str(tmp_path), "--quiet", "--viewer", "none", "--plot")
     assert r.returncode == 0, r.stderr
     assert_equal_to_reference(tmp_path, paper_rows, paper.dt)
+    for name in ("recording.rrd", "errors.png", "paths.png", "scenario.toml"):
+        assert (tmp_path / name).stat().st_size > 1000, name
     doc = json.loads((tmp_path / "metrics.json").read_text())
     assert doc["mode"] == "lockstep" and doc["converged"] and doc["complete"]
 
