@@ -20,6 +20,7 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/mypy common launch agents leader
 	$(PY) -m pytest -q
 
 lint: $(STAMP)

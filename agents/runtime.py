@@ -74,8 +74,11 @@ class Stepper(Protocol):
     lockstep, the wall clock minus the start time in realtime.
     """
 
-    vessel: int
-    in_neighbours: tuple[int, ...]
+    @property
+    def vessel(self) -> int: ...
+
+    @property
+    def in_neighbours(self) -> tuple[int, ...]: ...
 
     def receive(self, msg: StateMessage, now: float) -> None:
         """An in-neighbour's message reached the vessel at `now`."""

@@ -94,7 +94,8 @@ def decode(data: bytes) -> StateMessage:
             raise MessageError("diagnostics: expected 7 fields")
         if diag[6] not in LAWS:
             raise MessageError(f"diagnostics.law: unknown law {diag[6]!r}")
-        diag = Diagnostics(*(_float(v, "diagnostics") for v in diag[:6]), diag[6])
+        tau1, tau2, z1, z2, z3, s = (_float(v, "diagnostics") for v in diag[:6])
+        diag = Diagnostics(tau1, tau2, z1, z2, z3, s, diag[6])
     runtime = raw[11]
     if runtime is not None:
         if not isinstance(runtime, list) or len(runtime) != 2 or not isinstance(runtime[1], list):

@@ -34,7 +34,7 @@ from common.simulation import LeaderStepper
 from launch.palette import vessel_colour
 
 APP_ID = "flotilla"
-LAW_CODES = {"sliding": 0.0, "hybrid": 1.0, "hold": 2.0, "leader": 3.0}
+LAW_CODES = {"sliding": 0.0, "hybrid": 1.0, "hold": 2.0, "down": 3.0}
 # Hull outline in the body frame (bow along +x), metres: about a fifth of the paper's 6 m square.
 HULL = ((0.7, 0.0), (0.35, 0.3), (-0.55, 0.3), (-0.55, -0.3), (0.35, -0.3), (0.7, 0.0))
 TRAIL_EVERY = 10  # steps between trail updates
@@ -104,8 +104,10 @@ class _Series:
     def take(self) -> tuple[list[rr.TimeColumn], list[object]]:
         # numpy timedelta64 is converted in one go; a list of floats goes element by element
         nanos = (np.array(self.times) * 1e9).round().astype("timedelta64[ns]")
-        index = [rr.TimeColumn("step", sequence=np.array(self.steps, dtype=np.int64)),
-                 rr.TimeColumn("sim_time", duration=nanos)]
+        index = [
+            rr.TimeColumn("step", sequence=np.array(self.steps, dtype=np.int64)),
+            rr.TimeColumn("sim_time", duration=nanos),
+        ]
         values = self.values
         self.steps, self.times, self.values = [], [], []
         return index, values
@@ -137,26 +139,48 @@ class FleetLogger:
             path.append(leader.message(k, theta).pose[:2])
             if k < sc.steps:
                 theta = leader.next_heading(k, theta)
-        rec.log("map/reference", rr.LineStrips2D([path], colors=[(150, 150, 150)], radii=0.02,
-                                                 labels=["leader reference"]), static=True)
+        rec.log(
+            "map/reference",
+            rr.LineStrips2D(
+                [path], colors=[(150, 150, 150)], radii=0.02, labels=["leader reference"]
+            ),
+            static=True,
+        )
         for v in sc.formation.vessels:
             label = "leader" if v == LEADER else str(v)
-            rec.log(f"map/vessels/{v}", rr.LineStrips2D.from_fields(
-                colors=[rgb(v)], radii=0.04, labels=[label], show_labels=True), static=True)
-            rec.log(f"map/trails/{v}", rr.LineStrips2D.from_fields(colors=[rgb(v)], radii=0.015),
-                    static=True)
+            rec.log(
+                f"map/vessels/{v}",
+                rr.LineStrips2D.from_fields(
+                    colors=[rgb(v)], radii=0.04, labels=[label], show_labels=True
+                ),
+                static=True,
+            )
+            rec.log(
+                f"map/trails/{v}",
+                rr.LineStrips2D.from_fields(colors=[rgb(v)], radii=0.015),
+                static=True,
+            )
         for e in sc.formation.edges:
             for kind in ("position", "heading"):
-                rec.log(f"errors/{kind}/{edge_path(e.follower, e.neighbour)}",
-                        rr.SeriesLines(colors=[rgb(e.follower)], names=[e.name]), static=True)
-            rec.log(f"links/{edge_path(e.follower, e.neighbour)}/age_ms",
-                    rr.SeriesLines(names=[e.name]), static=True)
+                rec.log(
+                    f"errors/{kind}/{edge_path(e.follower, e.neighbour)}",
+                    rr.SeriesLines(colors=[rgb(e.follower)], names=[e.name]),
+                    static=True,
+                )
+            rec.log(
+                f"links/{edge_path(e.follower, e.neighbour)}/age_ms",
+                rr.SeriesLines(names=[e.name]),
+                static=True,
+            )
         for v in sc.formation.followers:
             rec.log(f"vessels/{v}/z", rr.SeriesLines(names=["z1", "z2", "z3"]), static=True)
             rec.log(f"vessels/{v}/tau", rr.SeriesLines(names=["tau1", "tau2"]), static=True)
             rec.log(f"vessels/{v}/s", rr.SeriesLines(names=["s"]), static=True)
-            rec.log(f"vessels/{v}/law",
-                    rr.SeriesPoints(names=["law (0 sliding, 1 hybrid, 2 hold)"]), static=True)
+            rec.log(
+                f"vessels/{v}/law",
+                rr.SeriesPoints(names=["law (0 sliding, 1 hybrid, 2 hold, 3 down)"]),
+                static=True,
+            )
 
     def _add(self, entity: str, m: StateMessage, value: object) -> None:
         self.series.setdefault(entity, _Series()).add(m.step, m.t, value)
@@ -215,16 +239,24 @@ class FleetLogger:
         lx, ly = at[LEADER][0], at[LEADER][1]
         slots = [(lx + s[0], ly + s[1]) for v, s in sc.formation.slots.items() if v != LEADER]
         rec.log("map/slots", rr.Points2D(slots, radii=0.12, colors=[(120, 120, 120)]))
-        ring = sorted(sc.formation.followers,
-                      key=lambda v: math.atan2(sc.formation.slots[v][1], sc.formation.slots[v][0]))
+        ring = sorted(
+            sc.formation.followers,
+            key=lambda v: math.atan2(sc.formation.slots[v][1], sc.formation.slots[v][0]),
+        )
         polygon = [at[v][:2] for v in ring]
-        rec.log("map/formation", rr.LineStrips2D([[*polygon, polygon[0]]], radii=0.02,
-                                                 colors=[(90, 90, 200)]))
+        rec.log(
+            "map/formation",
+            rr.LineStrips2D([[*polygon, polygon[0]]], radii=0.02, colors=[(90, 90, 200)]),
+        )
         origins = [at[e.neighbour][:2] for e in sc.formation.edges]
-        vectors = [(at[e.follower][0] - at[e.neighbour][0], at[e.follower][1] - at[e.neighbour][1])
-                   for e in sc.formation.edges]
-        rec.log("map/graph", rr.Arrows2D(origins=origins, vectors=vectors, radii=0.015,
-                                         colors=[(200, 200, 200)]))
+        vectors = [
+            (at[e.follower][0] - at[e.neighbour][0], at[e.follower][1] - at[e.neighbour][1])
+            for e in sc.formation.edges
+        ]
+        rec.log(
+            "map/graph",
+            rr.Arrows2D(origins=origins, vectors=vectors, radii=0.015, colors=[(200, 200, 200)]),
+        )
 
 
 def recording(scenario: Scenario, recording_id: str | None = None) -> rr.RecordingStream:

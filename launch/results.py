@@ -56,7 +56,8 @@ def read_trajectory(path: Path, dt: float) -> list[StateMessage]:
             t = float(r["t"])
             diag = None
             if r["tau1"]:
-                diag = Diagnostics(*(float(r[k]) for k in COLUMNS[8:14]), r["law"])
+                tau1, tau2, z1, z2, z3, s = (float(r[k]) for k in COLUMNS[8:14])
+                diag = Diagnostics(tau1, tau2, z1, z2, z3, s, r["law"])
             out.append(
                 StateMessage(
                     int(r["vessel"]),

@@ -134,6 +134,8 @@ class Launch:
     viewer: Viewer | None = None
     viewer_url: str | None = None
     plot: bool = False
+    zenoh_args: dict[int, list[str]] = field(default_factory=dict)
+    network_argv: list[str] = field(default_factory=list)
     lock: threading.Lock = field(default_factory=threading.Lock)
     started: float = field(default_factory=time.time)
     stop_signal: int | None = None
