@@ -14,32 +14,59 @@ from launch.errors import UsageError
 
 def add_network_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("network impairments (every link; override the scenario)")
-    g.add_argument("--delay", type=float, default=None, metavar="MS",
-                   help="constant delay per message, ms (lockstep: rounded to whole steps)")
-    g.add_argument("--jitter", type=float, default=None, metavar="MS",
-                   help="uniform extra delay on [0, MS] per message")
-    g.add_argument("--loss", type=float, default=None, metavar="P",
-                   help="probability that a message is lost")
-    g.add_argument("--compensate", choices=("on", "off"), default=None,
-                   help="predict each neighbour forward by its message's age")
-    g.add_argument("--net-seed", type=int, default=None, metavar="S",
-                   help="seed of the impairments (same seed, same faults)")
+    g.add_argument(
+        "--delay",
+        type=float,
+        default=None,
+        metavar="MS",
+        help="constant delay per message, ms (lockstep: rounded to whole steps)",
+    )
+    g.add_argument(
+        "--jitter",
+        type=float,
+        default=None,
+        metavar="MS",
+        help="uniform extra delay on [0, MS] per message",
+    )
+    g.add_argument(
+        "--loss", type=float, default=None, metavar="P", help="probability that a message is lost"
+    )
+    g.add_argument(
+        "--compensate",
+        choices=("on", "off"),
+        default=None,
+        help="predict each neighbour forward by its message's age",
+    )
+    g.add_argument(
+        "--net-seed",
+        type=int,
+        default=None,
+        metavar="S",
+        help="seed of the impairments (same seed, same faults)",
+    )
 
 
 def network_argv(args: argparse.Namespace) -> list[str]:
     """The same flags, to hand on to the vessel processes."""
     out: list[str] = []
-    for flag, value in (("--delay", args.delay), ("--jitter", args.jitter),
-                        ("--loss", args.loss), ("--compensate", args.compensate),
-                        ("--net-seed", args.net_seed)):
+    for flag, value in (
+        ("--delay", args.delay),
+        ("--jitter", args.jitter),
+        ("--loss", args.loss),
+        ("--compensate", args.compensate),
+        ("--net-seed", args.net_seed),
+    ):
         if value is not None:
             out += [flag, str(value)]
     return out
 
 
 def apply_network_arguments(scenario: Scenario, args: argparse.Namespace) -> Scenario:
-    for name, value, top in (("--delay", args.delay, None), ("--jitter", args.jitter, None),
-                             ("--loss", args.loss, 1.0)):
+    for name, value, top in (
+        ("--delay", args.delay, None),
+        ("--jitter", args.jitter, None),
+        ("--loss", args.loss, 1.0),
+    ):
         if value is not None and (value < 0 or (top is not None and value > top)):
             bound = "[0, 1]" if top else ">= 0"
             raise UsageError(f"{name} {value}: must be {bound}")

@@ -29,7 +29,8 @@ RECORDING = "recording.rrd"
 
 def add_parser(sub: Any) -> None:
     p = sub.add_parser(
-        "observe", help="record a running fleet to Rerun (and stream it to a viewer)",
+        "observe",
+        help="record a running fleet to Rerun (and stream it to a viewer)",
         description="Subscribe to every vessel's telemetry and log it to DIR/recording.rrd and, "
         "with --connect-viewer, live to a Rerun viewer. Ends when every vessel's last step "
         "has been seen, or on SIGTERM / Ctrl-C.",
@@ -37,8 +38,12 @@ def add_parser(sub: Any) -> None:
     p.add_argument("scenario", help="scenario file, or the name of a bundled one")
     p.add_argument("--fleet", default=None, help="fleet name (default: the scenario's name)")
     p.add_argument("--out", type=Path, default=None, help="run directory (default runs/NAME)")
-    p.add_argument("--connect-viewer", default=None, metavar="URL",
-                   help="a viewer's gRPC address, e.g. rerun+http://127.0.0.1:9876/proxy")
+    p.add_argument(
+        "--connect-viewer",
+        default=None,
+        metavar="URL",
+        help="a viewer's gRPC address, e.g. rerun+http://127.0.0.1:9876/proxy",
+    )
     p.add_argument("--exit-with-parent", type=int, default=None, help=argparse.SUPPRESS)
     transport.add_zenoh_arguments(p)
     p.set_defaults(handler=run)
@@ -82,8 +87,9 @@ def run(args: argparse.Namespace) -> int:
     last_steps: dict[int, int] = {}
     try:
         with transport.session_scope(transport.options_from_args(args)) as session:
-            transport.subscribe(session, keys.telemetry_key(fleet, "*"),
-                                lambda _k, payload: inbox.put(payload))
+            transport.subscribe(
+                session, keys.telemetry_key(fleet, "*"), lambda _k, payload: inbox.put(payload)
+            )
             token = transport.declare_token(session, keys.observer_key(fleet))
             next_flush = time.monotonic() + FLUSH_EVERY_S
             while not stop.is_set():
@@ -126,11 +132,19 @@ def run(args: argparse.Namespace) -> int:
         logger.flush()
         rec.flush()
         rec.disconnect()
-        (out / "observer.json").write_text(json.dumps({
-            "logged": {str(v): n for v, n in sorted(logger.logged.items())},
-            "bad_messages": bad,
-            "viewer": args.connect_viewer,
-        }, indent=2) + "\n")
-    print(f"observer: recorded {sum(logger.logged.values())} messages to {out / RECORDING}",
-          file=sys.stderr)
+        (out / "observer.json").write_text(
+            json.dumps(
+                {
+                    "logged": {str(v): n for v, n in sorted(logger.logged.items())},
+                    "bad_messages": bad,
+                    "viewer": args.connect_viewer,
+                },
+                indent=2,
+            )
+            + "\n"
+        )
+    print(
+        f"observer: recorded {sum(logger.logged.values())} messages to {out / RECORDING}",
+        file=sys.stderr,
+    )
     return 0

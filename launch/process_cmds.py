@@ -50,9 +50,12 @@ def _common_arguments(p: argparse.ArgumentParser) -> None:
         "(default: wait for the launcher's start message)",
     )
     p.add_argument("--exit-with-parent", type=int, default=None, help=argparse.SUPPRESS)
-    p.add_argument("--resume", action="store_true",
-                   help="realtime: carry on from this vessel's own log in DIR (after a crash); "
-                   "the plant drifted with no thrust while the process was down")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="realtime: carry on from this vessel's own log in DIR (after a crash); "
+        "the plant drifted with no thrust while the process was down",
+    )
     transport.add_zenoh_arguments(p)
     add_network_arguments(p)
 

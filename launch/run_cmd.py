@@ -75,13 +75,21 @@ def add_parser(sub: Any) -> None:
         "in-neighbours (the links are the graph); router: a router process, vessels "
         "as clients (default peer)",
     )
-    p.add_argument("--viewer", choices=VIEWERS, default=None,
-                   help="native: spawn the Rerun viewer; web: serve the web viewer on 127.0.0.1 "
-                   "and print its URL; none: only record DIR/recording.rrd (default: native "
-                   "where a display exists, otherwise none)")
-    p.add_argument("--connect-viewer", default=None, metavar="URL",
-                   help="stream to a Rerun viewer already running at this gRPC address "
-                   "(e.g. rerun+http://127.0.0.1:9876/proxy) instead of starting one")
+    p.add_argument(
+        "--viewer",
+        choices=VIEWERS,
+        default=None,
+        help="native: spawn the Rerun viewer; web: serve the web viewer on 127.0.0.1 "
+        "and print its URL; none: only record DIR/recording.rrd (default: native "
+        "where a display exists, otherwise none)",
+    )
+    p.add_argument(
+        "--connect-viewer",
+        default=None,
+        metavar="URL",
+        help="stream to a Rerun viewer already running at this gRPC address "
+        "(e.g. rerun+http://127.0.0.1:9876/proxy) instead of starting one",
+    )
     p.add_argument("--plot", action="store_true", help="write DIR/errors.png and DIR/paths.png")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     add_network_arguments(p)
@@ -230,8 +238,10 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--fleet: {exc}") from None
     process_faults = sorted({f.kind for f in scenario.faults if f.kind in ("kill", "freeze")})
     if process_faults and args.clock != "realtime":
-        raise UsageError(f"fault kinds {', '.join(process_faults)} act on processes on the wall "
-                         "clock: run them with --clock realtime (cuts work in both clocks)")
+        raise UsageError(
+            f"fault kinds {', '.join(process_faults)} act on processes on the wall "
+            "clock: run them with --clock realtime (cuts work in both clocks)"
+        )
     out: Path = args.out or Path("runs") / scenario.name
     shutil.rmtree(out / "vessels", ignore_errors=True)  # logs append: start from none
     (out / "vessels").mkdir(parents=True, exist_ok=True)
@@ -335,18 +345,32 @@ def _start_observer(launch: Launch, zenoh_argv: list[str]) -> None:
             print(f"web viewer: {launch.viewer.web_url}", file=sys.stderr, flush=True)
         launch.viewer_url = launch.viewer.grpc_url
     elif not launch.quiet and launch.viewer_url is None:
-        print(f"no viewer: recording to {launch.out / 'recording.rrd'}; open it with "
-              f"`flotilla view {launch.out}` (add --web without a display)", file=sys.stderr)
-    argv = ["observe", str(launch.scenario_path), "--fleet", launch.fleet, "--out",
-            str(launch.out), "--exit-with-parent", str(os.getpid()), *zenoh_argv]
+        print(
+            f"no viewer: recording to {launch.out / 'recording.rrd'}; open it with "
+            f"`flotilla view {launch.out}` (add --web without a display)",
+            file=sys.stderr,
+        )
+    argv = [
+        "observe",
+        str(launch.scenario_path),
+        "--fleet",
+        launch.fleet,
+        "--out",
+        str(launch.out),
+        "--exit-with-parent",
+        str(os.getpid()),
+        *zenoh_argv,
+    ]
     if launch.viewer_url is not None:
         argv += ["--connect-viewer", launch.viewer_url]
     child = launch.spawn("observer", None, argv)
     deadline = time.monotonic() + OBSERVER_UP_TIMEOUT_S
     while not launch.observer_up:
         if child.proc.poll() is not None or time.monotonic() > deadline:
-            print(f"flotilla run: the observer {child.describe_exit()}; running without a "
-                  "recording", file=sys.stderr)
+            print(
+                f"flotilla run: the observer {child.describe_exit()}; running without a recording",
+                file=sys.stderr,
+            )
             return
         if launch.stop_signal is not None:
             return
@@ -380,16 +404,21 @@ def _act_on_faults(launch: Launch, start_at: float) -> None:
             child.proc.wait()
         elif what == "restart":
             name = "leader" if v == LEADER else f"vessel-{v}"
-            argv = [*launch.vessel_argv(v, launch.zenoh_args[v]), "--resume", "--start-at",
-                    repr(start_at)]
+            argv = [
+                *launch.vessel_argv(v, launch.zenoh_args[v]),
+                "--resume",
+                "--start-at",
+                repr(start_at),
+            ]
             child = launch.spawn(name, v, argv)
             _write_pids(launch)
         elif what == "freeze":
             child.proc.send_signal(signal.SIGSTOP)
         else:
             child.proc.send_signal(signal.SIGCONT)
-        launch.fault_log.append({"what": what, "vessel": v, "pid": child.proc.pid,
-                                 "t": round(now - start_at, 3)})
+        launch.fault_log.append(
+            {"what": what, "vessel": v, "pid": child.proc.pid, "t": round(now - start_at, 3)}
+        )
         if not launch.quiet:
             print(f"  fault: {what} vessel {v} at t = {now - start_at:.2f} s", file=sys.stderr)
 
@@ -440,8 +469,11 @@ def _watch(launch: Launch, vessels: list[int], start_pub: Any) -> Child | None:
                 continue
             if c.name == "observer":
                 if rc not in (None, 0) and c not in warned:
-                    print(f"flotilla run: the observer (pid {c.proc.pid}) {c.describe_exit()}; "
-                          "the fleet goes on without a live view", file=sys.stderr)
+                    print(
+                        f"flotilla run: the observer (pid {c.proc.pid}) {c.describe_exit()}; "
+                        "the fleet goes on without a live view",
+                        file=sys.stderr,
+                    )
                     warned.append(c)
                 continue
             if rc is None:
@@ -452,10 +484,12 @@ def _watch(launch: Launch, vessels: list[int], start_pub: Any) -> Child | None:
             return None
         with launch.lock:
             alive = set(launch.alive)
-            running_vessels = {c.vessel for c in launch.children
-                               if c.vessel is not None and c.proc.poll() is None}
-            slowest = min((launch.progress.get(v, -1) for v in vessels if v in running_vessels),
-                          default=-1)
+            running_vessels = {
+                c.vessel for c in launch.children if c.vessel is not None and c.proc.poll() is None
+            }
+            slowest = min(
+                (launch.progress.get(v, -1) for v in vessels if v in running_vessels), default=-1
+            )
         now = time.monotonic()
         if launch.clock == "realtime":
             if start_at is None and alive >= set(vessels):
@@ -508,9 +542,13 @@ def _write_results(launch: Launch, partial: bool) -> int:
     if sc.faults:
         extra["faults"] = launch.fault_log
     extra["neighbours"] = {
-        str(v): {"events": s.get("neighbour_events", []), "links": s.get("links", {}),
-                 "down_steps": s.get("down_steps", 0)}
-        for v, s in stats.items() if v != LEADER
+        str(v): {
+            "events": s.get("neighbour_events", []),
+            "links": s.get("links", {}),
+            "down_steps": s.get("down_steps", 0),
+        }
+        for v, s in stats.items()
+        if v != LEADER
     }
     if launch.clock == "realtime":
         extra["links"] = {e: a for s in stats.values() for e, a in s["link_age"].items()}

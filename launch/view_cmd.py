@@ -14,7 +14,8 @@ from launch.errors import UsageError
 
 def add_parsers(sub: Any) -> None:
     p = sub.add_parser(
-        "view", help="open a saved run's recording in the Rerun viewer",
+        "view",
+        help="open a saved run's recording in the Rerun viewer",
         description="Open DIR/recording.rrd in the native Rerun viewer, or with --web serve the "
         "web viewer on 127.0.0.1 and print its URL (until Ctrl-C).",
     )
@@ -23,7 +24,8 @@ def add_parsers(sub: Any) -> None:
     p.set_defaults(handler=view)
 
     p = sub.add_parser(
-        "plot", help="write the paper's figures for a saved run",
+        "plot",
+        help="write the paper's figures for a saved run",
         description="Write DIR/errors.png (formation errors over time, like the paper's Fig. 3) "
         "and DIR/paths.png (paths and final formation, like Fig. 4).",
     )

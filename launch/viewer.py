@@ -79,8 +79,9 @@ def start_viewer(kind: str, log: Path, recording: Path | None = None) -> Viewer:
     else:
         argv.append("--expect-data-soon")
     with log.open("ab") as err:
-        proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=err, stderr=err,
-                                start_new_session=True)
+        proc = subprocess.Popen(
+            argv, stdin=subprocess.DEVNULL, stdout=err, stderr=err, start_new_session=True
+        )
     _wait_port(grpc_port, proc, log)
     return Viewer(kind, proc, f"rerun+http://127.0.0.1:{grpc_port}/proxy", url)
 
@@ -90,8 +91,10 @@ def _wait_port(port: int, proc: subprocess.Popen[bytes], log: Path, timeout: flo
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             tail = log.read_text(errors="replace").strip().splitlines()[-1:] if log.exists() else []
-            raise UsageError(f"the Rerun viewer exited with code {proc.returncode}"
-                             + (f": {tail[0]}" if tail else ""))
+            raise UsageError(
+                f"the Rerun viewer exited with code {proc.returncode}"
+                + (f": {tail[0]}" if tail else "")
+            )
         try:
             with socket.create_connection(("127.0.0.1", port), timeout=0.2):
                 return
