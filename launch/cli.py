@@ -11,7 +11,7 @@ import sys
 from collections.abc import Sequence
 
 from common.config import ScenarioError
-from launch import observe_cmd, process_cmds, run_cmd, simulate_cmd, sweep_cmd, view_cmd
+from launch import merge, observe_cmd, process_cmds, run_cmd, simulate_cmd, sweep_cmd, view_cmd
 from launch.errors import UsageError
 
 EXIT_CONVERGED, EXIT_NOT_CONVERGED, EXIT_BAD_INPUT = 0, 1, 2
@@ -30,6 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     observe_cmd.add_parser(sub)
     view_cmd.add_parsers(sub)
     sweep_cmd.add_parser(sub)
+    merge.add_parser(sub)
     return parser
 
 

@@ -18,22 +18,18 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any
 
 from agents import transport
-from agents.vessel_log import read_log, read_stats
 from common import keys
 from common.config import Scenario
 from common.graph import LEADER
-from common.messages import MessageError, StateMessage, decode_int, encode_float
+from common.messages import MessageError, decode_int, encode_float
 from launch.errors import UsageError
+from launch.merge import merge_run, report
 from launch.network_args import add_network_arguments, apply_network_arguments, network_argv
 from launch.results import (
-    metrics_document,
-    run_metrics,
-    summary_table,
     write_metrics,
-    write_trajectory,
 )
 from launch.scenario_file import keep_with_run, load_scenario, resolve
 from launch.viewer import VIEWERS, Viewer, default_viewer, start_viewer
@@ -518,80 +514,16 @@ def _watch(launch: Launch, vessels: list[int], start_pub: Any) -> Child | None:
 
 
 def _write_results(launch: Launch, partial: bool) -> int:
-    sc = launch.scenario
-    rows: list[StateMessage] = []
-    stats: dict[int, dict[str, Any]] = {}
-    for v in sc.formation.vessels:
-        rows += read_log(launch.out, v)
-        s = read_stats(launch.out, v)
-        if s is not None:
-            stats[v] = s
-    if not rows:
-        return 3
-    write_trajectory(launch.out / "trajectory.csv", rows)
-    counts = {v: sum(1 for r in rows if r.vessel == v) for v in sc.formation.vessels}
-    complete = all(n == sc.steps + 1 for n in counts.values())
-    firsts = [s["first_step_wall"] for s in stats.values() if s.get("first_step_wall")]
-    wall = max(0.0, _last_wall(rows) - min(firsts)) if firsts else 0.0
-    extra: dict[str, Any] = {
-        "complete": complete,
-        "rows_per_vessel": {str(v): n for v, n in counts.items()},
-        "launch_to_first_step_s": (max(firsts) - launch.started) if firsts else None,
-        "zenoh": launch.zenoh_mode,
-    }
-    if sc.faults:
+    extra: dict[str, Any] = {"zenoh": launch.zenoh_mode}
+    if launch.scenario.faults:
         extra["faults"] = launch.fault_log
-    extra["neighbours"] = {
-        str(v): {
-            "events": s.get("neighbour_events", []),
-            "links": s.get("links", {}),
-            "down_steps": s.get("down_steps", 0),
-        }
-        for v, s in stats.items()
-        if v != LEADER
-    }
-    if launch.clock == "realtime":
-        extra["links"] = {e: a for s in stats.values() for e, a in s["link_age"].items()}
-        extra["vessels"] = {
-            str(v): {k: s[k] for k in ("deadline_misses", "worst_overrun_ms", "bad_messages")}
-            for v, s in stats.items()
-        }
-    doc = metrics_document(sc, launch.clock, run_metrics(sc, rows), wall, extra)
-    if partial or not complete:
+    doc = merge_run(launch.scenario, launch.out, launch.clock, extra, launch.started)
+    if doc is None:
+        return 3
+    if partial:
         doc["converged"] = False
-    write_metrics(launch.out / "metrics.json", doc)
-    _print_summary(doc, launch.quiet, sys.stdout)
-    written = ["trajectory.csv", "metrics.json"]
-    if (launch.out / "recording.rrd").exists():
-        written.append("recording.rrd")
-    if launch.plot and not partial:
-        from launch.figures import write_figures
-
-        written += [p.name for p in write_figures(launch.out)]
-    print(
-        f"wrote {', '.join(str(launch.out / w) for w in written)}"
-        + ("" if complete else " (incomplete: some steps are missing)")
-    )
+        write_metrics(launch.out / "metrics.json", doc)
+    report(doc, launch.out, launch.plot and not partial)
     if partial:
         return 3
     return 0 if doc["converged"] else 1
-
-
-def _last_wall(rows: list[StateMessage]) -> float:
-    return max(r.sent_wall for r in rows)
-
-
-def _print_summary(doc: dict[str, Any], quiet: bool, f: TextIO) -> None:
-    print(summary_table(doc), file=f)
-    if doc["mode"] == "realtime":
-        print(f"{'link':>8}  {'age p50':>9}  {'p99':>9}  {'max':>9}", file=f)
-        for name, a in doc["links"].items():
-            print(
-                f"{name:>8}  {a['p50_ms']:>6} ms  {a['p99_ms']:>6} ms  {a['max_ms']:>6} ms", file=f
-            )
-        for v, s in doc["vessels"].items():
-            print(
-                f"vessel {v}: {s['deadline_misses']} deadline misses, worst overrun "
-                f"{s['worst_overrun_ms']} ms, {s['bad_messages']} bad messages",
-                file=f,
-            )

@@ -327,3 +327,9 @@ def test_processes_started_by_hand_drop_bad_messages(tmp_path: Path) -> None:
     assert [(m.step, m.vessel, m.pose, m.nu) for m in got] == [
         (m.step, m.vessel, m.pose, m.nu) for m in ref
     ]
+    # `flotilla merge` turns the hand-started vessels' logs into the run's files
+    r = flotilla("merge", str(path), str(tmp_path))
+    assert r.returncode == 1, r.stderr  # 2 s: too short to converge
+    assert "wrote" in r.stdout and "1<-0" in r.stdout
+    assert_equal_to_reference(tmp_path, ref, sc.dt)
+    assert json.loads((tmp_path / "metrics.json").read_text())["complete"]

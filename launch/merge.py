@@ -1,0 +1,130 @@
+"""Merging the vessels' own logs into a run's trajectory.csv and metrics.json, and
+`flotilla merge` for vessels that were started by hand (on one machine or several)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any, TextIO
+
+from agents.vessel_log import read_log, read_stats
+from common.config import Scenario
+from common.graph import LEADER
+from common.messages import StateMessage
+from launch.errors import UsageError
+from launch.network_args import add_network_arguments, apply_network_arguments
+from launch.results import (
+    metrics_document,
+    run_metrics,
+    summary_table,
+    write_metrics,
+    write_trajectory,
+)
+from launch.scenario_file import keep_with_run, load_scenario
+
+
+def add_parser(sub: Any) -> None:
+    p = sub.add_parser(
+        "merge",
+        help="merge the vessels' own logs of a run started by hand",
+        description="Read DIR/vessels/<id>.msgs and .json of every vessel of the scenario (copy "
+        "them into one DIR from each machine) and write DIR/trajectory.csv and "
+        "DIR/metrics.json, as `flotilla run` does.",
+    )
+    p.add_argument("scenario", help="the scenario the vessels ran")
+    p.add_argument("run_dir", type=Path, help="the directory holding vessels/")
+    p.add_argument("--plot", action="store_true", help="write DIR/errors.png and DIR/paths.png")
+    add_network_arguments(p)
+    p.set_defaults(handler=run)
+
+
+def merge_run(
+    scenario: Scenario,
+    out: Path,
+    clock: str | None,
+    extra: dict[str, Any],
+    started: float | None = None,
+) -> dict[str, Any] | None:
+    """Write trajectory.csv and metrics.json from the vessels' logs; None if there are none."""
+    rows: list[StateMessage] = []
+    stats: dict[int, dict[str, Any]] = {}
+    for v in scenario.formation.vessels:
+        rows += read_log(out, v)
+        s = read_stats(out, v)
+        if s is not None:
+            stats[v] = s
+    if not rows:
+        return None
+    clock = clock or next((s["clock"] for s in stats.values()), "lockstep")
+    write_trajectory(out / "trajectory.csv", rows)
+    counts = {v: sum(1 for r in rows if r.vessel == v) for v in scenario.formation.vessels}
+    complete = all(n == scenario.steps + 1 for n in counts.values())
+    firsts = [s["first_step_wall"] for s in stats.values() if s.get("first_step_wall")]
+    wall = max(0.0, max(r.sent_wall for r in rows) - min(firsts)) if firsts else 0.0
+    doc_extra: dict[str, Any] = {
+        "complete": complete,
+        "rows_per_vessel": {str(v): n for v, n in counts.items()},
+        "launch_to_first_step_s": (max(firsts) - started) if firsts and started else None,
+        **extra,
+        "neighbours": {
+            str(v): {
+                "events": s.get("neighbour_events", []),
+                "links": s.get("links", {}),
+                "down_steps": s.get("down_steps", 0),
+            }
+            for v, s in stats.items()
+            if v != LEADER
+        },
+    }
+    if clock == "realtime":
+        doc_extra["links"] = {e: a for s in stats.values() for e, a in s["link_age"].items()}
+        doc_extra["vessels"] = {
+            str(v): {k: s[k] for k in ("deadline_misses", "worst_overrun_ms", "bad_messages")}
+            for v, s in stats.items()
+        }
+    doc = metrics_document(scenario, clock, run_metrics(scenario, rows), wall, doc_extra)
+    if not complete:
+        doc["converged"] = False
+    write_metrics(out / "metrics.json", doc)
+    return doc
+
+
+def report(doc: dict[str, Any], out: Path, plot: bool, f: TextIO | None = None) -> None:
+    """The summary table, the figures if asked, and the list of what the run directory holds."""
+    f = f or sys.stdout
+    print(summary_table(doc), file=f)
+    if doc["mode"] == "realtime":
+        print(f"{'link':>8}  {'age p50':>9}  {'p99':>9}  {'max':>9}", file=f)
+        for name, a in doc["links"].items():
+            print(
+                f"{name:>8}  {a['p50_ms']:>6} ms  {a['p99_ms']:>6} ms  {a['max_ms']:>6} ms",
+                file=f,
+            )
+        for v, s in doc["vessels"].items():
+            print(
+                f"vessel {v}: {s['deadline_misses']} deadline misses, worst overrun "
+                f"{s['worst_overrun_ms']} ms, {s['bad_messages']} bad messages",
+                file=f,
+            )
+    written = ["trajectory.csv", "metrics.json"]
+    if (out / "recording.rrd").exists():
+        written.append("recording.rrd")
+    if plot:
+        from launch.figures import write_figures
+
+        written += [p.name for p in write_figures(out)]
+    incomplete = "" if doc["complete"] else " (incomplete: some steps are missing)"
+    print(f"wrote {', '.join(str(out / w) for w in written)}{incomplete}", file=f)
+
+
+def run(args: argparse.Namespace) -> int:
+    scenario = apply_network_arguments(load_scenario(args.scenario, check_reference=False), args)
+    if not (args.run_dir / "vessels").is_dir():
+        raise UsageError(f"{args.run_dir}: no vessels/ directory of vessel logs")
+    keep_with_run(args.scenario, args.run_dir)
+    doc = merge_run(scenario, args.run_dir, None, {})
+    if doc is None:
+        raise UsageError(f"{args.run_dir}: no vessel logs of scenario {scenario.name!r}")
+    report(doc, args.run_dir, args.plot)
+    return 0 if doc["converged"] else 1
