@@ -17,11 +17,11 @@ from common.config import Scenario, with_initial_poses
 from common.montecarlo import PoseBox, draw_initial_poses
 from common.simulation import simulate
 from launch.errors import UsageError
+from launch.merge import report
 from launch.network_args import add_network_arguments, apply_network_arguments
 from launch.results import (
     metrics_document,
     run_metrics,
-    summary_table,
     write_metrics,
     write_trajectory,
 )
@@ -98,19 +98,15 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     rows = simulate(scenario)
     wall = time.perf_counter() - start
-    doc = metrics_document(scenario, "reference", run_metrics(scenario, rows), wall)
+    doc = metrics_document(
+        scenario, "reference", run_metrics(scenario, rows), wall, {"complete": True}
+    )
     write_trajectory(out / "trajectory.csv", rows)
     write_metrics(out / "metrics.json", doc)
-    print(summary_table(doc))
     from launch.rerun_log import write_recording  # rerun is heavy: only where it is used
 
     write_recording(scenario, rows, out / "recording.rrd")
-    written = ["trajectory.csv", "metrics.json", "recording.rrd"]
-    if args.plot:
-        from launch.figures import write_figures
-
-        written += [p.name for p in write_figures(out)]
-    print(f"wrote {', '.join(str(out / w) for w in written)}")
+    report(doc, out, args.plot)
     return 0 if doc["converged"] else 1
 
 
