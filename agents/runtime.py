@@ -44,10 +44,11 @@ from common.messages import (
     MessageError,
     RuntimeInfo,
     StateMessage,
-    decode,
+    decode_batch,
     decode_float,
     decode_int,
     encode,
+    encode_batch,
     encode_int,
 )
 from common.stats import Histogram
@@ -256,15 +257,17 @@ class VesselProcess:
         kind, vessel, payload = item
         try:
             if kind == "state":
-                m = decode(payload)
-                self.received_from[m.vessel] = self.received_from.get(m.vessel, 0) + 1
-                if m.vessel != vessel:
-                    raise MessageError(f"message of vessel {m.vessel} on vessel {vessel}'s key")
-                if self.o.clock == "lockstep":
-                    if m.step >= self.next_step:
-                        self.pending.setdefault(m.step, {})[vessel] = m
-                else:
-                    self.s.receive(m, time.time() - (self.start_wall or time.time()))
+                for m in decode_batch(payload):
+                    self.received_from[m.vessel] = self.received_from.get(m.vessel, 0) + 1
+                    if m.vessel != vessel:
+                        raise MessageError(
+                            f"message of vessel {m.vessel} on vessel {vessel}'s key"
+                        )
+                    if self.o.clock == "lockstep":
+                        if m.step >= self.next_step:
+                            self.pending.setdefault(m.step, {})[vessel] = m
+                    else:
+                        self.s.receive(m, time.time() - (self.start_wall or time.time()))
             elif kind == "progress":
                 self.progress[vessel] = max(self.progress.get(vessel, -2), decode_int(payload))
             elif kind == "start" and self.start_wall is None:
@@ -458,10 +461,11 @@ class VesselProcess:
         if self.first_step_wall is None:
             self.first_step_wall = time.time()
         data = encode(msg)
+        batch = encode_batch([data])
         if self.o.clock == "lockstep":
-            self.history.append((msg.step, data))
-        self.state_pub.put(data)
-        self.telemetry_pub.put(data)
+            self.history.append((msg.step, batch))
+        self.state_pub.put(batch)
+        self.telemetry_pub.put(batch)
         self.log.append(data)
 
     def run(self) -> None:

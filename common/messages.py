@@ -8,6 +8,7 @@ controller's diagnostics). The same tuple is a row of trajectory.csv.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import msgpack
@@ -15,7 +16,10 @@ import msgpack
 from common.model import Vec3
 
 SCHEMA_VERSION = 1
-LAWS = ("sliding", "hybrid", "hold", "down")
+# sliding, hybrid: the controller's laws; hold: no live neighbour, no thrust; down: the process was
+# down (killed, or frozen beyond the lost threshold), its plant drifted with no thrust; late: the
+# process was late for this step, its plant moved on with the previous step's command held
+LAWS = ("sliding", "hybrid", "hold", "down", "late")
 
 
 class MessageError(ValueError):
@@ -77,12 +81,40 @@ def encode(msg: StateMessage) -> bytes:
     )
 
 
-def decode(data: bytes) -> StateMessage:
-    """Parse and validate a message; any deviation from the schema raises MessageError."""
+def encode_batch(encoded: Sequence[bytes]) -> bytes:
+    """Several encoded messages as one payload: a msgpack array of them, built without
+    re-encoding (a batch of one is what a realtime vessel publishes each step)."""
+    n = len(encoded)
+    if n < 16:
+        head = bytes((0x90 | n,))
+    elif n < 1 << 16:
+        head = b"\xdc" + n.to_bytes(2, "big")
+    else:
+        head = b"\xdd" + n.to_bytes(4, "big")
+    return head + b"".join(encoded)
+
+
+def decode_batch(data: bytes) -> list[StateMessage]:
+    """The messages of a payload made by encode_batch; any deviation raises MessageError."""
+    raw = _unpack(data)
+    if not isinstance(raw, list) or not raw or not all(isinstance(m, list) for m in raw):
+        raise MessageError("not a batch of state messages")
+    return [_message(m) for m in raw]
+
+
+def _unpack(data: bytes) -> Any:
     try:
-        raw = msgpack.unpackb(data, raw=False, strict_map_key=True)
+        return msgpack.unpackb(data, raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several unrelated types for garbage
         raise MessageError(f"not msgpack: {exc}") from exc
+
+
+def decode(data: bytes) -> StateMessage:
+    """Parse and validate a message; any deviation from the schema raises MessageError."""
+    return _message(_unpack(data))
+
+
+def _message(raw: Any) -> StateMessage:
     if not isinstance(raw, list) or len(raw) != 12:
         raise MessageError("not a state message (expected an array of 12 fields)")
     if raw[0] != SCHEMA_VERSION:

@@ -19,7 +19,7 @@ from typing import Any
 
 from agents import transport
 from common import keys
-from common.messages import MessageError, decode
+from common.messages import MessageError, decode_batch
 from launch.errors import UsageError
 from launch.scenario_file import load_scenario
 
@@ -99,9 +99,9 @@ def run(args: argparse.Namespace) -> int:
                     payload = None
                 while payload is not None:
                     try:
-                        m = decode(payload)
-                        logger.log(m)
-                        last_steps[m.vessel] = max(m.step, last_steps.get(m.vessel, -1))
+                        for m in decode_batch(payload):
+                            logger.log(m)
+                            last_steps[m.vessel] = max(m.step, last_steps.get(m.vessel, -1))
                     except MessageError:
                         bad += 1
                     try:
@@ -119,13 +119,14 @@ def run(args: argparse.Namespace) -> int:
             # stopped: what has already arrived is still recorded
             while True:
                 try:
-                    m = decode(inbox.get_nowait())
+                    batch = decode_batch(inbox.get_nowait())
                 except queue.Empty:
                     break
                 except MessageError:
                     bad += 1
                     continue
-                logger.log(m)
+                for m in batch:
+                    logger.log(m)
     except transport.TransportError as exc:
         raise UsageError(str(exc)) from None
     finally:

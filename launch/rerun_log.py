@@ -34,7 +34,7 @@ from common.simulation import LeaderStepper
 from launch.palette import vessel_colour
 
 APP_ID = "flotilla"
-LAW_CODES = {"sliding": 0.0, "hybrid": 1.0, "hold": 2.0, "down": 3.0}
+LAW_CODES = {"sliding": 0.0, "hybrid": 1.0, "hold": 2.0, "down": 3.0, "late": 4.0}
 # Hull outline in the body frame (bow along +x), metres: about a fifth of the paper's 6 m square.
 HULL = ((0.7, 0.0), (0.35, 0.3), (-0.55, 0.3), (-0.55, -0.3), (0.35, -0.3), (0.7, 0.0))
 TRAIL_EVERY = 10  # steps between trail updates
@@ -178,7 +178,7 @@ class FleetLogger:
             rec.log(f"vessels/{v}/s", rr.SeriesLines(names=["s"]), static=True)
             rec.log(
                 f"vessels/{v}/law",
-                rr.SeriesPoints(names=["law (0 sliding, 1 hybrid, 2 hold, 3 down)"]),
+                rr.SeriesPoints(names=["law (0 sliding, 1 hybrid, 2 hold, 3 down, 4 late)"]),
                 static=True,
             )
 

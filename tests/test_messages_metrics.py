@@ -10,7 +10,9 @@ from common.messages import (
     RuntimeInfo,
     StateMessage,
     decode,
+    decode_batch,
     encode,
+    encode_batch,
 )
 from common.metrics import EdgeSeries, edge_metrics, settle_time
 
@@ -34,6 +36,26 @@ def test_round_trip_is_exact() -> None:
     assert decode(encode(timed)) == timed
     leader = MSG._replace(vessel=0, diagnostics=None)
     assert decode(encode(leader)) == leader
+
+
+@pytest.mark.parametrize("n", [1, 15, 16, 65535, 65536])
+def test_a_batch_round_trips_at_every_msgpack_array_size(n: int) -> None:
+    msgs = [MSG._replace(step=k) for k in range(n)]
+    assert decode_batch(encode_batch([encode(m) for m in msgs])) == msgs
+
+
+@pytest.mark.parametrize(
+    ("payload", "match"),
+    [
+        (encode_batch([]), "not a batch"),
+        (encode(MSG), "not a batch"),  # one message is not a batch of one
+        (encode_batch([encode(MSG), b"\xc0"]), "not a batch"),
+        (encode_batch([encode(MSG._replace(nu=(0.0, math.inf, 0.0)))]), "nu: expected a finite"),
+    ],
+)
+def test_bad_batches_are_rejected(payload: bytes, match: str) -> None:
+    with pytest.raises(MessageError, match=match):
+        decode_batch(payload)
 
 
 @pytest.mark.parametrize(
