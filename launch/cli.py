@@ -11,7 +11,16 @@ import sys
 from collections.abc import Sequence
 
 from common.config import ScenarioError
-from launch import merge, observe_cmd, process_cmds, run_cmd, simulate_cmd, sweep_cmd, view_cmd
+from launch import (
+    generate_cmd,
+    merge,
+    observe_cmd,
+    process_cmds,
+    run_cmd,
+    simulate_cmd,
+    sweep_cmd,
+    view_cmd,
+)
 from launch.errors import UsageError
 
 EXIT_CONVERGED, EXIT_NOT_CONVERGED, EXIT_BAD_INPUT = 0, 1, 2
@@ -31,6 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     view_cmd.add_parsers(sub)
     sweep_cmd.add_parser(sub)
     merge.add_parser(sub)
+    generate_cmd.add_parser(sub)
     return parser
 
 

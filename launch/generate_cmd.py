@@ -1,0 +1,51 @@
+"""`flotilla generate`: a scenario file for a fleet of N followers in a named formation."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from common.config import parse_scenario
+from common.fleet_gen import FORMATIONS, GRAPHS, generate_fleet
+from launch.errors import UsageError
+from launch.toml_text import to_toml
+
+
+def add_parser(sub: Any) -> None:
+    p = sub.add_parser(
+        "generate",
+        help="write a scenario file for a generated fleet of N followers",
+        description="A fleet of N followers in a formation, on a communication graph, behind a "
+        "leader on the paper's circle, starting near their slots (seeded). Writes the scenario "
+        "to FILE (or standard output), to run as it is or to edit.",
+    )
+    p.add_argument("followers", type=int, help="number of followers")
+    p.add_argument("--formation", choices=FORMATIONS, default="grid", help="(default grid)")
+    p.add_argument("--graph", choices=GRAPHS, default="tree", help="(default tree: binary)")
+    p.add_argument("--spacing", type=float, default=3.0, help="between slots, m (default 3)")
+    p.add_argument("--duration", type=float, default=30.0, help="s (default 30)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the initial poses (default 0)")
+    p.add_argument("--out", type=Path, default=None, help="scenario file to write")
+    p.add_argument("--force", action="store_true", help="replace FILE if it exists")
+    p.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        data = generate_fleet(
+            args.followers, args.formation, args.graph, args.spacing, args.duration, args.seed
+        )
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    parse_scenario(data, data["name"])  # the same checks as any scenario file
+    text = to_toml(data)
+    if args.out is None:
+        sys.stdout.write(text)
+        return 0
+    if args.out.exists() and not args.force:
+        raise UsageError(f"--out {args.out}: exists (add --force to replace it)")
+    args.out.write_text(text)
+    print(f"wrote {args.out} ({args.followers} followers, {args.formation}, {args.graph} graph)")
+    return 0
