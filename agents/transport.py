@@ -29,6 +29,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import random
 import re
 import socket
 from collections.abc import Callable, Iterator
@@ -51,9 +53,21 @@ CONNECT_RETRY = {"period_init_ms": 250, "period_max_ms": 2000, "period_increase_
 # and fail with a clear error instead.
 CLIENT_CONNECT_TIMEOUT_MS = 5000
 
+# One worker thread per pool of Zenoh's runtime instead of one per core: a vessel process moves one
+# small message per step in each direction, and every extra thread is another wake-up per step on
+# a machine shared by a hundred such processes (measured: ~115 -> ~100 us of CPU per step). Set
+# ZENOH_RUNTIME yourself to override it.
+SMALL_RUNTIME = (
+    "(app: (worker_threads: 1), acc: (worker_threads: 1), tx: (worker_threads: 1), "
+    "rx: (worker_threads: 1), net: (worker_threads: 1))"
+)
+
 # Zenoh error strings end with the Rust source location of the failure, noise for our users.
 _RUST_LOCATION = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")
 _ENDPOINT = re.compile(r"\b[a-z][a-z0-9-]*/\S+?:\d+")
+
+
+Polled = zenoh.Subscriber[zenoh.handlers.Handler[zenoh.Sample]]  # a subscription read by polling
 
 
 class TransportError(Exception):
@@ -194,6 +208,7 @@ def open_session(opts: ZenohOptions) -> zenoh.Session:
     the background). In client mode it waits up to ``CLIENT_CONNECT_TIMEOUT_MS`` for its link.
     """
     config = build_config(opts)
+    os.environ.setdefault("ZENOH_RUNTIME", SMALL_RUNTIME)  # read when the first session opens
     try:
         return zenoh.open(config)
     except zenoh.ZError as e:
@@ -210,12 +225,36 @@ def session_scope(opts: ZenohOptions) -> Iterator[zenoh.Session]:
         session.close()
 
 
-def free_tcp_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago (for tests and local launches)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        port: int = sock.getsockname()[1]
-    return port
+def ephemeral_ports() -> tuple[int, int]:
+    """The kernel's range of ports for outgoing connections (Linux; the IANA range elsewhere)."""
+    try:
+        lo, hi = Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()
+        return int(lo), int(hi)
+    except (OSError, ValueError):
+        return 49152, 65535
+
+
+def free_tcp_port(host: str = "127.0.0.1") -> int:
+    """A TCP port on `host` that was free a moment ago, outside the ephemeral range.
+
+    Outside it on purpose: between the moment a launcher picks a vessel's port and the moment
+    the vessel binds it, other processes' outgoing connections (Zenoh retrying its links) take
+    ephemeral ports, and with a hundred vessels one of them would sooner or later take a port
+    picked from that range (seen: "address already in use" at start and at restarts).
+    """
+    lo, hi = ephemeral_ports()
+    # below the range if there is room there (well clear of the well-known ports), else above
+    low, high = (10000, lo) if lo > 12000 else (hi + 1, 65536)
+    rng = random.SystemRandom()
+    for _ in range(200):
+        port = rng.randrange(low, high)
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+            try:
+                sock.bind((host, port))
+            except OSError:
+                continue
+        return port
+    raise TransportError(f"no free TCP port on {host} outside the ephemeral range")
 
 
 def loopback_endpoint(port: int) -> str:
@@ -272,6 +311,24 @@ def subscribe(
     return session.declare_subscriber(key, on_sample)
 
 
+def subscribe_latest(
+    session: zenoh.Session, key: str, capacity: int
+) -> Polled:
+    """A subscription the caller polls (``try_recv``) when it needs the data, keeping the newest
+    ``capacity`` samples: no Python thread, no wake-up per sample, and a bounded memory whatever
+    a publisher sends (older samples are overwritten)."""
+    return session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity))
+
+
+def take_payloads(subscriber: Polled) -> list[bytes]:
+    """Every PUT payload a polled subscription holds, oldest first."""
+    out = []
+    while (sample := subscriber.try_recv()) is not None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            out.append(sample.payload.to_bytes())
+    return out
+
+
 def declare_token(session: zenoh.Session, key: str) -> zenoh.LivelinessToken:
     """Announce this process as alive on ``key`` until the token is undeclared or the session
     closes (or the process dies: the token goes with the link)."""
@@ -294,3 +351,23 @@ def watch_liveliness(
     # history=True replays the tokens that exist at declaration time; without it a watcher
     # started after its neighbours would believe them absent until they restart.
     return session.liveliness().declare_subscriber(key_expr, on_sample, history=True)
+
+
+def poll_liveliness(
+    session: zenoh.Session, key_expr: str
+) -> Polled:
+    """Like :func:`watch_liveliness`, for a caller that polls: read the changes with
+    :func:`take_liveliness`."""
+    return session.liveliness().declare_subscriber(
+        key_expr, zenoh.handlers.FifoChannel(1024), history=True
+    )
+
+
+def take_liveliness(
+    subscriber: Polled,
+) -> list[tuple[str, bool]]:
+    """The (key, alive) changes a polled liveliness subscription holds, oldest first."""
+    out = []
+    while (sample := subscriber.try_recv()) is not None:
+        out.append((str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
+    return out

@@ -97,14 +97,15 @@ def encode_batch(encoded: Sequence[bytes]) -> bytes:
 def decode_batch(data: bytes) -> list[StateMessage]:
     """The messages of a payload made by encode_batch; any deviation raises MessageError."""
     raw = _unpack(data)
-    if not isinstance(raw, list) or not raw or not all(isinstance(m, list) for m in raw):
+    if type(raw) is not tuple or not raw or not all(type(m) is tuple for m in raw):
         raise MessageError("not a batch of state messages")
     return [_message(m) for m in raw]
 
 
 def _unpack(data: bytes) -> Any:
+    # arrays as tuples: a message's vectors are then already what StateMessage holds
     try:
-        return msgpack.unpackb(data, raw=False, strict_map_key=True)
+        return msgpack.unpackb(data, raw=False, strict_map_key=True, use_list=False)
     except Exception as exc:  # msgpack raises several unrelated types for garbage
         raise MessageError(f"not msgpack: {exc}") from exc
 
@@ -115,14 +116,62 @@ def decode(data: bytes) -> StateMessage:
 
 
 def _message(raw: Any) -> StateMessage:
-    if not isinstance(raw, list) or len(raw) != 12:
+    return _well_formed(raw) or _checked(raw)
+
+
+def _is_vec3(v: Any) -> bool:
+    return (
+        type(v) is tuple and len(v) == 3
+        and type(v[0]) is float and type(v[1]) is float and type(v[2]) is float
+    )
+
+
+def _well_formed(raw: Any) -> StateMessage | None:
+    """The message if it is exactly what a Flotilla sender writes, else None (then _checked
+    says what is wrong). This runs for every message received: it checks types with `is` and
+    finiteness with one sum (a sum of finite doubles is finite unless it overflows, which only
+    absurd values do, and those are rejected anyway)."""
+    if type(raw) is not tuple or len(raw) != 12:
+        return None
+    version, vessel, step, t, sent, pose, nu, qd, qdd, qddd, diag, runtime = raw
+    if not (
+        version == SCHEMA_VERSION
+        and type(vessel) is int and vessel >= 0
+        and type(step) is int and step >= 0
+        and type(t) is float and type(sent) is float
+        and _is_vec3(pose) and _is_vec3(nu) and _is_vec3(qd) and _is_vec3(qdd) and _is_vec3(qddd)
+    ):
+        return None
+    total = t + sent + sum(pose) + sum(nu) + sum(qd) + sum(qdd) + sum(qddd)
+    if diag is not None:
+        if not (type(diag) is tuple and len(diag) == 7 and diag[6] in LAWS
+                and _is_vec3(diag[:3]) and _is_vec3(diag[3:6])):
+            return None
+        total += sum(diag[:6])
+        diag = Diagnostics(*diag)
+    if runtime is not None:
+        if not (type(runtime) is tuple and len(runtime) == 2 and type(runtime[0]) is int
+                and runtime[0] >= 0 and type(runtime[1]) is tuple
+                and all(type(a) is tuple and len(a) == 2 and type(a[0]) is int and a[0] >= 0
+                        and type(a[1]) is float for a in runtime[1])):
+            return None
+        total += sum(a[1] for a in runtime[1])
+        runtime = RuntimeInfo(runtime[0], runtime[1])
+    if not math.isfinite(total):
+        return None
+    return StateMessage(vessel, step, t, sent, pose, nu, qd, qdd, qddd, diag, runtime)
+
+
+def _checked(raw: Any) -> StateMessage:
+    """Field by field, naming the first deviation from the schema (MessageError)."""
+    if not isinstance(raw, tuple) or len(raw) != 12:
         raise MessageError("not a state message (expected an array of 12 fields)")
     if raw[0] != SCHEMA_VERSION:
         raise MessageError(f"schema version {raw[0]!r}, expected {SCHEMA_VERSION}")
     vessel, step = _int(raw[1], "vessel"), _int(raw[2], "step")
     diag = raw[10]
     if diag is not None:
-        if not isinstance(diag, list) or len(diag) != 7:
+        if not isinstance(diag, tuple) or len(diag) != 7:
             raise MessageError("diagnostics: expected 7 fields")
         if diag[6] not in LAWS:
             raise MessageError(f"diagnostics.law: unknown law {diag[6]!r}")
@@ -130,15 +179,15 @@ def _message(raw: Any) -> StateMessage:
         diag = Diagnostics(tau1, tau2, z1, z2, z3, s, diag[6])
     runtime = raw[11]
     if runtime is not None:
-        if not isinstance(runtime, list) or len(runtime) != 2 or not isinstance(runtime[1], list):
+        if not isinstance(runtime, tuple) or len(runtime) != 2 or not isinstance(runtime[1], tuple):
             raise MessageError("runtime: expected [deadline_misses, [[vessel, age], ...]]")
         ages = []
         for a in runtime[1]:
-            if not isinstance(a, list) or len(a) != 2:
+            if not isinstance(a, tuple) or len(a) != 2:
                 raise MessageError("runtime: expected [vessel, age] pairs")
             ages.append((_int(a[0], "runtime.vessel"), _float(a[1], "runtime.age")))
         runtime = RuntimeInfo(_int(runtime[0], "runtime.deadline_misses"), tuple(ages))
-    return StateMessage(
+    msg = StateMessage(
         vessel,
         step,
         _float(raw[3], "t"),
@@ -151,6 +200,9 @@ def _message(raw: Any) -> StateMessage:
         diag,
         runtime,
     )
+    if not math.isfinite(sum(x for v in msg[4:9] for x in v)):
+        raise MessageError("the message's values overflow: not a plausible state")
+    return msg
 
 
 def _int(v: Any, name: str) -> int:
@@ -166,43 +218,40 @@ def _float(v: Any, name: str) -> float:
 
 
 def _vec3(v: Any, name: str) -> Vec3:
-    # Fast path for what every well-formed sender writes (three doubles): this runs for every
-    # received message. A sum of finite doubles is finite unless it overflows, which only
-    # absurd values do; anything else takes the field-by-field check.
-    if type(v) is list and len(v) == 3:
-        a, b, c = v
-        if type(a) is float and type(b) is float and type(c) is float and math.isfinite(a + b + c):
-            return (a, b, c)
-    if not isinstance(v, list) or len(v) != 3:
+    if not isinstance(v, tuple) or len(v) != 3:
         raise MessageError(f"{name}: expected 3 numbers")
     return (_float(v[0], name), _float(v[1], name), _float(v[2], name))
 
 
-def encode_int(value: int) -> bytes:
-    """Progress (a step index, -1 for 'subscribed, ready') and similar single numbers."""
-    return msgpack.packb([SCHEMA_VERSION, value])
+class Progress(NamedTuple):
+    """A vessel's progress report: the last step it consumed (-1: subscribed and ready, waiting
+    for its first inputs) and its deadline misses so far (realtime)."""
+
+    step: int
+    deadline_misses: int = 0
+
+
+def encode_progress(p: Progress) -> bytes:
+    return msgpack.packb([SCHEMA_VERSION, p.step, p.deadline_misses])
+
+
+def decode_progress(data: bytes) -> Progress:
+    raw = _unpack(data)
+    if not isinstance(raw, tuple) or len(raw) != 3 or raw[0] != SCHEMA_VERSION:
+        raise MessageError("not a progress message")
+    step, misses = raw[1], raw[2]
+    if isinstance(step, bool) or not isinstance(step, int) or step < -1:
+        raise MessageError(f"progress: expected a step >= -1, got {step!r}")
+    return Progress(step, _int(misses, "progress.deadline_misses"))
 
 
 def encode_float(value: float) -> bytes:
+    """A single number (the realtime start time)."""
     return msgpack.packb([SCHEMA_VERSION, float(value)])
 
 
-def _single(data: bytes) -> Any:
-    try:
-        raw = msgpack.unpackb(data)
-    except Exception as exc:
-        raise MessageError(f"not msgpack: {exc}") from exc
-    if not isinstance(raw, list) or len(raw) != 2 or raw[0] != SCHEMA_VERSION:
-        raise MessageError("not a single-number message")
-    return raw[1]
-
-
-def decode_int(data: bytes) -> int:
-    v = _single(data)
-    if isinstance(v, bool) or not isinstance(v, int):
-        raise MessageError(f"progress: expected an integer, got {v!r}")
-    return v
-
-
 def decode_float(data: bytes) -> float:
-    return _float(_single(data), "value")
+    raw = _unpack(data)
+    if not isinstance(raw, tuple) or len(raw) != 2 or raw[0] != SCHEMA_VERSION:
+        raise MessageError("not a single-number message")
+    return _float(raw[1], "value")

@@ -85,6 +85,7 @@ class NeighbourView:
         channels = channels or {}
         self.links = {e.neighbour: _Link(channels.get(e.neighbour)) for e in edges}
         self.counters = {e.neighbour: LinkCounters() for e in edges}
+        self.statuses: dict[int, str] = {}  # every neighbour's status at the last inputs()
         self._seq = 0
 
     def receive(self, m: StateMessage, now: float) -> None:
@@ -135,6 +136,7 @@ class NeighbourView:
         """Edges (re-weighted over the neighbours not lost), their messages as the controller
         should use them, and every neighbour's status. `now` is the follower's own time."""
         statuses = {e.neighbour: self.status(e.neighbour, now, alive) for e in self.edges}
+        self.statuses = statuses
         inbox: dict[int, StateMessage] = {}
         for j, st in statuses.items():
             if st == LOST:

@@ -131,6 +131,16 @@ def follower_hold(
     )
 
 
+def follower_late(
+    setup: FollowerSetup, mem: FollowerMemory, step: int, held: Diagnostics
+) -> tuple[StateMessage, FollowerMemory]:
+    """A step the vessel's computer was too late to compute: the plant moves on under the
+    command it holds (the last one it computed), law "late"; a vessel holding with no thrust
+    (law "hold") goes on holding."""
+    law = "hold" if held.law == "hold" else "late"
+    return _measured(setup, mem, step, 0.0, held._replace(law=law), mem.prev_psi)
+
+
 def follower_advance(
     setup: FollowerSetup, mem: FollowerMemory, msg: StateMessage
 ) -> FollowerMemory:
@@ -194,6 +204,18 @@ class Follower:
 
     def advance(self, msg: StateMessage) -> None:
         self.mem = follower_advance(self.setup, self.mem, msg)
+
+    def hold_over(self, last: StateMessage, step: int) -> list[StateMessage]:
+        """The steps after `last` up to `step`, which the process was too late to compute (the
+        plant is at the first of them): its plant moved on with last's command held."""
+        held = last.diagnostics
+        assert held is not None
+        out = []
+        for k in range(last.step + 1, step):
+            msg, self.mem = follower_late(self.setup, self.mem, k, held)
+            out.append(msg)
+            self.mem = follower_advance(self.setup, self.mem, msg)
+        return out
 
     def resume(self, last: StateMessage, step: int) -> list[StateMessage]:
         """Carry on from the last recorded message after being down until `step`: the plant

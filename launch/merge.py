@@ -23,6 +23,8 @@ from launch.results import (
 )
 from launch.scenario_file import keep_with_run, load_scenario
 
+MISSES_WARN = 0.01  # realtime: the summary warns above this share of missed deadlines
+
 
 def add_parser(sub: Any) -> None:
     p = sub.add_parser(
@@ -79,10 +81,12 @@ def merge_run(
     }
     if clock == "realtime":
         doc_extra["links"] = {e: a for s in stats.values() for e, a in s["link_age"].items()}
+        fields = ("deadline_misses", "late_steps", "worst_overrun_ms", "bad_messages")
         doc_extra["vessels"] = {
-            str(v): {k: s[k] for k in ("deadline_misses", "worst_overrun_ms", "bad_messages")}
-            for v, s in stats.items()
+            str(v): {k: s.get(k, 0) for k in fields} for v, s in stats.items()
         }
+        misses = sum(s.get("deadline_misses", 0) for s in stats.values())
+        doc_extra["deadline_miss_rate"] = misses / max(1, sum(counts.values()))
     doc = metrics_document(scenario, clock, run_metrics(scenario, rows), wall, doc_extra)
     if not complete:
         doc["converged"] = False
@@ -103,8 +107,16 @@ def report(doc: dict[str, Any], out: Path, plot: bool, f: TextIO | None = None) 
             )
         for v, s in doc["vessels"].items():
             print(
-                f"vessel {v}: {s['deadline_misses']} deadline misses, worst overrun "
-                f"{s['worst_overrun_ms']} ms, {s['bad_messages']} bad messages",
+                f"vessel {v}: {s['deadline_misses']} deadline misses ({s['late_steps']} steps "
+                f"late, command held), worst overrun {s['worst_overrun_ms']} ms, "
+                f"{s['bad_messages']} bad messages",
+                file=f,
+            )
+        rate = doc["deadline_miss_rate"]
+        if rate > MISSES_WARN:
+            print(
+                f"warning: the fleet missed {rate:.1%} of its deadlines: the machine could not "
+                "keep up (late vessels held their commands, see law 'late' in trajectory.csv)",
                 file=f,
             )
     written = ["trajectory.csv", "metrics.json"]

@@ -14,6 +14,7 @@ from agents.runtime import ProcessOptions, Stepper, run_process
 from common import keys
 from common.config import Scenario
 from common.graph import LEADER
+from common.schedule import SCHEDULES, phase
 from common.simulation import make_follower
 from launch.errors import UsageError
 from launch.network_args import add_network_arguments, apply_network_arguments
@@ -56,8 +57,19 @@ def _common_arguments(p: argparse.ArgumentParser) -> None:
         help="realtime: carry on from this vessel's own log in DIR (after a crash); "
         "the plant drifted with no thrust while the process was down",
     )
+    add_schedule_argument(p)
     transport.add_zenoh_arguments(p)
     add_network_arguments(p)
+
+
+def add_schedule_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--schedule",
+        choices=SCHEDULES,
+        default="staggered",
+        help="realtime: staggered (each vessel steps at its own phase of the period, after its "
+        "in-neighbours) or aligned (all at the same instants; default staggered)",
+    )
 
 
 def add_parsers(sub: Any) -> None:
@@ -118,6 +130,8 @@ def _options(args: argparse.Namespace, scenario: Scenario, vessel: int) -> Proce
         start_at=parse_start(args.start_at),
         exit_with_parent=args.exit_with_parent,
         resume=args.resume,
+        phase=phase(scenario.formation, vessel, scenario.dt, args.schedule),
+        down_after_s=scenario.network.policy.lost_after_s,
     )
 
 

@@ -24,10 +24,11 @@ from agents import transport
 from common import keys
 from common.config import Scenario
 from common.graph import LEADER
-from common.messages import MessageError, decode_int, encode_float
+from common.messages import MessageError, decode_progress, encode_float
 from launch.errors import UsageError
-from launch.merge import merge_run, report
+from launch.merge import MISSES_WARN, merge_run, report
 from launch.network_args import add_network_arguments, apply_network_arguments, network_argv
+from launch.process_cmds import add_schedule_argument
 from launch.results import (
     write_metrics,
 )
@@ -35,9 +36,14 @@ from launch.scenario_file import keep_with_run, load_scenario, resolve
 from launch.viewer import VIEWERS, Viewer, default_viewer, start_viewer
 
 TERM_GRACE_S = 3.0  # SIGTERM, then this long before SIGKILL
-START_MARGIN_S = 0.5  # realtime: start this long after the last vessel is up
-UP_TIMEOUT_S = 60.0  # realtime: how long the vessels may take to come up
+# realtime: start this long after the last vessel is up (the start message must reach every
+# vessel before it is due: more vessels, more time)
+START_MARGIN_S = 0.5
+START_MARGIN_PER_VESSEL_S = 0.01
+UP_TIMEOUT_S = 60.0  # how long the vessels may take to come up, plus as much per vessel:
+UP_TIMEOUT_PER_VESSEL_S = 1.0  # a process's start-up is about 0.3 s of CPU
 STALL_TIMEOUT_S = 60.0  # no progress for this long: stop the run
+
 
 
 def add_parser(sub: Any) -> None:
@@ -87,7 +93,14 @@ def add_parser(sub: Any) -> None:
         "(e.g. rerun+http://127.0.0.1:9876/proxy) instead of starting one",
     )
     p.add_argument("--plot", action="store_true", help="write DIR/errors.png and DIR/paths.png")
+    p.add_argument(
+        "--no-recording",
+        action="store_true",
+        help="no observer process, no DIR/recording.rrd and no live view (trajectory.csv and "
+        "metrics.json come from the vessels' own logs either way)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    add_schedule_argument(p)
     add_network_arguments(p)
     p.set_defaults(handler=run)
 
@@ -128,6 +141,7 @@ class Launch:
     quiet: bool
     children: list[Child] = field(default_factory=list)
     progress: dict[int, int] = field(default_factory=dict)
+    misses: dict[int, int] = field(default_factory=dict)  # deadline misses, per vessel
     alive: set[int] = field(default_factory=set)
     observer_up: bool = False
     killed_on_purpose: set[int] = field(default_factory=set)
@@ -140,6 +154,8 @@ class Launch:
     plot: bool = False
     zenoh_args: dict[int, list[str]] = field(default_factory=dict)
     network_argv: list[str] = field(default_factory=list)
+    schedule: str = "staggered"
+    recording: bool = True
     lock: threading.Lock = field(default_factory=threading.Lock)
     started: float = field(default_factory=time.time)
     stop_signal: int | None = None
@@ -202,6 +218,8 @@ class Launch:
             str(self.out),
             "--exit-with-parent",
             str(os.getpid()),
+            "--schedule",
+            self.schedule,
             *zenoh_args,
             *self.network_argv,
         ]
@@ -210,12 +228,13 @@ class Launch:
 
     def on_progress(self, key: str, payload: bytes) -> None:
         try:
-            step = decode_int(payload)
+            p = decode_progress(payload)
         except MessageError:
             return
         with self.lock:
             v = keys.vessel_of(key)
-            self.progress[v] = max(step, self.progress.get(v, -1))
+            self.progress[v] = max(p.step, self.progress.get(v, -1))
+            self.misses[v] = max(p.deadline_misses, self.misses.get(v, 0))
 
     def on_observer(self, _key: str, alive: bool) -> None:
         self.observer_up = alive
@@ -238,6 +257,9 @@ def run(args: argparse.Namespace) -> int:
             f"fault kinds {', '.join(process_faults)} act on processes on the wall "
             "clock: run them with --clock realtime (cuts work in both clocks)"
         )
+    if args.no_recording and (args.viewer not in (None, "none") or args.connect_viewer):
+        raise UsageError("--no-recording runs no observer, so there is nothing to view: "
+                         "leave out --viewer and --connect-viewer")
     out: Path = args.out or Path("runs") / scenario.name
     shutil.rmtree(out / "vessels", ignore_errors=True)  # logs append: start from none
     (out / "vessels").mkdir(parents=True, exist_ok=True)
@@ -246,6 +268,8 @@ def run(args: argparse.Namespace) -> int:
         scenario, resolve(args.scenario).resolve(), args.clock, out, fleet, args.zenoh, args.quiet
     )
     launch.network_argv = network_argv(args)
+    launch.schedule = args.schedule
+    launch.recording = not args.no_recording
     launch.viewer_kind = "none" if args.connect_viewer else (args.viewer or default_viewer())
     launch.viewer_url = args.connect_viewer
     launch.plot = args.plot
@@ -288,7 +312,9 @@ def _run(launch: Launch) -> int:
             argv = ["--listen", endpoints[v]]
             for j in sc.formation.in_neighbours(v):
                 argv += ["--connect", endpoints[j]]
-            zenoh_args[v] = [*argv, "--connect", observer_ep, "--connect", launcher_ep]
+            if launch.recording:
+                argv += ["--connect", observer_ep]
+            zenoh_args[v] = [*argv, "--connect", launcher_ep]
         own = transport.ZenohOptions("peer", (launcher_ep,), ())
         observer_argv = ["--listen", observer_ep, "--connect", launcher_ep]
 
@@ -301,7 +327,8 @@ def _run(launch: Launch) -> int:
         transport.watch_liveliness(session, keys.alive_key(launch.fleet, "*"), launch.on_alive)
         transport.watch_liveliness(session, keys.observer_key(launch.fleet), launch.on_observer)
         start_pub = session.declare_publisher(keys.start_key(launch.fleet))
-        _start_observer(launch, observer_argv)
+        if launch.recording:
+            _start_observer(launch, observer_argv)
         launch.zenoh_args = zenoh_args
         for v in vessels:
             name = "leader" if v == LEADER else f"vessel-{v}"
@@ -451,8 +478,10 @@ def _watch(launch: Launch, vessels: list[int], start_pub: Any) -> Child | None:
     start_at: float | None = None
     next_line = time.monotonic() + 2.0
     last_progress, last_change = -2, time.monotonic()
-    up_deadline = time.monotonic() + UP_TIMEOUT_S
+    up_timeout = UP_TIMEOUT_S + UP_TIMEOUT_PER_VESSEL_S * len(vessels)
+    up_deadline = time.monotonic() + up_timeout
     warned: list[Child] = []
+    misses_seen = MissWatch(len(vessels))
     while True:
         if launch.stop_signal is not None:
             return None
@@ -486,15 +515,18 @@ def _watch(launch: Launch, vessels: list[int], start_pub: Any) -> Child | None:
             slowest = min(
                 (launch.progress.get(v, -1) for v in vessels if v in running_vessels), default=-1
             )
+            misses = sum(launch.misses.values())
+            done = sum(max(0, launch.progress.get(v, -1)) for v in vessels)
         now = time.monotonic()
         if launch.clock == "realtime":
             if start_at is None and alive >= set(vessels):
-                start_at = time.time() + START_MARGIN_S
+                margin = START_MARGIN_S + START_MARGIN_PER_VESSEL_S * len(vessels)
+                start_at = time.time() + margin
                 launch.schedule_faults(start_at)
             if start_at is None and now > up_deadline:
                 raise UsageError(
                     f"vessels {sorted(set(vessels) - alive)} did not come up "
-                    f"within {UP_TIMEOUT_S:.0f} s"
+                    f"within {up_timeout:.0f} s"
                 )
             if start_at is not None and time.time() < start_at + 2.0:
                 start_pub.put(encode_float(start_at))  # repeated: a late link still gets it
@@ -502,15 +534,46 @@ def _watch(launch: Launch, vessels: list[int], start_pub: Any) -> Child | None:
             last_progress, last_change = slowest, now
         elif now - last_change > STALL_TIMEOUT_S and (start_at or launch.clock == "lockstep"):
             raise UsageError(f"no progress for {STALL_TIMEOUT_S:.0f} s at step {slowest}")
-        if not launch.quiet and now >= next_line:
-            t = max(slowest, 0) * sc.dt
-            print(
-                f"  t = {t:6.2f} / {sc.duration:.2f} s   ({len(alive)}/{len(vessels)} vessels up)",
-                file=sys.stderr,
-                flush=True,
-            )
+        if now >= next_line:
+            warning = misses_seen.update(done, misses) if launch.clock == "realtime" else None
+            if warning:
+                print(f"  warning: {warning}", file=sys.stderr, flush=True)
+            if not launch.quiet:
+                t = max(slowest, 0) * sc.dt
+                print(
+                    f"  t = {t:6.2f} / {sc.duration:.2f} s   "
+                    f"({len(alive)}/{len(vessels)} vessels up)",
+                    file=sys.stderr,
+                    flush=True,
+                )
             next_line = now + 2.0
         time.sleep(0.05)
+
+
+@dataclass
+class MissWatch:
+    """The fleet's deadline misses between two progress lines, from the vessels' reports (the
+    steps and the misses of a report go together, so their ratio is the fleet's miss rate)."""
+
+    vessels: int
+    done: int = 0
+    misses: int = 0
+
+    def update(self, done: int, misses: int) -> str | None:
+        """A warning if the fleet missed more than MISSES_WARN of its deadlines since the last
+        call; `done` is the sum over the vessels of the steps they reported done."""
+        steps = done - self.done
+        if steps <= 0:
+            return None
+        rate = (misses - self.misses) / steps
+        self.done, self.misses = done, misses
+        if rate <= MISSES_WARN:
+            return None
+        return (
+            f"the fleet missed {rate:.1%} of its deadlines over the last "
+            f"{steps / self.vessels:.0f} steps: the machine cannot keep up (late vessels hold "
+            "their commands)"
+        )
 
 
 def _write_results(launch: Launch, partial: bool) -> int:

@@ -36,6 +36,10 @@ class VirtualLeader:
         the reference's own (a virtual leader has no plant to drift)."""
         self.theta = last.pose[2]
         self.advance(last)
+        return self.hold_over(last, step)
+
+    def hold_over(self, last: StateMessage, step: int) -> list[StateMessage]:
+        """Steps the process was late for are the reference's own, as after a resume."""
         out = []
         for k in range(last.step + 1, step):
             m = self.step(k, k * self.reference.scenario.dt)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -57,7 +58,7 @@ def test_killed_follower_restarts_and_rejoins_and_a_frozen_one_recovers(tmp_path
     assert (down[-1] - down[0] + 1) * 0.01 >= restart["t"] - kill["t"] - 0.05
     assert (down[-1] - down[0] + 1) * 0.01 < restart["t"] - kill["t"] + 3.0
     # nothing recorded before the kill is lost: the steps before it are the vessel's own
-    assert all(m.diagnostics.law in ("sliding", "hybrid", "hold") for m in one[: down[0]])
+    assert all(m.diagnostics.law in ("sliding", "hybrid", "hold", "late") for m in one[: down[0]])
 
     # its follower saw it go within the threshold, and come back
     ev = events(doc, 2, 1)
@@ -70,12 +71,19 @@ def test_killed_follower_restarts_and_rejoins_and_a_frozen_one_recovers(tmp_path
     assert three["down_steps"] >= 100
     ev4 = events(doc, 4, 3)
     freeze = next(f for f in doc["faults"] if f["what"] == "freeze")
+    woken = next(f for f in doc["faults"] if f["what"] == "continue")
     assert any(s in ("stale", "lost") and freeze["t"] <= t <= freeze["t"] + LOST_AFTER_S + 0.1
                for s, t in ev4)
-    assert any(s == "fresh" and t > freeze["t"] + 1.5 for s, t in ev4)
-    # rejoined: every edge is back in formation by the end
-    for name, e in doc["edges"].items():
-        assert e["final_error_m"] < 0.1, name
+    # fresh again once it was continued (the two clocks agree to a few milliseconds)
+    assert any(s == "fresh" and t >= woken["t"] - 0.02 for s, t in ev4)
+    # rejoined: every edge is back in formation by the end (its last second: the recovery from
+    # a 3 s outage at 14 s and a 1.5 s one at 20 s takes most of the rest of the run)
+    sc = parse_scenario(scenario_data("paper"))
+    pose = {(m.vessel, m.step): m.pose for m in rows}
+    for e in sc.formation.edges:
+        for k in range(2900, 3001):
+            a, b = pose[(e.follower, k)], pose[(e.neighbour, k)]
+            assert math.hypot(a[0] - b[0] - e.offset[0], a[1] - b[1] - e.offset[1]) < 0.1, e.name
 
 
 def test_a_lost_leader_is_held_without_a_hang(tmp_path: Path) -> None:

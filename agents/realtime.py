@@ -1,0 +1,218 @@
+"""The realtime clock: every vessel steps on the wall clock at dt from a common start time.
+
+- Step k of vessel i is due at start + phase_i + k dt. With the staggered schedule (the default)
+  the phases follow the graph's topological order across the period, so that a vessel's
+  in-neighbours have published step k before it computes its own, and a hundred processes do not
+  all wake at the same instant; the aligned schedule gives every vessel phase 0.
+- At its step a vessel takes what has arrived (polled subscriptions: no thread and no wake-up
+  per message) and uses the newest message of each in-neighbour, as of that step.
+- Late is not down. A vessel that wakes one or more whole periods late (a busy machine) does not
+  compute the steps it missed: its plant moved on with the command it held, and those steps are
+  recorded as such (law `late`); it computes the step that is due now, from what it knows now.
+  Only a process that was stopped (SIGSTOP, told apart by the SIGCONT that wakes it) for longer
+  than the lost threshold, or killed and restarted, is carried over as drifting with no thrust
+  (law `down`).
+- State streams use congestion control DROP; telemetry goes out in batches every
+  TELEMETRY_EVERY steps.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+from agents import transport
+from agents.runtime import PROGRESS_EVERY, Shell, Stopped
+from agents.vessel_log import read_log
+from common import keys
+from common.messages import (
+    MessageError,
+    RuntimeInfo,
+    StateMessage,
+    decode_batch,
+    decode_float,
+    encode_batch,
+)
+from common.neighbours import LOST
+
+START_WAIT_S = 120.0  # how long to wait for a start time
+TELEMETRY_EVERY = 10  # steps per telemetry batch: the observer gets 10 Hz, not 100 Hz, of puts
+INBOX_PER_NEIGHBOUR = 64  # newest messages kept per in-neighbour between two steps
+
+
+class Realtime:
+    def __init__(self, shell: Shell) -> None:
+        self.sh = shell
+        o, s = shell.o, shell.session
+        self.inputs = {
+            j: transport.subscribe_latest(s, keys.state_key(o.fleet, j), INBOX_PER_NEIGHBOUR)
+            for j in shell.s.in_neighbours
+        }
+        self.liveliness = (
+            transport.poll_liveliness(s, keys.alive_key(o.fleet, "*"))
+            if shell.s.in_neighbours else None
+        )
+        self.start_sub = (
+            transport.subscribe_latest(s, keys.start_key(o.fleet), 1)
+            if o.start_at is None else None
+        )
+        shell.subs += [*self.inputs.values(), self.liveliness, self.start_sub]
+        self.alive: set[int] = set()
+        self.statuses: dict[int, str] = {}
+        self.telemetry: list[bytes] = []
+        self.last: StateMessage | None = None
+
+    # -- receiving -------------------------------------------------------------------------
+
+    def _take(self, now: float) -> None:
+        """Everything that arrived since the last step, as of the step at `now`."""
+        sh = self.sh
+        for j, sub in self.inputs.items():
+            for payload in transport.take_payloads(sub):
+                try:
+                    batch = decode_batch(payload)
+                    if any(m.vessel != j for m in batch):
+                        raise MessageError(f"a message of another vessel on vessel {j}'s key")
+                except MessageError as exc:
+                    sh.dropped("state", exc)
+                    continue
+                sh.received_from[j] = sh.received_from.get(j, 0) + len(batch)
+                for m in batch:
+                    sh.s.receive(m, now)
+        if self.liveliness is not None:
+            for key, up in transport.take_liveliness(self.liveliness):
+                (self.alive.add if up else self.alive.discard)(keys.vessel_of(key))
+
+    def _wait_start(self) -> float:
+        sh = self.sh
+        deadline = time.monotonic() + START_WAIT_S
+        while sh.start_wall is None:
+            if time.monotonic() > deadline:
+                raise Stopped(f"no start time received in {START_WAIT_S:.0f} s")
+            assert self.start_sub is not None
+            for payload in transport.take_payloads(self.start_sub):
+                try:
+                    sh.start_wall = decode_float(payload)
+                except MessageError as exc:
+                    sh.dropped("start", exc)
+            sh.stop.check()
+            time.sleep(0.02)
+        return sh.start_wall
+
+    # -- recording -------------------------------------------------------------------------
+
+    def _publish(self, msg: StateMessage) -> None:
+        self.sh.state_pub.put(encode_batch([self._record(msg)]))
+
+    def _record(self, msg: StateMessage) -> bytes:
+        """Log a step's message and queue it for the observers."""
+        data = self.sh.record(msg)
+        self.telemetry.append(data)
+        if len(self.telemetry) >= TELEMETRY_EVERY:
+            self._send_telemetry()
+        self.last = msg
+        return data
+
+    def _send_telemetry(self) -> None:
+        if self.telemetry:
+            self.sh.telemetry_pub.put(encode_batch(self.telemetry))
+            self.telemetry = []
+
+    def _carry(self, step: int, down: bool) -> int:
+        """Record the steps from the last one to `step` as the plant went through them: with no
+        thrust (down) or with the last command held (late); carry on at `step`."""
+        sh, last = self.sh, self.last
+        assert last is not None
+        step = min(step, sh.o.steps + 1)
+        rows = sh.s.resume(last, step) if down else sh.s.hold_over(last, step)
+        for m in rows:
+            self._record(m)
+        if down:
+            sh.down_steps += len(rows)
+        else:
+            sh.late_steps += len(rows)
+            sh.deadline_misses += len(rows)
+        return step
+
+    def _resume(self, start: float) -> int:
+        """After a crash: the last message in this vessel's own log is its durable state."""
+        o = self.sh.o
+        mine = read_log(o.out, o.vessel)
+        if not mine:
+            return 0
+        self.last = mine[-1]
+        now_step = int((time.time() - start - o.phase) / o.dt) + 1
+        print(f"vessel {o.vessel}: resuming from step {self.last.step} at step {now_step}",
+              file=sys.stderr)
+        return self._carry(now_step, down=True)
+
+    # -- the loop --------------------------------------------------------------------------
+
+    def _note_statuses(self, now: float) -> None:
+        """Record every change of an in-neighbour's status (the view's, as of this step)."""
+        view = getattr(self.sh.s, "view", None)
+        if view is None or view.statuses == self.statuses:
+            return
+        for j, st in view.statuses.items():
+            if self.statuses.get(j) != st:
+                self.sh.events.append({"neighbour": j, "status": st, "t": round(now, 4)})
+        self.statuses = view.statuses
+
+    def _ages(self, wall: float) -> tuple[tuple[int, float], ...]:
+        """Age on the wall clock of each in-neighbour message the step used."""
+        view = getattr(self.sh.s, "view", None)
+        if view is None:
+            return ()
+        out = []
+        for j in self.sh.s.in_neighbours:
+            newest = view.links[j].newest
+            if newest is not None and self.statuses.get(j) != LOST:
+                age = wall - newest.sent_wall
+                self.sh.ages[j].add(age)
+                out.append((j, age))
+        return tuple(out)
+
+    def run(self) -> None:
+        sh, o = self.sh, self.sh.o
+        start = self._wait_start()
+        base = start + o.phase
+        k = self._resume(start) if o.resume else 0
+        previous = time.time()  # when the previous step began: a SIGCONT since, a stop since
+        while k <= o.steps:
+            due = base + k * o.dt
+            pause = due - time.time()
+            if pause > 0:
+                time.sleep(pause)
+            wall = time.time()
+            behind = int((wall - base) / o.dt) - k
+            if behind > 0 and self.last is not None:
+                # whole periods late: the steps missed are history, the step due now is not
+                sh.worst_overrun = max(sh.worst_overrun, wall - (due + o.dt))
+                continued = sh.stop.continued_at
+                stopped = continued is not None and continued > previous
+                down = stopped and behind * o.dt > o.down_after_s
+                k = self._carry(k + behind, down)
+                if k > o.steps:
+                    break
+                due = base + k * o.dt
+            previous = wall
+            now = k * o.dt
+            self._take(now)
+            msg = sh.s.step(k, now, wall, self.alive)
+            self._note_statuses(now)
+            msg = StateMessage(*msg[:10], RuntimeInfo(sh.deadline_misses, self._ages(wall)))
+            self._publish(msg)
+            if k % PROGRESS_EVERY == 0 or k == o.steps:
+                sh.report(k)
+            if k < o.steps:
+                sh.s.advance(msg)
+            overrun = time.time() - (due + o.dt)
+            if overrun > 0:
+                sh.deadline_misses += 1
+                sh.worst_overrun = max(sh.worst_overrun, overrun)
+            k += 1
+        self._send_telemetry()
+
+
+def run_realtime(shell: Shell) -> None:
+    Realtime(shell).run()
