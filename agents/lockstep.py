@@ -37,8 +37,8 @@ from common.messages import (
     encode_progress,
 )
 
-WINDOW = 200  # steps a producer may run ahead of its slowest consumer
-BATCH_MAX = 32  # messages sent in one batch at most
+WINDOW = 400  # steps a producer may run ahead of its slowest consumer
+BATCH_MAX = 100  # messages sent in one batch at most
 READY_REPEAT_S = 0.1  # how often a waiting consumer repeats where it is
 RESEND_AFTER_S = 0.05  # a producer held this long re-sends what its consumers lack
 LINGER_S = 10.0  # at the end, how long a producer waits for its consumers to finish

@@ -176,6 +176,7 @@ class Shell:
         self.down_steps = 0
         self.worst_overrun = 0.0
         self.first_step_wall: float | None = None
+        self.first_step_cpu = 0.0  # CPU time used by then: start-up, not stepping
         self.start_wall: float | None = opts.start_at
         self.peers: set[str] = set()  # every Zenoh peer linked at some progress report
         self.events: list[dict[str, object]] = []  # neighbour status changes, for the record
@@ -191,6 +192,7 @@ class Shell:
         """Encode a step's message and append it to the vessel's own log."""
         if self.first_step_wall is None:
             self.first_step_wall = time.time()
+            self.first_step_cpu = time.process_time()
         data = encode(msg)
         self.log.append(data)
         return data
@@ -222,6 +224,7 @@ class Shell:
             },
             "rerun_imported": "rerun" in sys.modules,
             "cpu_s": round(usage.ru_utime + usage.ru_stime, 3),
+            "first_step_cpu_s": round(self.first_step_cpu, 3),
             "max_rss_mb": round(usage.ru_maxrss / 1024, 1),
             "threads": len(os.listdir("/proc/self/task")),
             "received_from": {str(v): n for v, n in sorted(self.received_from.items())},
