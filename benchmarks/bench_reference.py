@@ -1,4 +1,5 @@
-"""Benchmark: real-time factor of the reference simulation (`flotilla simulate`).
+"""Benchmark: real-time factor of the reference simulation (`flotilla simulate`), and the cost of
+one vessel's step as a vessel process runs it.
 
 Prints figures; asserts nothing. Run with `make bench` or `.venv/bin/python benchmarks/...`.
 """
@@ -7,9 +8,58 @@ from __future__ import annotations
 
 import statistics
 import time
+from collections.abc import Callable
 
-from common.simulation import simulate
+from common.config import Scenario
+from common.messages import StateMessage
+from common.simulation import LeaderStepper, make_follower, simulate
 from launch.scenario_file import load_scenario
+
+
+def best_of(repeats: int, run: Callable[[], float]) -> float:
+    """The fastest of `repeats` runs: the figure least disturbed by whatever else runs."""
+    return min(run() for _ in range(repeats))
+
+
+def follower_step_us(sc: Scenario, rows: list[StateMessage], vessel: int) -> float:
+    """Mean time of one follower step as a vessel process takes it (receive each in-neighbour's
+    message, step, advance), replaying the in-neighbours' messages of a reference run over
+    nominal links."""
+    inbox: list[list[StateMessage]] = [[] for _ in range(sc.steps + 1)]
+    ins = set(sc.formation.in_neighbours(vessel))
+    for r in rows:
+        if r.vessel in ins:
+            inbox[r.step].append(r)
+
+    def run() -> float:
+        f = make_follower(sc, vessel)
+        dt, last = sc.dt, sc.steps
+        start = time.perf_counter()
+        for k, msgs in enumerate(inbox):
+            now = k * dt
+            for m in msgs:
+                f.receive(m, now)
+            msg = f.step(k, now)
+            if k < last:
+                f.advance(msg)
+        return (time.perf_counter() - start) / len(inbox) * 1e6
+
+    return best_of(5, run)
+
+
+def leader_step_us(sc: Scenario) -> float:
+    """Mean time of one virtual-leader step (its message, then its next heading)."""
+
+    def run() -> float:
+        leader = LeaderStepper(sc)
+        theta = sc.leader.theta0
+        start = time.perf_counter()
+        for k in range(sc.steps):
+            leader.message(k, theta)
+            theta = leader.next_heading(k, theta)
+        return (time.perf_counter() - start) / sc.steps * 1e6
+
+    return best_of(5, run)
 
 
 def main(repeats: int = 5) -> None:
@@ -27,6 +77,14 @@ def main(repeats: int = 5) -> None:
             f"{name:>14} {len(sc.formation.vessels):>7} {sc.steps:>6} {wall:>12.3f} s "
             f"{sc.duration / wall:>11.1f}x   ({per:.1f} us per vessel-step)"
         )
+
+    sc = load_scenario("paper")
+    rows = simulate(sc)
+    print("\none step as a vessel process takes it (paper, nominal links; best of 5 runs):")
+    for v in (1, 4):
+        label = f"follower {v} (listens to {list(sc.formation.in_neighbours(v))})"
+        print(f"  {label:<30} {follower_step_us(sc, rows, v):5.1f} us per step")
+    print(f"  {'leader':<30} {leader_step_us(sc):5.1f} us per step")
 
 
 if __name__ == "__main__":
