@@ -7,9 +7,10 @@ l_ij = [slot_i - slot_j, 0]: the third component is 0 for a non-rotating formati
 
 from __future__ import annotations
 
+import heapq
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from common.model import Vec3
 
@@ -37,32 +38,61 @@ class Edge:
 
 @dataclass(frozen=True, slots=True)
 class Formation:
-    """A validated graph: in-neighbour edges per follower, slots, and a topological order."""
+    """A validated graph: in-neighbour edges per follower, slots, and a topological order.
+
+    The queries below are answered from tables built once with the formation (O(1) or
+    O(degree)): with a thousand followers, a scan of every edge per query makes their callers
+    quadratic.
+    """
 
     vessels: tuple[int, ...]
     in_edges: Mapping[int, tuple[Edge, ...]]
     slots: Mapping[int, tuple[float, float]]
     order: tuple[int, ...]
+    _followers: tuple[int, ...] = field(init=False, repr=False, compare=False)
+    _edges: tuple[Edge, ...] = field(init=False, repr=False, compare=False)
+    _in: Mapping[int, tuple[int, ...]] = field(init=False, repr=False, compare=False)
+    _out: Mapping[int, tuple[int, ...]] = field(init=False, repr=False, compare=False)
+    _depth: Mapping[int, int] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        followers = tuple(v for v in self.order if v != LEADER)
+        edges = tuple(e for v in followers for e in self.in_edges[v])
+        out: dict[int, list[int]] = {}
+        for e in edges:
+            out.setdefault(e.neighbour, []).append(e.follower)
+        # In topological order every in-neighbour's depth is known before it is needed: no
+        # recursion, so a chain thousands deep is no harder than a short one.
+        depth = {LEADER: 0}
+        for v in followers:
+            depth[v] = 1 + max(depth[e.neighbour] for e in self.in_edges[v])
+        init = object.__setattr__  # the dataclass is frozen
+        init(self, "_followers", followers)
+        init(self, "_edges", edges)
+        init(self, "_in", {v: tuple(e.neighbour for e in es) for v, es in self.in_edges.items()})
+        init(self, "_out", {v: tuple(fs) for v, fs in out.items()})
+        init(self, "_depth", depth)
 
     @property
     def followers(self) -> tuple[int, ...]:
-        return tuple(v for v in self.order if v != LEADER)
+        """Every vessel but the leader, in topological order."""
+        return self._followers
 
     @property
     def edges(self) -> tuple[Edge, ...]:
-        return tuple(e for v in self.followers for e in self.in_edges[v])
+        """Every edge, by follower in topological order, then in the follower's own order."""
+        return self._edges
 
     def in_neighbours(self, vessel: int) -> tuple[int, ...]:
-        return tuple(e.neighbour for e in self.in_edges[vessel])
+        return self._in[vessel]
 
     def out_neighbours(self, vessel: int) -> tuple[int, ...]:
-        return tuple(e.follower for e in self.edges if e.neighbour == vessel)
+        """The vessels that listen to `vessel`, in the order of `edges`."""
+        return self._out.get(vessel, ())
 
     def depth(self, vessel: int) -> int:
         """Length of the longest path from the leader to `vessel`."""
-        if vessel == LEADER:
-            return 0
-        return 1 + max(self.depth(e.neighbour) for e in self.in_edges[vessel])
+        return self._depth[vessel]
 
 
 def build_formation(
@@ -119,18 +149,28 @@ def _topological_order(
     vessels: tuple[int, ...], in_edges: Mapping[int, tuple[Edge, ...]]
 ) -> tuple[int, ...]:
     """Kahn's algorithm, smallest id first among ready vessels so the order is deterministic."""
-    remaining = {v: {e.neighbour for e in in_edges[v]} for v in vessels}
+    waiting = {v: len(in_edges[v]) for v in vessels}  # in-neighbours not yet placed
+    listeners: dict[int, list[int]] = {}
+    for v in vessels:
+        for e in in_edges[v]:
+            listeners.setdefault(e.neighbour, []).append(v)
+    ready = [v for v, n in waiting.items() if n == 0]
+    heapq.heapify(ready)
     order: list[int] = []
-    while remaining:
-        ready = sorted(v for v, deps in remaining.items() if not deps)
-        if not ready:
-            cycle = _find_cycle(remaining)
-            raise GraphError("the graph has a cycle: " + " <- ".join(str(v) for v in cycle))
-        v = ready[0]
+    while ready:
+        v = heapq.heappop(ready)
         order.append(v)
-        del remaining[v]
-        for deps in remaining.values():
-            deps.discard(v)
+        for f in listeners.get(v, ()):
+            waiting[f] -= 1
+            if waiting[f] == 0:
+                heapq.heappush(ready, f)
+    if len(order) < len(vessels):
+        placed = set(order)
+        remaining = {
+            v: {e.neighbour for e in in_edges[v]} - placed for v in vessels if v not in placed
+        }
+        cycle = _find_cycle(remaining)
+        raise GraphError("the graph has a cycle: " + " <- ".join(str(v) for v in cycle))
     return tuple(order)
 
 
