@@ -75,43 +75,63 @@ def rk4_step(
 ) -> VesselState:
     """One classical RK4 step of eq. 1 over [t, t + dt] with the inputs held over the step.
 
-    Written out by hand: this is the hot loop of every simulation.
+    Written out by hand, stage by stage: this is the hot loop of every simulation, and a
+    helper per stage costs a call and a tuple each time. The two midpoint stages share one
+    evaluation of the disturbance (it is a function of time alone).
     """
-    ax = p.m22 / p.m11
-    bx = p.d11 / p.m11
-    ay = p.m11 / p.m22
-    by = p.d22 / p.m22
-    aw = (p.m11 - p.m22) / p.m33
-    bw = p.d33 / p.m33
+    m11, m22, m33, d11, d22, d33 = p
+    ax = m22 / m11
+    bx = d11 / m11
+    ay = m11 / m22
+    by = d22 / m22
+    aw = (m11 - m22) / m33
+    bw = d33 / m33
     cos, sin = math.cos, math.sin
-
-    def f(th: float, vx: float, vy: float, w: float, tk: float) -> tuple[float, ...]:
-        dx, dy, dw = disturbance(tk)
-        c = cos(th)
-        sn = sin(th)
-        return (
-            vx * c - vy * sn,
-            vx * sn + vy * c,
-            w,
-            ax * vy * w - bx * vx + dx + tau1,
-            -ay * vx * w - by * vy + dy,
-            aw * vx * vy - bw * w + dw + tau2,
-        )
-
     x, y, th, vx, vy, w = s
     h = 0.5 * dt
-    k1 = f(th, vx, vy, w, t)
-    k2 = f(th + h * k1[2], vx + h * k1[3], vy + h * k1[4], w + h * k1[5], t + h)
-    k3 = f(th + h * k2[2], vx + h * k2[3], vy + h * k2[4], w + h * k2[5], t + h)
-    k4 = f(th + dt * k3[2], vx + dt * k3[3], vy + dt * k3[4], w + dt * k3[5], t + dt)
+    dx1, dy1, dw1 = disturbance(t)
+    dxh, dyh, dwh = disturbance(t + h)
+    dx4, dy4, dw4 = disturbance(t + dt)
+
+    c, sn = cos(th), sin(th)
+    x1 = vx * c - vy * sn
+    y1 = vx * sn + vy * c
+    u1 = ax * vy * w - bx * vx + dx1 + tau1
+    v1 = -ay * vx * w - by * vy + dy1
+    r1 = aw * vx * vy - bw * w + dw1 + tau2
+
+    th2, vx2, vy2, w2 = th + h * w, vx + h * u1, vy + h * v1, w + h * r1
+    c, sn = cos(th2), sin(th2)
+    x2 = vx2 * c - vy2 * sn
+    y2 = vx2 * sn + vy2 * c
+    u2 = ax * vy2 * w2 - bx * vx2 + dxh + tau1
+    v2 = -ay * vx2 * w2 - by * vy2 + dyh
+    r2 = aw * vx2 * vy2 - bw * w2 + dwh + tau2
+
+    th3, vx3, vy3, w3 = th + h * w2, vx + h * u2, vy + h * v2, w + h * r2
+    c, sn = cos(th3), sin(th3)
+    x3 = vx3 * c - vy3 * sn
+    y3 = vx3 * sn + vy3 * c
+    u3 = ax * vy3 * w3 - bx * vx3 + dxh + tau1
+    v3 = -ay * vx3 * w3 - by * vy3 + dyh
+    r3 = aw * vx3 * vy3 - bw * w3 + dwh + tau2
+
+    th4, vx4, vy4, w4 = th + dt * w3, vx + dt * u3, vy + dt * v3, w + dt * r3
+    c, sn = cos(th4), sin(th4)
+    x4 = vx4 * c - vy4 * sn
+    y4 = vx4 * sn + vy4 * c
+    u4 = ax * vy4 * w4 - bx * vx4 + dx4 + tau1
+    v4 = -ay * vx4 * w4 - by * vy4 + dy4
+    r4 = aw * vx4 * vy4 - bw * w4 + dw4 + tau2
+
     g = dt / 6.0
     return VesselState(
-        x + g * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0]),
-        y + g * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1]),
-        th + g * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2]),
-        vx + g * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3]),
-        vy + g * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4]),
-        w + g * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5]),
+        x + g * (x1 + 2.0 * x2 + 2.0 * x3 + x4),
+        y + g * (y1 + 2.0 * y2 + 2.0 * y3 + y4),
+        th + g * (w + 2.0 * w2 + 2.0 * w3 + w4),
+        vx + g * (u1 + 2.0 * u2 + 2.0 * u3 + u4),
+        vy + g * (v1 + 2.0 * v2 + 2.0 * v3 + v4),
+        w + g * (r1 + 2.0 * r2 + 2.0 * r3 + r4),
     )
 
 

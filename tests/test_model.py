@@ -41,6 +41,43 @@ def test_rk4_is_fourth_order() -> None:
     assert 12.0 < e1 / e2 < 20.0  # 2^4 = 16
 
 
+def textbook_rk4(s: VesselState, tau1: float, tau2: float, t: float, dt: float, dist) -> tuple:
+    """RK4 as the textbook writes it, on derivative() (eq. 1)."""
+
+    def f(y: tuple, tk: float) -> tuple:
+        return derivative(PAPER_PARAMS, VesselState(*y), tau1, tau2, dist(tk))
+
+    def plus(y: tuple, h: float, k: tuple) -> tuple:
+        return tuple(a + h * b for a, b in zip(y, k, strict=True))
+
+    k1 = f(s, t)
+    k2 = f(plus(s, dt / 2, k1), t + dt / 2)
+    k3 = f(plus(s, dt / 2, k2), t + dt / 2)
+    k4 = f(plus(s, dt, k3), t + dt)
+    return tuple(
+        y + dt / 6 * (a + 2.0 * b + 2.0 * c + d)
+        for y, a, b, c, d in zip(s, k1, k2, k3, k4, strict=True)
+    )
+
+
+@pytest.mark.parametrize(
+    "dist",
+    [
+        ConstantDisturbance((0.0, 0.0, 0.0)),
+        SinusoidalDisturbance((0.5, 0.1, 0.4), 0.7, (0.1, 0.2, 0.3)),
+        RandomDisturbance.seeded((0.5, 0.02, 0.5), seed=4, vessel=2),
+    ],
+)
+def test_rk4_written_out_is_the_textbook_rk4_to_the_bit(dist) -> None:
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        s = VesselState(*(float(v) for v in rng.uniform(-3.0, 3.0, 6)))
+        tau1, tau2, t = (float(v) for v in rng.uniform(-2.0, 2.0, 3))
+        assert tuple(rk4_step(PAPER_PARAMS, s, tau1, tau2, t, 0.01, dist)) == textbook_rk4(
+            s, tau1, tau2, t, 0.01, dist
+        )
+
+
 def test_sway_is_unactuated() -> None:
     d0 = derivative(PAPER_PARAMS, S0, 0.0, 0.0, (0.0, 0.0, 0.0))
     d1 = derivative(PAPER_PARAMS, S0, 3.0, -2.0, (0.0, 0.0, 0.0))
