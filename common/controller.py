@@ -70,11 +70,14 @@ def saturate(x: float, phi: float) -> float:
     """sign(x) with a boundary layer of half-width phi (phi = 0: the pure sign)."""
     if phi <= 0.0:
         return (x > 0.0) - (x < 0.0)
-    return max(-1.0, min(1.0, x / phi))
+    return clip(x / phi, 1.0)
 
 
 def clip(x: float, limit: float) -> float:
-    return max(-limit, min(limit, x))
+    """max(-limit, min(limit, x)), NaN included, in comparisons: the builtins' calls cost
+    several times more, and the controller clips four times a step."""
+    x = x if x < limit else limit
+    return x if x > -limit else -limit
 
 
 def control(
@@ -92,7 +95,7 @@ def control(
     """
     vx, vy, w = nu
     l1, l2, l3 = gains.lambdas
-    m = model
+    m11, m22, m33, d11, d22, d33 = model
     c = math.cos(theta)
     sn = math.sin(theta)
 
@@ -101,19 +104,18 @@ def control(
     qd1 = qd2 = qd3 = 0.0
     qa1 = qa2 = qa3 = 0.0
     qj1 = qj2 = 0.0
-    for nb in neighbours:
-        wt = nb.weight
-        qt1 += wt * (nb.relative_pose[0] - nb.offset[0])
-        qt2 += wt * (nb.relative_pose[1] - nb.offset[1])
-        qt3 += wt * (nb.relative_pose[2] - nb.offset[2])
-        qd1 += wt * nb.qd[0]
-        qd2 += wt * nb.qd[1]
-        qd3 += wt * nb.qd[2]
-        qa1 += wt * nb.qdd[0]
-        qa2 += wt * nb.qdd[1]
-        qa3 += wt * nb.qdd[2]
-        qj1 += wt * nb.qddd[0]
-        qj2 += wt * nb.qddd[1]
+    for wt, off, rel, qd, qdd, qddd in neighbours:
+        qt1 += wt * (rel[0] - off[0])
+        qt2 += wt * (rel[1] - off[1])
+        qt3 += wt * (rel[2] - off[2])
+        qd1 += wt * qd[0]
+        qd2 += wt * qd[1]
+        qd3 += wt * qd[2]
+        qa1 += wt * qdd[0]
+        qa2 += wt * qdd[1]
+        qa3 += wt * qdd[2]
+        qj1 += wt * qddd[0]
+        qj2 += wt * qddd[1]
 
     # q~'_i = R(theta_i) nu_i - Q'
     et1 = c * vx - sn * vy - qd1
@@ -135,9 +137,9 @@ def control(
     rl2 = -sn * lq1 + c * lq2
 
     # The model's drift terms: vx' = fx + tau1, vy' = fy (unactuated), w' = fw + tau2.
-    fx = (m.m22 / m.m11) * vy * w - (m.d11 / m.m11) * vx
-    fy = -(m.m11 / m.m22) * vx * w - (m.d22 / m.m22) * vy
-    fw = ((m.m11 - m.m22) / m.m33) * vx * vy - (m.d33 / m.m33) * w
+    fx = (m22 / m11) * vy * w - (d11 / m11) * vx
+    fy = -(m11 / m22) * vx * w - (d22 / m22) * vy
+    fw = ((m11 - m22) / m33) * vx * vy - (d33 / m33) * w
 
     # Yaw: u2 = -k2 sign(z3) (13), tau2 by the feedback transformation (11).
     u2 = -gains.k2 * saturate(z3, gains.boundary_layer)
@@ -157,7 +159,7 @@ def control(
     if gains.equivalent_control == "exact":
         # s' = alpha tau1 + beta. Differentiating s' (below) by tau1 gives alpha in closed form:
         # for lambda1 = lambda2 it is -(m11/m22) w, not the paper's -w (SPEC.md).
-        alpha = -(m.m11 / m.m22) * w + (l2 - l1) * sn * c
+        alpha = -(m11 / m22) * w + (l2 - l1) * sn * c
         if not abs(alpha) > MIN_SURGE_AUTHORITY:
             # tau1 has no hold on s: the surge law is singular here as at w = 0.
             return _hybrid(gains, tau1_offset, tau2, z1, z2, z3, psi)
@@ -165,7 +167,7 @@ def control(
         a1 = fx - w * vy
         a2 = fy + w * vx
         u1 = a1 - rq1 + rl1
-        ddvy = -(m.m11 / m.m22) * (fx * w + vx * dw) - (m.d22 / m.m22) * fy
+        ddvy = -(m11 / m22) * (fx * w + vx * dw) - (d22 / m22) * fy
         # third derivative of q_i in the body frame, 2nd component: a2' + w a1,
         # with a2' = vy'' + w' vx + w vx'
         jerk2 = ddvy + dw * vx + w * fx + w * a1

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from common.config import Scenario
-from common.controller import ControllerParams, NeighbourInput, control, saturate
+from common.controller import ControllerParams, NeighbourInput, clip, control, saturate
 from common.messages import StateMessage
 from common.model import VesselState, body_acceleration, rk4_step, rotate
 from common.simulation import simulate
@@ -149,3 +149,15 @@ def test_pure_sign_without_boundary_layer() -> None:
     assert saturate(1e-9, 0.0) == 1.0 and saturate(-1e-9, 0.0) == -1.0
     assert saturate(0.01, 0.05) == pytest.approx(0.2)
     assert saturate(3.0, 0.05) == 1.0
+
+
+@pytest.mark.parametrize("limit", [1.0, 2.0, 5.0, math.inf])
+def test_clip_is_max_of_min_to_the_bit(limit: float) -> None:
+    values = [math.nan, math.inf, -math.inf, 0.0, -0.0, limit, -limit, 1e-300, -7.5, 0.3]
+    for x in values:
+        want = max(-limit, min(limit, x))
+        got = clip(x, limit)
+        assert math.copysign(1.0, got) == math.copysign(1.0, want) and got == want, (x, limit)
+        sat = max(-1.0, min(1.0, x / limit)) if limit < math.inf else None
+        if sat is not None:
+            assert saturate(x, limit) == sat, (x, limit)
