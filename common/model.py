@@ -51,16 +51,17 @@ def derivative(
     p: VesselParams, s: VesselState, tau1: float, tau2: float, delta: Vec3
 ) -> tuple[float, float, float, float, float, float]:
     """Right-hand side of eq. 1: d/dt [x, y, theta, vx, vy, omega]."""
-    c = math.cos(s.theta)
-    sn = math.sin(s.theta)
-    vx, vy, w = s.vx, s.vy, s.omega
+    m11, m22, m33, d11, d22, d33 = p
+    _, _, th, vx, vy, w = s
+    c = math.cos(th)
+    sn = math.sin(th)
     return (
         vx * c - vy * sn,
         vx * sn + vy * c,
         w,
-        (p.m22 / p.m11) * vy * w - (p.d11 / p.m11) * vx + delta[0] + tau1,
-        -(p.m11 / p.m22) * vx * w - (p.d22 / p.m22) * vy + delta[1],
-        ((p.m11 - p.m22) / p.m33) * vx * vy - (p.d33 / p.m33) * w + delta[2] + tau2,
+        (m22 / m11) * vy * w - (d11 / m11) * vx + delta[0] + tau1,
+        -(m11 / m22) * vx * w - (d22 / m22) * vy + delta[1],
+        ((m11 - m22) / m33) * vx * vy - (d33 / m33) * w + delta[2] + tau2,
     )
 
 
@@ -168,3 +169,18 @@ def rotate(theta: float, v: Vec3) -> Vec3:
 def inertial_velocity(s: VesselState) -> Vec3:
     """q' = R(theta) nu."""
     return rotate(s.theta, (s.vx, s.vy, s.omega))
+
+
+def inertial_motion(
+    p: VesselParams, s: VesselState, tau1: float, tau2: float, delta: Vec3
+) -> tuple[Vec3, Vec3]:
+    """q' = R(theta) nu and q'' = R(theta) a: what a vessel publishes of its own motion each
+    step. The same numbers as inertial_velocity(s) and rotate(theta, body_acceleration(...)),
+    from one evaluation of eq. 1 (its first three components are q')."""
+    xd, yd, w, dvx, dvy, dw = derivative(p, s, tau1, tau2, delta)
+    _, _, th, vx, vy, _ = s
+    a1 = dvx - w * vy
+    a2 = dvy + w * vx
+    c = math.cos(th)
+    sn = math.sin(th)
+    return (xd, yd, w), (c * a1 - sn * a2, sn * a1 + c * a2, dw)

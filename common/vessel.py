@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Set
 from dataclasses import dataclass
+from functools import cached_property
 from typing import NamedTuple
 
 from common.controller import (
@@ -26,10 +27,8 @@ from common.model import (
     Vec3,
     VesselParams,
     VesselState,
-    body_acceleration,
-    inertial_velocity,
+    inertial_motion,
     rk4_step,
-    rotate,
 )
 from common.neighbours import NeighbourView
 from common.reference import LeaderSample
@@ -79,17 +78,12 @@ def follower_decide(
         neighbours.append(
             NeighbourInput(e.weight, e.offset, relative_pose(s, m.pose), m.qd, m.qdd, m.qddd)
         )
-    out = control(
-        setup.model,
-        setup.gains,
-        s.theta,
-        (s.vx, s.vy, s.omega),
-        neighbours,
-        setup.dt,
-        mem.prev_psi,
+    _, _, theta, vx, vy, w = s
+    tau1, tau2, z1, z2, z3, sv, law, psi = control(
+        setup.model, setup.gains, theta, (vx, vy, w), neighbours, setup.dt, mem.prev_psi
     )
-    diag = Diagnostics(out.tau1, out.tau2, out.z1, out.z2, out.z3, out.s, out.law)
-    return _measured(setup, mem, step, wall, diag, out.psi)
+    diag = Diagnostics(tau1, tau2, z1, z2, z3, sv, law)
+    return _measured(setup, mem, step, wall, diag, psi)
 
 
 def _measured(
@@ -104,20 +98,11 @@ def _measured(
     would measure, disturbance included) and its jerk estimate."""
     s = mem.state
     t = step * setup.dt
-    a = body_acceleration(setup.model, s, diag.tau1, diag.tau2, setup.disturbance(t))
-    qdd = rotate(s.theta, a)
+    qd, qdd = inertial_motion(setup.model, s, diag.tau1, diag.tau2, setup.disturbance(t))
     jerk = update_jerk(mem.jerk, qdd, setup.dt, setup.gains.jerk_filter_s)
+    x, y, theta, vx, vy, w = s
     msg = StateMessage(
-        setup.vessel,
-        step,
-        t,
-        wall,
-        s.pose,
-        (s.vx, s.vy, s.omega),
-        inertial_velocity(s),
-        qdd,
-        jerk.jerk,
-        diag,
+        setup.vessel, step, t, wall, (x, y, theta), (vx, vy, w), qd, qdd, jerk.jerk, diag
     )
     return msg, FollowerMemory(s, psi, jerk)
 
@@ -138,7 +123,7 @@ def follower_advance(
     d = msg.diagnostics
     assert d is not None
     state = rk4_step(setup.model, mem.state, d.tau1, d.tau2, msg.t, setup.dt, setup.disturbance)
-    return mem._replace(state=state)
+    return FollowerMemory(state, mem.prev_psi, mem.jerk)
 
 
 def leader_message(sample: LeaderSample, step: int, wall: float = 0.0) -> StateMessage:
@@ -173,7 +158,7 @@ class Follower:
     def vessel(self) -> int:
         return self.setup.vessel
 
-    @property
+    @cached_property
     def in_neighbours(self) -> tuple[int, ...]:
         return tuple(e.neighbour for e in self.setup.edges)
 

@@ -11,6 +11,7 @@ from common.model import (
     body_acceleration,
     derivative,
     drift,
+    inertial_motion,
     inertial_velocity,
     rk4_step,
     rotate,
@@ -124,3 +125,14 @@ def test_random_disturbance_is_seeded_per_vessel() -> None:
     assert a(1.234) == b(1.234)
     assert a(1.234) != c(1.234)
     assert a(1.234) != d(1.234)
+
+
+def test_inertial_motion_is_velocity_and_rotated_acceleration_to_the_bit() -> None:
+    rng = np.random.default_rng(9)
+    for _ in range(200):
+        s = VesselState(*(float(v) for v in rng.uniform(-4.0, 4.0, 6)))
+        tau1, tau2, *delta = (float(v) for v in rng.uniform(-2.0, 2.0, 5))
+        d = (delta[0], delta[1], delta[2])
+        qd, qdd = inertial_motion(PAPER_PARAMS, s, tau1, tau2, d)
+        assert qd == inertial_velocity(s)
+        assert qdd == rotate(s.theta, body_acceleration(PAPER_PARAMS, s, tau1, tau2, d))
