@@ -86,6 +86,8 @@ class NeighbourView:
         self.links = {e.neighbour: _Link(channels.get(e.neighbour)) for e in edges}
         self.counters = {e.neighbour: LinkCounters() for e in edges}
         self._seq = 0
+        # Only an impaired link queues deliveries; with none, release has nothing to do.
+        self._queues = any(link.channel is not None for link in self.links.values())
 
     def receive(self, m: StateMessage, now: float) -> None:
         """A message of in-neighbour m.vessel reached this vessel's network stack at `now`."""
@@ -107,6 +109,8 @@ class NeighbourView:
 
     def release(self, now: float) -> None:
         """Hand over every delivery due by `now`, in the order it arrives."""
+        if not self._queues:
+            return
         for j, link in self.links.items():
             q = link.queue
             while q and q[0][0] <= now + 1e-12:
@@ -121,7 +125,9 @@ class NeighbourView:
         link.newest, link.arrived = m, at
 
     def status(self, j: int, now: float, alive: Set[int] | None = None) -> str:
-        link = self.links[j]
+        return self._status(j, self.links[j], now, alive)
+
+    def _status(self, j: int, link: _Link, now: float, alive: Set[int] | None) -> str:
         if link.newest is None or (alive is not None and j not in alive):
             return LOST
         quiet = now - link.arrived
@@ -134,15 +140,16 @@ class NeighbourView:
     ) -> tuple[tuple[Edge, ...], dict[int, StateMessage], dict[int, str]]:
         """Edges (re-weighted over the neighbours not lost), their messages as the controller
         should use them, and every neighbour's status. `now` is the follower's own time."""
-        statuses = {e.neighbour: self.status(e.neighbour, now, alive) for e in self.edges}
+        compensate = self.policy.compensate
+        statuses: dict[int, str] = {}
         inbox: dict[int, StateMessage] = {}
-        for j, st in statuses.items():
+        for j, link in self.links.items():  # in the order of the edges
+            st = statuses[j] = self._status(j, link, now, alive)
             if st == LOST:
                 continue
-            m = self.links[j].newest
+            m = link.newest
             assert m is not None
-            age = now - m.t
-            inbox[j] = predict(m, age) if (st == STALE or self.policy.compensate) else m
+            inbox[j] = predict(m, now - m.t) if (st == STALE or compensate) else m
         edges = self.edges
         if len(inbox) < len(edges):
             kept = [e for e in edges if e.neighbour in inbox]
