@@ -18,6 +18,7 @@ from typing import NamedTuple
 from common.model import Vec3, VesselParams, VesselState
 
 Vec2 = tuple[float, float]
+Vec4 = tuple[float, float, float, float]
 MIN_FORWARD_SPEED = 1e-3
 
 
@@ -54,6 +55,12 @@ class CirclePath:
             (r * w**4 * sn, -r * w**4 * c),
         )
 
+    def velocity_acceleration(self, t: float) -> Vec4:
+        """[x', y', x'', y''] alone: what eq. 2 needs, several times a step."""
+        r, w = self.radius, self.rate
+        sn, c = math.sin(w * t), math.cos(w * t)
+        return (r * w * c, r * w * sn, -r * w * w * sn, r * w * w * c)
+
 
 @dataclass(frozen=True, slots=True)
 class LinePath:
@@ -74,6 +81,10 @@ class LinePath:
             zero,
             zero,
         )
+
+    def velocity_acceleration(self, t: float) -> Vec4:
+        """[x', y', x'', y''] alone: what eq. 2 needs, several times a step."""
+        return (self.speed * math.cos(self.heading), self.speed * math.sin(self.heading), 0.0, 0.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -96,6 +107,13 @@ class LemniscatePath:
             (-a * w**3 * c1, -4 * b * w**3 * c2),
             (a * w**4 * s1, 8 * b * w**4 * s2),
         )
+
+    def velocity_acceleration(self, t: float) -> Vec4:
+        """[x', y', x'', y''] alone: what eq. 2 needs, several times a step."""
+        a, b, w = self.half_width, self.half_height, self.rate
+        s1, c1 = math.sin(w * t), math.cos(w * t)
+        s2, c2 = math.sin(2 * w * t), math.cos(2 * w * t)
+        return (a * w * c1, b * w * c2, -a * w**2 * s1, -2 * b * w**2 * s2)
 
 
 Path = CirclePath | LinePath | LemniscatePath
@@ -162,45 +180,56 @@ class LeaderSample(NamedTuple):
 
 def leader_sample(params: VesselParams, path: Path, theta: float, t: float) -> LeaderSample:
     d = path.at(t)
-    r = heading_rates(params, theta, d)
-    state = VesselState(d.p[0], d.p[1], theta, r.vx, r.vy, r.w)
+    w, dw, ddw, vx, vy = heading_rates(params, theta, d)
+    (x, y), (xd, yd), (xa, ya), (xj, yj), _ = d
     return LeaderSample(
         t,
-        state,
-        (d.p[0], d.p[1], theta),
-        (d.v[0], d.v[1], r.w),
-        (d.a[0], d.a[1], r.dw),
-        (d.j[0], d.j[1], r.ddw),
+        VesselState(x, y, theta, vx, vy, w),
+        (x, y, theta),
+        (xd, yd, w),
+        (xa, ya, dw),
+        (xj, yj, ddw),
     )
 
 
 def heading_rate(params: VesselParams, theta: float, v: Vec2, a: Vec2) -> float:
     """theta0' of eq. 2-3 alone: the right-hand side integrated for the heading."""
+    return _heading_rate(_constants(params), theta, (v[0], v[1], a[0], a[1]))
+
+
+def _constants(params: VesselParams) -> Vec2:
+    """m11/m22 - 1 and d22/m22, the model's part of eq. 2-3."""
+    return params.m11 / params.m22 - 1.0, params.d22 / params.m22
+
+
+def _heading_rate(k: Vec2, theta: float, va: Vec4) -> float:
+    xd, yd, xa, ya = va
     c, s = math.cos(theta), math.sin(theta)
-    vx = c * v[0] + s * v[1]
-    vy = -s * v[0] + c * v[1]
+    vx = c * xd + s * yd
+    vy = -s * xd + c * yd
     if vx < MIN_FORWARD_SPEED:
         raise ReferenceError(
             f"the leader's forward speed vx0 = {vx:.3g} m/s is not positive: eq. 2 is singular"
         )
-    num = s * a[0] - c * a[1] - (params.d22 / params.m22) * vy
-    return num / ((params.m11 / params.m22 - 1.0) * vx)
+    num = s * xa - c * ya - k[1] * vy
+    return num / (k[0] * vx)
 
 
 def advance_heading(
     params: VesselParams, path: Path, theta: float, t: float, dt: float, substeps: int = 2
 ) -> float:
     """Integrate eq. 2 for theta0 from t to t + dt with RK4 substeps."""
+    k = _constants(params)
     h = dt / substeps
-    d0 = path.at(t)
-    for k in range(substeps):
-        tk = t + k * h
-        dm = path.at(tk + 0.5 * h)
-        d1 = path.at(tk + h)
-        k1 = heading_rate(params, theta, d0.v, d0.a)
-        k2 = heading_rate(params, theta + 0.5 * h * k1, dm.v, dm.a)
-        k3 = heading_rate(params, theta + 0.5 * h * k2, dm.v, dm.a)
-        k4 = heading_rate(params, theta + h * k3, d1.v, d1.a)
+    d0 = path.velocity_acceleration(t)
+    for n in range(substeps):
+        tn = t + n * h
+        dm = path.velocity_acceleration(tn + 0.5 * h)
+        d1 = path.velocity_acceleration(tn + h)
+        k1 = _heading_rate(k, theta, d0)
+        k2 = _heading_rate(k, theta + 0.5 * h * k1, dm)
+        k3 = _heading_rate(k, theta + 0.5 * h * k2, dm)
+        k4 = _heading_rate(k, theta + h * k3, d1)
         theta += h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
         d0 = d1
     return theta

@@ -10,6 +10,7 @@ from common.reference import (
     LinePath,
     ReferenceError,
     advance_heading,
+    heading_rate,
     heading_rates,
     initial_heading,
     leader_sample,
@@ -73,3 +74,28 @@ def test_line_leader_has_zero_turn_rate() -> None:
 def test_reversing_leader_is_rejected() -> None:
     with pytest.raises(ReferenceError, match="forward speed"):
         heading_rates(PAPER_PARAMS, math.pi, LinePath((0.0, 0.0), 0.0, 1.0).at(0.0))
+
+
+@pytest.mark.parametrize("path", PATHS, ids=lambda p: type(p).__name__)
+def test_velocity_acceleration_is_at_to_the_bit(path) -> None:
+    for t in np.linspace(-3.0, 40.0, 997):
+        d = path.at(float(t))
+        assert path.velocity_acceleration(float(t)) == (*d.v, *d.a)
+
+
+@pytest.mark.parametrize("path", PATHS, ids=lambda p: type(p).__name__)
+def test_advance_heading_is_rk4_on_heading_rate(path) -> None:
+    """advance_heading, written for speed, against RK4 on the public heading_rate."""
+    t, dt = 1.3, 0.01
+    theta = math.atan2(path.at(t).v[1], path.at(t).v[0])  # along the path
+    h = dt / 2
+    want = theta
+    for n in range(2):
+        tn = t + n * h
+        d0, dm, d1 = path.at(tn), path.at(tn + 0.5 * h), path.at(tn + h)
+        k1 = heading_rate(PAPER_PARAMS, want, d0.v, d0.a)
+        k2 = heading_rate(PAPER_PARAMS, want + 0.5 * h * k1, dm.v, dm.a)
+        k3 = heading_rate(PAPER_PARAMS, want + 0.5 * h * k2, dm.v, dm.a)
+        k4 = heading_rate(PAPER_PARAMS, want + h * k3, d1.v, d1.a)
+        want += h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    assert advance_heading(PAPER_PARAMS, path, theta, t, dt) == want
