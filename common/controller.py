@@ -217,12 +217,14 @@ def update_jerk(mem: JerkFilter, qdd: Vec3, dt: float, time_constant: float) -> 
     if last is None:
         return JerkFilter(qdd, mem.jerk)
     g = dt / (time_constant + dt)
-    j = mem.jerk
+    j1, j2, j3 = mem.jerk
+    a1, a2, a3 = qdd
+    b1, b2, b3 = last
     return JerkFilter(
         qdd,
         (
-            j[0] + g * ((qdd[0] - last[0]) / dt - j[0]),
-            j[1] + g * ((qdd[1] - last[1]) / dt - j[1]),
-            j[2] + g * ((qdd[2] - last[2]) / dt - j[2]),
+            j1 + g * ((a1 - b1) / dt - j1),
+            j2 + g * ((a2 - b2) / dt - j2),
+            j3 + g * ((a3 - b3) / dt - j3),
         ),
     )
