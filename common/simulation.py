@@ -62,17 +62,20 @@ def simulate(scenario: Scenario) -> list[StateMessage]:
     leader = LeaderStepper(scenario)
     followers = {v: make_follower(scenario, v) for v in scenario.formation.followers}
     theta = scenario.leader.theta0
+    steps, dt = scenario.steps, scenario.dt
     rows: list[StateMessage] = []
-    for k in range(scenario.steps + 1):
-        now = k * scenario.dt
-        sent = {0: leader.message(k, theta)}
-        rows.append(sent[0])
+    sent: dict[int, StateMessage] = {}  # step k's messages: in topological order, each
+    # vessel's in-neighbours have overwritten their step k - 1 entries before it reads them
+    for k in range(steps + 1):
+        now = k * dt
+        sent[0] = msg = leader.message(k, theta)
+        rows.append(msg)
         for v, f in followers.items():
             for j in f.in_neighbours:
                 f.receive(sent[j], now)
-            sent[v] = f.step(k, now)
-            rows.append(sent[v])
-        if k == scenario.steps:
+            sent[v] = msg = f.step(k, now)
+            rows.append(msg)
+        if k == steps:
             break
         theta = leader.next_heading(k, theta)
         for v, f in followers.items():
