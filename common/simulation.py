@@ -7,6 +7,9 @@ messages of that same step; then every plant is integrated over the step.
 
 from __future__ import annotations
 
+import gc
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 from common.config import Scenario
@@ -66,18 +69,37 @@ def simulate(scenario: Scenario) -> list[StateMessage]:
     rows: list[StateMessage] = []
     sent: dict[int, StateMessage] = {}  # step k's messages: in topological order, each
     # vessel's in-neighbours have overwritten their step k - 1 entries before it reads them
-    for k in range(steps + 1):
-        now = k * dt
-        sent[0] = msg = leader.message(k, theta)
-        rows.append(msg)
-        for v, f in followers.items():
-            for j in f.in_neighbours:
-                f.receive(sent[j], now)
-            sent[v] = msg = f.step(k, now)
+    with _collector_paused():
+        for k in range(steps + 1):
+            now = k * dt
+            sent[0] = msg = leader.message(k, theta)
             rows.append(msg)
-        if k == steps:
-            break
-        theta = leader.next_heading(k, theta)
-        for v, f in followers.items():
-            f.advance(sent[v])
+            for v, f in followers.items():
+                for j in f.in_neighbours:
+                    f.receive(sent[j], now)
+                sent[v] = msg = f.step(k, now)
+                rows.append(msg)
+            if k == steps:
+                break
+            theta = leader.next_heading(k, theta)
+            for v, f in followers.items():
+                f.advance(sent[v])
     return rows
+
+
+@contextmanager
+def _collector_paused() -> Iterator[None]:
+    """The cyclic garbage collector off meanwhile (and back as it was after).
+
+    Every row kept is a NamedTuple, which the collector tracks for ever (it lets go only of
+    plain tuples of atoms), so its full passes walk all the rows so far, again and again: a
+    fifth of the time of a 100-follower run. A step makes no reference cycles: there is nothing
+    for it to find, and reference counting frees every temporary as before.
+    """
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
