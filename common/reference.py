@@ -47,19 +47,21 @@ class CirclePath:
     def at(self, t: float) -> PathDerivatives:
         r, w = self.radius, self.rate
         sn, c = math.sin(w * t), math.cos(w * t)
+        rw, rw2, rw3, rw4 = r * w, r * w * w, r * w**3, r * w**4
         return PathDerivatives(
             (self.center[0] + r * sn, self.center[1] - r * c),
-            (r * w * c, r * w * sn),
-            (-r * w * w * sn, r * w * w * c),
-            (-r * w**3 * c, -r * w**3 * sn),
-            (r * w**4 * sn, -r * w**4 * c),
+            (rw * c, rw * sn),
+            (-rw2 * sn, rw2 * c),
+            (-rw3 * c, -rw3 * sn),
+            (rw4 * sn, -rw4 * c),
         )
 
     def velocity_acceleration(self, t: float) -> Vec4:
         """[x', y', x'', y''] alone: what eq. 2 needs, several times a step."""
         r, w = self.radius, self.rate
         sn, c = math.sin(w * t), math.cos(w * t)
-        return (r * w * c, r * w * sn, -r * w * w * sn, r * w * w * c)
+        rw, rw2 = r * w, r * w * w
+        return (rw * c, rw * sn, -rw2 * sn, rw2 * c)
 
 
 @dataclass(frozen=True, slots=True)
@@ -134,7 +136,7 @@ def heading_rates(params: VesselParams, theta: float, d: PathDerivatives) -> Hea
     ka = params.m11 / params.m22 - 1.0
     kb = params.d22 / params.m22
     c, s = math.cos(theta), math.sin(theta)
-    (xd, yd), (xa, ya), (xj, yj), (xs, ys) = d.v, d.a, d.j, d.s
+    _, (xd, yd), (xa, ya), (xj, yj), (xs, ys) = d
     vx = c * xd + s * yd
     vy = -s * xd + c * yd
     if vx < MIN_FORWARD_SPEED:
