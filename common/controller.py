@@ -74,8 +74,8 @@ def saturate(x: float, phi: float) -> float:
 
 
 def clip(x: float, limit: float) -> float:
-    """max(-limit, min(limit, x)), NaN included, in comparisons: the builtins' calls cost
-    several times more, and the controller clips four times a step."""
+    """max(-limit, min(limit, x)), written as comparisons (the same result, NaN included):
+    the builtins cost several times more, and the controller clips four times a step."""
     x = x if x < limit else limit
     return x if x > -limit else -limit
 

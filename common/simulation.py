@@ -67,8 +67,9 @@ def simulate(scenario: Scenario) -> list[StateMessage]:
     theta = scenario.leader.theta0
     steps, dt = scenario.steps, scenario.dt
     rows: list[StateMessage] = []
-    sent: dict[int, StateMessage] = {}  # step k's messages: in topological order, each
-    # vessel's in-neighbours have overwritten their step k - 1 entries before it reads them
+    # The step's messages by vessel, one dict for the run: in topological order, a vessel's
+    # in-neighbours have written their message of step k before it reads them.
+    sent: dict[int, StateMessage] = {}
     with _collector_paused():
         for k in range(steps + 1):
             now = k * dt
