@@ -1,5 +1,5 @@
 """Formation metrics: per edge |(q~_ij)_xy| (eq. 4) and the heading error over time, the settle
-time, the final error and the maximum error."""
+time, the final error and the maximum error, computed on a run's columns (common.record)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import numpy as np
 
 from common.graph import Formation
 from common.messages import StateMessage
-from common.model import Vec3
+from common.record import RunRecord, Track, record_of
 
 
 @dataclass(frozen=True, slots=True)
@@ -40,28 +40,33 @@ class FleetMetrics:
     edges: Mapping[str, EdgeMetrics]
 
 
-def edge_series(formation: Formation, rows: Iterable[StateMessage]) -> list[EdgeSeries]:
-    poses: dict[int, dict[int, Vec3]] = {v: {} for v in formation.vessels}
-    times: dict[int, float] = {}
-    for r in rows:
-        poses[r.vessel][r.step] = r.pose
-        times[r.step] = r.t
+def edge_series(
+    formation: Formation, rows: Track | RunRecord | Iterable[StateMessage]
+) -> list[EdgeSeries]:
+    track = as_track(formation, rows)
+    col = track.column
     out = []
     for e in formation.edges:
-        pi, pj = poses[e.follower], poses[e.neighbour]
-        steps = sorted(set(pi) & set(pj))
-        a = np.array([pi[k] for k in steps], dtype=float).reshape(-1, 3)
-        b = np.array([pj[k] for k in steps], dtype=float).reshape(-1, 3)
-        d = a - b - np.array(e.offset)
+        i, j = col[e.follower], col[e.neighbour]
+        both = track.present[:, i] & track.present[:, j]
+        d = track.pose[both, i] - track.pose[both, j] - np.array(e.offset)
         out.append(
             EdgeSeries(
                 e.name,
-                np.array([times[k] for k in steps], dtype=float),
+                track.t[both, i],
                 np.nan_to_num(np.hypot(d[:, 0], d[:, 1]), nan=np.inf),
                 d[:, 2],
             )
         )
     return out
+
+
+def as_track(formation: Formation, rows: Track | RunRecord | Iterable[StateMessage]) -> Track:
+    if isinstance(rows, Track):
+        return rows
+    if isinstance(rows, RunRecord):
+        return rows.track
+    return record_of(rows, formation.vessels).track
 
 
 def settle_time(t: np.ndarray, err: np.ndarray, tolerance: float) -> float | None:
@@ -85,7 +90,10 @@ def edge_metrics(series: EdgeSeries, tolerance: float, final_window: float) -> E
 
 
 def fleet_metrics(
-    formation: Formation, rows: Iterable[StateMessage], tolerance: float, final_window: float
+    formation: Formation,
+    rows: Track | RunRecord | Iterable[StateMessage],
+    tolerance: float,
+    final_window: float,
 ) -> FleetMetrics:
     edges = {s.name: edge_metrics(s, tolerance, final_window) for s in edge_series(formation, rows)}
     settles = [m.settle_time_s for m in edges.values()]

@@ -7,6 +7,7 @@ messages of that same step; then every plant is integrated over the step.
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 
 from common.config import Scenario
@@ -54,7 +55,13 @@ def make_follower(scenario: Scenario, vessel: int, lockstep: bool = True) -> Fol
 
 
 def simulate(scenario: Scenario) -> list[StateMessage]:
-    """Every vessel's message at every step k = 0 .. steps, in step then topological order.
+    """Every vessel's message at every step k = 0 .. steps, in step then topological order."""
+    return [m for sent in simulate_steps(scenario) for m in sent.values()]
+
+
+def simulate_steps(scenario: Scenario) -> Iterator[Mapping[int, StateMessage]]:
+    """Each step's messages, vessel -> message in topological order, as the step is taken:
+    a consumer keeps what it needs, never the whole run's messages.
 
     A vessel process's faults (kill, freeze) need processes: here only the network's
     impairments and cuts apply.
@@ -62,19 +69,16 @@ def simulate(scenario: Scenario) -> list[StateMessage]:
     leader = LeaderStepper(scenario)
     followers = {v: make_follower(scenario, v) for v in scenario.formation.followers}
     theta = scenario.leader.theta0
-    rows: list[StateMessage] = []
     for k in range(scenario.steps + 1):
         now = k * scenario.dt
         sent = {0: leader.message(k, theta)}
-        rows.append(sent[0])
         for v, f in followers.items():
             for j in f.in_neighbours:
                 f.receive(sent[j], now)
             sent[v] = f.step(k, now)
-            rows.append(sent[v])
+        yield sent
         if k == scenario.steps:
             break
         theta = leader.next_heading(k, theta)
         for v, f in followers.items():
             f.advance(sent[v])
-    return rows
