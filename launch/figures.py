@@ -27,11 +27,11 @@ from matplotlib.transforms import Affine2D
 
 from common.config import Scenario, ScenarioError
 from common.graph import LEADER, Formation
-from common.messages import StateMessage
 from common.metrics import EdgeSeries, edge_series
+from common.record import LAW_CODE, NO_LAW, RunRecord
 from launch.errors import UsageError
 from launch.palette import vessel_colour
-from launch.results import read_trajectory
+from launch.results import read_record
 from launch.scenario_file import RUN_SCENARIO, load_run_scenario
 
 ERRORS_PNG = "errors.png"
@@ -69,16 +69,16 @@ _BOAT = np.array([[1.0, 0.0], [-0.7, 0.6], [-0.4, 0.0], [-0.7, -0.6], [1.0, 0.0]
 def write_figures(run_dir: Path) -> list[Path]:
     """Write `run_dir/errors.png` and `run_dir/paths.png` (1600 x 1000 px) and return them."""
     run_dir = Path(run_dir)
-    scenario, rows, doc = _read_run(run_dir)
-    series = edge_series(scenario.formation, rows)
+    scenario, record, doc = _read_run(run_dir)
+    series = edge_series(scenario.formation, record)
     errors = run_dir / ERRORS_PNG
     paths = run_dir / PATHS_PNG
-    _save(_errors_figure(scenario, series, doc, hybrid_intervals(rows, scenario.dt)), errors)
-    _save(_paths_figure(scenario, rows, doc), paths)
+    _save(_errors_figure(scenario, series, doc, hybrid_intervals(record, scenario.dt)), errors)
+    _save(_paths_figure(scenario, record, doc), paths)
     return [errors, paths]
 
 
-def _read_run(run_dir: Path) -> tuple[Scenario, list[StateMessage], Mapping[str, Any]]:
+def _read_run(run_dir: Path) -> tuple[Scenario, RunRecord, Mapping[str, Any]]:
     if not run_dir.is_dir():
         raise UsageError(f"{run_dir}: no such run directory")
     missing = [n for n in (TRAJECTORY_CSV, RUN_SCENARIO) if not (run_dir / n).is_file()]
@@ -89,12 +89,10 @@ def _read_run(run_dir: Path) -> tuple[Scenario, list[StateMessage], Mapping[str,
     except ScenarioError as exc:
         raise UsageError(f"{run_dir / RUN_SCENARIO}: {exc}") from None
     try:
-        rows = read_trajectory(run_dir / TRAJECTORY_CSV, scenario.dt)
+        record = read_record(run_dir / TRAJECTORY_CSV, scenario.dt, scenario.formation.vessels)
     except (KeyError, ValueError) as exc:
         raise UsageError(f"{run_dir / TRAJECTORY_CSV}: unreadable: {exc}") from None
-    known = set(scenario.formation.vessels)
-    rows = [r for r in rows if r.vessel in known]
-    if not rows:
+    if not len(record):
         raise UsageError(f"{run_dir / TRAJECTORY_CSV}: no rows for the scenario's vessels")
     # metrics.json only adds the run mode and settle time to the titles; a run interrupted
     # before writing it can still be plotted.
@@ -106,7 +104,7 @@ def _read_run(run_dir: Path) -> tuple[Scenario, list[StateMessage], Mapping[str,
         except (OSError, ValueError):
             loaded = {}
         doc = loaded if isinstance(loaded, dict) else {}
-    return scenario, rows, doc
+    return scenario, record, doc
 
 
 def _new_figure() -> Figure:
@@ -165,30 +163,29 @@ def _finite(a: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(a), a, np.nan)
 
 
-def hybrid_intervals(rows: Sequence[StateMessage], dt: float) -> list[tuple[float, float]]:
+def hybrid_intervals(record: RunRecord, dt: float) -> list[tuple[float, float]]:
     """The time intervals [t0, t1) during which at least one follower ran the hybrid law.
 
     The hybrid law (|omega| below the singularity threshold) leaves the lateral error free, and
     switching back to the sliding law kicks the errors up; shading these intervals explains the
     steps in the log panel.
     """
-    hybrid: dict[int, bool] = {}
-    times: dict[int, float] = {}
-    for r in rows:
-        if r.diagnostics is None:
-            continue
-        times[r.step] = r.t
-        hybrid[r.step] = hybrid.get(r.step, False) or r.diagnostics.law == "hybrid"
+    controlled = record.law != NO_LAW
+    rows = np.nonzero(controlled.any(axis=1))[0]
+    # a step's time: that of any of its controlled vessels (they share it)
+    times = np.where(controlled, record.track.t, np.nan)[rows]
+    times = times[np.arange(len(rows)), np.argmax(controlled[rows], axis=1)].tolist()
+    hybrid = (record.law[rows] == LAW_CODE["hybrid"]).any(axis=1).tolist()
     out: list[tuple[float, float]] = []
     start: float | None = None
     prev = 0.0
-    for k in sorted(hybrid):
-        if hybrid[k] and start is None:
-            start = times[k]
-        elif not hybrid[k] and start is not None:
-            out.append((start, times[k]))
+    for h, t in zip(hybrid, times, strict=True):
+        if h and start is None:
+            start = t
+        elif not h and start is not None:
+            out.append((start, t))
             start = None
-        prev = times[k]
+        prev = t
     if start is not None:
         out.append((start, prev + dt))
     return out
@@ -337,19 +334,13 @@ def _polygon_order(formation: Formation) -> list[int]:
     return around([LEADER, *followers])
 
 
-def _paths_figure(
-    scenario: Scenario, rows: Sequence[StateMessage], doc: Mapping[str, Any]
-) -> Figure:
+def _paths_figure(scenario: Scenario, record: RunRecord, doc: Mapping[str, Any]) -> Figure:
     formation = scenario.formation
-    by_vessel: dict[int, list[StateMessage]] = {v: [] for v in formation.vessels}
-    for r in rows:
-        by_vessel[r.vessel].append(r)
+    tr = record.track
     poses = {
-        v: np.array([m.pose for m in sorted(ms, key=lambda m: m.step)], dtype=float)
-        for v, ms in by_vessel.items()
-        if ms
+        v: tr.pose[tr.present[:, c], c] for v, c in tr.column.items() if tr.present[:, c].any()
     }
-    t_final = max(m.t for m in rows)
+    t_final = float(np.nanmax(tr.t))
 
     fig = _new_figure()
     ax = fig.subplots()

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 from typing import Any, TextIO
@@ -11,7 +12,7 @@ from typing import Any, TextIO
 from agents.vessel_log import read_log, read_stats
 from common.config import Scenario
 from common.graph import LEADER
-from common.messages import StateMessage
+from common.record import RecordBuilder, RunRecord, merge
 from launch.errors import UsageError
 from launch.network_args import add_network_arguments, apply_network_arguments
 from launch.results import (
@@ -47,21 +48,30 @@ def merge_run(
     started: float | None = None,
 ) -> dict[str, Any] | None:
     """Write trajectory.csv and metrics.json from the vessels' logs; None if there are none."""
-    rows: list[StateMessage] = []
+    vessels = scenario.formation.vessels
+    builder = RecordBuilder(vessels)
+    blocks: list[RunRecord] = []
+    last_sent = -math.inf
     stats: dict[int, dict[str, Any]] = {}
-    for v in scenario.formation.vessels:
-        rows += read_log(out, v)
+    for v in vessels:
+        # a vessel's log at a time: its messages are turned into columns, then dropped
+        mine = read_log(out, v)
+        if mine:
+            last_sent = max(last_sent, max(m.sent_wall for m in mine))
+            builder.add(mine)
+            blocks.append(builder.take())
         s = read_stats(out, v)
         if s is not None:
             stats[v] = s
-    if not rows:
+    if not blocks:
         return None
+    record = merge(blocks)
     clock = clock or next((s["clock"] for s in stats.values()), "lockstep")
-    write_trajectory(out / "trajectory.csv", rows)
-    counts = {v: sum(1 for r in rows if r.vessel == v) for v in scenario.formation.vessels}
+    write_trajectory(out / "trajectory.csv", record)
+    counts = dict(zip(record.vessels, record.present.sum(axis=0).tolist(), strict=True))
     complete = all(n == scenario.steps + 1 for n in counts.values())
     firsts = [s["first_step_wall"] for s in stats.values() if s.get("first_step_wall")]
-    wall = max(0.0, max(r.sent_wall for r in rows) - min(firsts)) if firsts else 0.0
+    wall = max(0.0, last_sent - min(firsts)) if firsts else 0.0
     doc_extra: dict[str, Any] = {
         "complete": complete,
         "rows_per_vessel": {str(v): n for v, n in counts.items()},
@@ -83,7 +93,7 @@ def merge_run(
             str(v): {k: s[k] for k in ("deadline_misses", "worst_overrun_ms", "bad_messages")}
             for v, s in stats.items()
         }
-    doc = metrics_document(scenario, clock, run_metrics(scenario, rows), wall, doc_extra)
+    doc = metrics_document(scenario, clock, run_metrics(scenario, record), wall, doc_extra)
     if not complete:
         doc["converged"] = False
     write_metrics(out / "metrics.json", doc)

@@ -3,15 +3,31 @@
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from common.config import Scenario
-from common.messages import Diagnostics, StateMessage
+from common.messages import LAWS, StateMessage
 from common.metrics import FleetMetrics, fleet_metrics
+from common.record import (
+    LAW_CODE,
+    NO_LAW,
+    Columns,
+    RecordBuilder,
+    RunRecord,
+    Track,
+    merge_tracks,
+    messages,
+    record_blocks,
+    record_of,
+)
+from common.simulation import simulate_steps
 
 COLUMNS = (
     "t",
@@ -32,50 +48,140 @@ COLUMNS = (
 )
 
 
-def trajectory_row(m: StateMessage) -> list[str]:
-    # repr() of a float reads back to the same float; str() of a row is what csv writes.
-    d = m.diagnostics
-    diag = ["", "", "", "", "", "", ""] if d is None else [*map(repr, d[:6]), d.law]
-    return [repr(m.t), str(m.vessel), *map(repr, m.pose), *map(repr, m.nu), *diag]
+def write_trajectory(path: Path, rows: RunRecord | Iterable[StateMessage]) -> None:
+    with TrajectoryWriter(path) as w:
+        w.write(rows if isinstance(rows, RunRecord) else record_of(rows))
 
 
-def write_trajectory(path: Path, rows: Iterable[StateMessage]) -> None:
-    ordered = sorted(rows, key=lambda m: (m.step, m.vessel))
-    with path.open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(COLUMNS)
-        w.writerows(trajectory_row(m) for m in ordered)
+class TrajectoryWriter:
+    """trajectory.csv, written a record (or a block of one) at a time: one row per vessel per
+    step in (step, vessel) order, so blocks must come in step order. Floats are repr(), which
+    reads back to the same float; the leader's controller columns are empty. The text is what
+    csv.writer writes (\r\n line ends, nothing to quote)."""
+
+    def __init__(self, path: Path) -> None:
+        self.f = path.open("w", newline="")
+        self.f.write(",".join(COLUMNS) + _EOL)
+
+    def write(self, record: RunRecord) -> None:
+        tr = record.track
+        r, c = np.nonzero(tr.present)
+        for lo in range(0, len(r), _BLOCK_ROWS):
+            self.f.write(_lines(record, r[lo : lo + _BLOCK_ROWS], c[lo : lo + _BLOCK_ROWS]))
+
+    def close(self) -> None:
+        self.f.close()
+
+    def __enter__(self) -> TrajectoryWriter:
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        self.close()
+
+
+_EOL = "\r\n"
+_BLOCK_ROWS = 1 << 16
+_NO_DIAGNOSTICS = "," * (len(COLUMNS) - 9)
+
+
+def _lines(record: RunRecord, r: np.ndarray, c: np.ndarray) -> str:
+    tr = record.track
+
+    def reprs(a: np.ndarray) -> Iterator[str]:
+        return map(repr, a.tolist())
+
+    names = np.array([str(v) for v in tr.vessels], dtype=object)
+    pose, nu = tr.pose[r, c], record.nu[r, c]
+    head = map(
+        ",".join,
+        zip(
+            reprs(tr.t[r, c]),
+            names[c].tolist(),
+            *(reprs(pose[:, k]) for k in range(3)),
+            *(reprs(nu[:, k]) for k in range(3)),
+            strict=True,
+        ),
+    )
+    law = record.law[r, c]
+    has = np.nonzero(law != NO_LAW)[0]
+    tail = np.full(len(r), _NO_DIAGNOSTICS, dtype=object)
+    if len(has):
+        diag = record.diagnostics[r[has], c[has]]
+        laws = np.array(LAWS, dtype=object)[law[has]].tolist()
+        tail[has] = list(
+            map(",".join, zip(*(reprs(diag[:, k]) for k in range(6)), laws, strict=True))
+        )
+    return "".join(map("{},{}\r\n".format, head, tail.tolist()))
+
+
+def read_record(path: Path, dt: float, vessels: Iterable[int] | None = None) -> RunRecord:
+    """trajectory.csv as a record (of `vessels`, default every vessel in the file). Raises
+    KeyError for a missing column, ValueError for an unreadable value."""
+    builder: RecordBuilder | None = None if vessels is None else RecordBuilder(vessels)
+    parts: list[Columns] = []
+    with path.open(newline="") as f:
+        reader = csv.reader(f)
+        header = next(reader, None)
+        if header is None:
+            raise ValueError("empty file")
+        index = [header.index(name) if name in header else -1 for name in COLUMNS]
+        for name, i in zip(COLUMNS, index, strict=True):
+            if i < 0:
+                raise KeyError(name)
+        while block := list(itertools.islice(reader, _BLOCK_ROWS)):
+            parts.append(_parse(block, index, dt))
+    if builder is None:
+        found = {int(v) for p in parts for v in np.unique(p.vessel)}
+        builder = RecordBuilder(found or {0})
+    for p in parts:
+        builder.add_columns(p)
+    return builder.take()
+
+
+def _parse(rows: list[list[str]], index: list[int], dt: float) -> Columns:
+    cols = [[row[i] for row in rows] for i in index]
+
+    def floats(k: int) -> np.ndarray:
+        return np.array(list(map(float, cols[k])), dtype=float)
+
+    t = floats(0)
+    laws = cols[14]
+    has = np.array([bool(x) for x in laws], dtype=bool)
+    diag = np.full((len(rows), 6), np.nan)
+    law = np.full(len(rows), NO_LAW, dtype=np.int8)
+    sel = np.nonzero(has)[0].tolist()
+    if sel:
+        for k in range(6):
+            diag[sel, k] = [float(cols[8 + k][i]) for i in sel]
+        try:
+            law[sel] = [LAW_CODE[laws[i]] for i in sel]
+        except KeyError as exc:
+            raise ValueError(f"unknown law {exc.args[0]!r}") from None
+    return Columns(
+        np.rint(t / dt).astype(np.int64),
+        np.array(list(map(int, cols[1])), dtype=np.int64),
+        t,
+        np.stack([floats(2), floats(3), floats(4)], axis=1),
+        np.stack([floats(5), floats(6), floats(7)], axis=1),
+        diag,
+        law,
+    )
 
 
 def read_trajectory(path: Path, dt: float) -> list[StateMessage]:
     """Rows of trajectory.csv as messages (derivatives not recorded: zero)."""
-    out = []
-    zero = (0.0, 0.0, 0.0)
-    with path.open(newline="") as f:
-        for r in csv.DictReader(f):
-            t = float(r["t"])
-            diag = None
-            if r["tau1"]:
-                tau1, tau2, z1, z2, z3, s = (float(r[k]) for k in COLUMNS[8:14])
-                diag = Diagnostics(tau1, tau2, z1, z2, z3, s, r["law"])
-            out.append(
-                StateMessage(
-                    int(r["vessel"]),
-                    round(t / dt),
-                    t,
-                    0.0,
-                    (float(r["x"]), float(r["y"]), float(r["theta"])),
-                    (float(r["vx"]), float(r["vy"]), float(r["omega"])),
-                    zero,
-                    zero,
-                    zero,
-                    diag,
-                )
-            )
-    return out
+    return messages(read_record(path, dt))
 
 
-def run_metrics(scenario: Scenario, rows: Iterable[StateMessage]) -> FleetMetrics:
+def simulated_track(scenario: Scenario) -> Track:
+    """Where the simulated fleet was at every step, without keeping its messages."""
+    blocks = record_blocks(simulate_steps(scenario), scenario.formation.vessels)
+    return merge_tracks([b.track for b in blocks])
+
+
+def run_metrics(
+    scenario: Scenario, rows: Track | RunRecord | Iterable[StateMessage]
+) -> FleetMetrics:
     return fleet_metrics(
         scenario.formation, rows, scenario.metrics.tolerance_m, scenario.metrics.final_window_s
     )

@@ -17,9 +17,8 @@ from pathlib import Path
 from typing import Any
 
 from common.config import Scenario, with_network
-from common.simulation import simulate
 from launch.errors import UsageError
-from launch.results import run_metrics
+from launch.results import run_metrics, simulated_track
 from launch.scenario_file import load_scenario, resolve
 
 
@@ -110,7 +109,7 @@ def _switches(text: str) -> list[bool]:
 def _simulate(args: tuple[Scenario, Condition, int]) -> Outcome:
     scenario, c, seed = args
     sc = with_network(scenario, c.delay_ms, c.jitter_ms, c.loss, c.compensate, seed)
-    m = run_metrics(sc, simulate(sc))
+    m = run_metrics(sc, simulated_track(sc))
     return Outcome(c, m.settle_time_s, m.final_error_m, m.max_error_m, m.converged)
 
 

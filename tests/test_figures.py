@@ -10,12 +10,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from launch.palette import vessel_colour
 from matplotlib.image import imread
 
 from launch.errors import UsageError
 from launch.figures import PIXELS, edge_styles, hybrid_intervals, write_figures
-from launch.palette import vessel_colour
-from launch.results import read_trajectory
+from launch.results import read_record
 from launch.scenario_file import load_run_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -104,8 +104,8 @@ def test_edge_styles_are_distinct_and_follow_the_follower(run_dir: Path) -> None
 
 def test_hybrid_intervals_of_the_paper_run(run_dir: Path) -> None:
     scenario = load_run_scenario(run_dir)
-    rows = read_trajectory(run_dir / "trajectory.csv", scenario.dt)
-    spans = hybrid_intervals(rows, scenario.dt)
+    record = read_record(run_dir / "trajectory.csv", scenario.dt)
+    spans = hybrid_intervals(record, scenario.dt)
     # At rest (omega = 0) every follower starts on the hybrid law and leaves it within a second.
     assert spans and spans[0][0] == 0.0
     assert all(t0 < t1 <= 1.0 for t0, t1 in spans)
