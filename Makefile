@@ -20,12 +20,12 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
-	$(VENV)/bin/mypy common launch agents leader
+	$(VENV)/bin/mypy common launch agents leader observer
 	$(PY) -m pytest -q
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
-	$(VENV)/bin/mypy common launch agents leader
+	$(VENV)/bin/mypy common launch agents leader observer
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_reference.py

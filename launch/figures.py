@@ -28,9 +28,9 @@ from matplotlib.transforms import Affine2D
 from common.config import Scenario, ScenarioError
 from common.graph import LEADER, Formation
 from common.metrics import EdgeSeries, edge_series
+from common.palette import vessel_colour
 from common.record import LAW_CODE, NO_LAW, RunRecord
 from launch.errors import UsageError
-from launch.palette import vessel_colour
 from launch.results import read_record
 from launch.scenario_file import RUN_SCENARIO, load_run_scenario
 

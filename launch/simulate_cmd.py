@@ -8,22 +8,25 @@ import math
 import os
 import statistics
 import time
+from collections.abc import Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from common.config import Scenario, with_initial_poses
 from common.montecarlo import PoseBox, draw_initial_poses
-from common.simulation import simulate
+from common.record import merge_tracks, record_blocks
+from common.simulation import simulate_steps
 from launch.errors import UsageError
 from launch.merge import report
 from launch.network_args import add_network_arguments, apply_network_arguments
 from launch.results import (
+    TrajectoryWriter,
     metrics_document,
     run_metrics,
+    simulated_track,
     write_metrics,
-    write_trajectory,
 )
 from launch.scenario_file import keep_with_run, load_scenario
 
@@ -95,23 +98,87 @@ def run(args: argparse.Namespace) -> int:
         )
     out = output_dir(args, scenario)
     keep_with_run(args.scenario, out)
-    start = time.perf_counter()
-    rows = simulate(scenario)
-    wall = time.perf_counter() - start
-    doc = metrics_document(
-        scenario, "reference", run_metrics(scenario, rows), wall, {"complete": True}
-    )
-    write_trajectory(out / "trajectory.csv", rows)
-    write_metrics(out / "metrics.json", doc)
-    from launch.rerun_log import write_recording  # rerun is heavy: only where it is used
-
-    write_recording(scenario, rows, out / "recording.rrd")
+    doc = simulate_to(scenario, out).doc
     report(doc, out, args.plot)
     return 0 if doc["converged"] else 1
 
 
+@dataclass
+class Timings:
+    """Seconds spent on each part of a simulation and its results."""
+
+    stepping: float = 0.0  # the simulation itself
+    record: float = 0.0  # messages into columns
+    csv: float = 0.0
+    recording: float = 0.0
+    metrics: float = 0.0
+
+    @property
+    def results(self) -> float:
+        return self.record + self.csv + self.recording + self.metrics
+
+
+@dataclass
+class Simulated:
+    doc: dict[str, Any]
+    timings: Timings
+
+
+def simulate_to(scenario: Scenario, out: Path, recording: bool = True) -> Simulated:
+    """Simulate, writing trajectory.csv, recording.rrd and metrics.json as the steps come: a
+    block of steps at a time, so that what is kept is the fleet's track alone."""
+    from observer.rerun_log import close_recording, open_recording  # rerun: only where used
+
+    times = Timings()
+    logger = open_recording(scenario, out / "recording.rrd") if recording else None
+    tracks = []
+    blocks = record_blocks(
+        _timed(simulate_steps(scenario), times, "stepping"), scenario.formation.vessels
+    )
+    with TrajectoryWriter(out / "trajectory.csv") as csv_out:
+        for block in _timed(blocks, times, "record"):
+            tracks.append(block.track)
+            t0 = time.perf_counter()
+            csv_out.write(block)
+            t1 = time.perf_counter()
+            if logger is not None:
+                logger.log(block)
+            times.csv += t1 - t0
+            times.recording += time.perf_counter() - t1
+        t0 = time.perf_counter()
+    times.csv += time.perf_counter() - t0
+    t0 = time.perf_counter()
+    if logger is not None:
+        close_recording(logger)
+    times.recording += time.perf_counter() - t0
+    times.record -= times.stepping  # the blocks' time includes the steps they were made of
+    t0 = time.perf_counter()
+    metrics = run_metrics(scenario, merge_tracks(tracks))
+    doc = metrics_document(scenario, "reference", metrics, times.stepping, {"complete": True})
+    write_metrics(out / "metrics.json", doc)
+    times.metrics = time.perf_counter() - t0
+    return Simulated(doc, times)
+
+
+_T = TypeVar("_T")
+
+
+def _timed(items: Iterable[_T], times: Timings, name: str) -> Iterator[_T]:
+    """`items`, adding the time spent producing each to `times.<name>`."""
+    it = iter(items)
+    while True:
+        t0 = time.perf_counter()
+        try:
+            item = next(it)
+        except StopIteration:
+            setattr(times, name, getattr(times, name) + time.perf_counter() - t0)
+            return
+        setattr(times, name, getattr(times, name) + time.perf_counter() - t0)
+        yield item
+
+
 def _one_draw(scenario: Scenario) -> dict[str, Any]:
-    m = run_metrics(scenario, simulate(scenario))
+    m = run_metrics(scenario, simulated_track(scenario))
     return {
         "converged": m.converged,
         "settle_time_s": m.settle_time_s,

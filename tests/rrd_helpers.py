@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 from collections import Counter
 from pathlib import Path
+from typing import Any
 
 
 def temporal_rows(rrd: Path) -> Counter[str]:
@@ -22,6 +23,23 @@ def static_entities(rrd: Path) -> set[str]:
     from rerun.chunk import RrdReader
 
     return {str(c.entity_path) for c in RrdReader(rrd).stream() if c.is_static}
+
+
+def temporal_values(rrd: Path, entity: str, component: str) -> list[tuple[int, Any]]:
+    """(step, value) of every temporal row of `entity`'s `component` (e.g. "Scalars:scalars"),
+    in step order."""
+    from rerun.chunk import RrdReader
+
+    out = []
+    for chunk in RrdReader(rrd).stream():
+        if chunk.is_static or str(chunk.entity_path) != entity:
+            continue
+        batch = chunk.to_record_batch()
+        names = batch.schema.names
+        steps = batch.column(names.index("step")).to_pylist()
+        values = batch.column(names.index(component)).to_pylist()
+        out += [(s, v) for s, v in zip(steps, values, strict=True) if v is not None]
+    return sorted(out, key=lambda sv: sv[0])
 
 
 def verify(rrd: Path) -> subprocess.CompletedProcess[str]:

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from launch.palette import vessel_colour
 from matplotlib.image import imread
 
+from common.palette import vessel_colour
 from launch.errors import UsageError
 from launch.figures import PIXELS, edge_styles, hybrid_intervals, write_figures
 from launch.results import read_record

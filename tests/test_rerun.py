@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import itertools
 import json
+import random
 import re
 import signal
 import socket
@@ -10,13 +12,19 @@ import subprocess
 import sys
 import time
 import urllib.request
+from collections import Counter, defaultdict
 from pathlib import Path
 
 import pytest
 
+from agents.vessel_log import read_log
 from common.config import Scenario
+from common.messages import StateMessage, encode, encode_batch
+from common.simulation import simulate
+from observer.rerun_log import MISSES_EVERY, SHAPE_EVERY, TRAIL_EVERY
 from tests.cli_helpers import ROOT, flotilla, variant
-from tests.rrd_helpers import static_entities, temporal_rows, verify
+from tests.conftest import scenario_data
+from tests.rrd_helpers import static_entities, temporal_rows, temporal_values, verify
 
 
 def expected_entities(sc: Scenario) -> set[str]:
@@ -28,6 +36,41 @@ def expected_entities(sc: Scenario) -> set[str]:
     return names
 
 
+def expected_rows(sc: Scenario, sent: list[StateMessage]) -> Counter[str]:
+    """The rows per entity a recording of these messages holds, worked out message by message
+    from the rules in observer/rerun_log.py's docstring."""
+    rows: Counter[str] = Counter()
+    by_vessel: dict[int, list[StateMessage]] = defaultdict(list)
+    for m in sorted(sent, key=lambda m: (m.vessel, m.step)):
+        by_vessel[m.vessel].append(m)
+    at: dict[int, dict[int, StateMessage]] = defaultdict(dict)
+    for v, ms in by_vessel.items():
+        rows[f"/map/vessels/{v}"] += len(ms)
+        points = [m for i, m in enumerate(ms) if i == 0 or m.step % TRAIL_EVERY == 0]
+        rows[f"/map/trails/{v}"] += len(points) - 1  # a row per segment between two points
+        misses = -1
+        for m in ms:
+            at[m.step][v] = m
+            if m.diagnostics is not None:
+                for k in ("z", "s", "tau", "law"):
+                    rows[f"/vessels/{v}/{k}"] += 1
+            if m.runtime is not None:
+                if m.step % MISSES_EVERY == 0 or m.runtime.deadline_misses != misses:
+                    rows[f"/vessels/{v}/deadline_misses"] += 1
+                misses = m.runtime.deadline_misses
+                for j, _ in m.runtime.link_ages:
+                    rows[f"/links/{v}_from_{j}/age_ms"] += 1
+    for k, known in at.items():
+        for e in sc.formation.edges:
+            if e.follower in known and e.neighbour in known:
+                rows[f"/errors/position/{e.follower}_from_{e.neighbour}"] += 1
+                rows[f"/errors/heading/{e.follower}_from_{e.neighbour}"] += 1
+        if len(known) == len(sc.formation.vessels) and k % SHAPE_EVERY == 0:
+            for shape in ("slots", "formation", "graph"):
+                rows[f"/map/{shape}"] += 1
+    return rows
+
+
 @pytest.fixture(scope="module")
 def simulated(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("sim")
@@ -36,7 +79,9 @@ def simulated(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
-def test_simulate_records_every_vessel_and_every_step(simulated: Path, paper: Scenario) -> None:
+def test_simulate_records_every_vessel_and_every_step(
+    simulated: Path, paper: Scenario, paper_rows: list[StateMessage]
+) -> None:
     rrd = simulated / "recording.rrd"
     assert verify(rrd).returncode == 0
     rows = temporal_rows(rrd)
@@ -44,7 +89,103 @@ def test_simulate_records_every_vessel_and_every_step(simulated: Path, paper: Sc
         assert rows[entity] == paper.steps + 1, entity
     assert {"/map/reference", "/map/trails/1"} <= static_entities(rrd)
     for entity in ("/map/slots", "/map/formation", "/map/graph"):
-        assert rows[entity] > 0, entity
+        assert rows[entity] == paper.steps // SHAPE_EVERY + 1, entity
+    for v in paper.formation.vessels:
+        assert rows[f"/map/trails/{v}"] == paper.steps // TRAIL_EVERY
+    assert rows == expected_rows(paper, paper_rows)
+
+
+def test_trails_are_segments_never_relogged(simulated: Path, paper: Scenario) -> None:
+    rrd = simulated / "recording.rrd"
+    for v in paper.formation.vessels:
+        rows = temporal_values(rrd, f"/map/trails/{v}", "LineStrips2D:strips")
+        # every row one segment of two points, each beginning where the one before ended,
+        # every TRAIL_EVERY steps: the path, each point logged once
+        assert [s for s, _ in rows] == list(range(TRAIL_EVERY, paper.steps + 1, TRAIL_EVERY))
+        segments = [strips for _, strips in rows]
+        assert all(len(strips) == 1 and len(strips[0]) == 2 for strips in segments)
+        for a, b in itertools.pairwise(segments):
+            assert a[0][1] == b[0][0]
+
+
+def test_a_recording_grows_linearly_with_the_run(tmp_path: Path, paper: Scenario) -> None:
+    sizes = {}
+    for seconds in (20, 40, 60):
+        out = tmp_path / str(seconds)
+        r = flotilla("simulate", str(variant(tmp_path, "paper", duration=float(seconds))),
+                     "--out", str(out))
+        assert r.returncode in (0, 1), r.stderr
+        sizes[seconds] = (out / "recording.rrd").stat().st_size
+    # as much per 20 s late in the run as early on: nothing is re-logged
+    assert 0.9 < (sizes[60] - sizes[40]) / (sizes[40] - sizes[20]) < 1.1, sizes
+    # near 3 times the size for 3 times the run; the rest is what any run holds once (static
+    # styles of each entity, the blueprint: some 0.25 MB for the paper's fleet)
+    assert 2.5 < sizes[60] / sizes[20] < 3.05, sizes
+    vessels = len(paper.formation.vessels)
+    assert sizes[60] / (vessels * 1.0) < 2e6  # bytes per vessel-minute, all in
+    assert (sizes[60] - sizes[20]) / (vessels * 40 / 60) < 2e6  # ... and as it grows
+
+
+def test_the_observer_does_not_care_how_messages_are_batched(tmp_path: Path) -> None:
+    from common.config import parse_scenario
+    from observer.process import Ingest
+    from observer.rerun_log import close_recording, open_recording
+
+    data = scenario_data("paper")
+    data["duration"] = 3.0
+    sc = parse_scenario(data, "paper")
+    sent = simulate(sc)
+    rng = random.Random(1)
+    by_vessel: dict[int, list[bytes]] = defaultdict(list)
+    for m in sent:
+        by_vessel[m.vessel].append(encode(m))
+    payloads = []
+    for v, encoded in by_vessel.items():
+        size = {0: 1, 1: 10}.get(v)  # the leader one at a time, vessel 1 by ten, others any
+        behind = rng.random() * 8  # each vessel's own stream in order, some behind others
+        i = 0
+        while i < len(encoded):
+            n = size or rng.randint(1, 17)
+            payloads.append((i + behind, encode_batch(encoded[i : i + n])))
+            i += n
+    payloads.sort(key=lambda p: p[0])
+    rrd = tmp_path / "recording.rrd"
+    logger = open_recording(sc, rrd)
+    ingest = Ingest(sc, logger)
+    for i, (_, p) in enumerate(payloads):
+        ingest.payload(p)
+        if i % 7 == 0:
+            ingest.log()
+    ingest.payload(b"not msgpack at all \xc1")
+    ingest.log()
+    assert ingest.complete()
+    close_recording(logger)
+    assert ingest.bad == 1
+    assert temporal_rows(rrd) == expected_rows(sc, sent)
+
+
+def test_realtime_run_records_every_entity(tmp_path: Path, paper: Scenario) -> None:
+    path = variant(tmp_path, "paper", duration=8.0)
+    out = tmp_path / "run"
+    r = flotilla("run", str(path), "--clock", "realtime", "--viewer", "none", "--out", str(out),
+                 "--quiet")
+    assert r.returncode in (0, 1), r.stderr  # 8 s may be too short to converge
+    rrd = out / "recording.rrd"
+    assert verify(rrd).returncode == 0
+    seen = json.loads((out / "observer.json").read_text())["logged"]
+    sent = [m for v in paper.formation.vessels for m in read_log(out, v)]
+    steps = round(8.0 / paper.dt) + 1
+    assert len(sent) == steps * len(paper.formation.vessels)
+    rows, expected = temporal_rows(rrd), expected_rows(paper, sent)
+    assert {f"/links/{e.follower}_from_{e.neighbour}/age_ms" for e in paper.formation.edges} | {
+        f"/vessels/{v}/deadline_misses" for v in paper.formation.vessels
+    } <= set(expected)
+    assert set(rows) == set(expected)
+    if all(seen[str(v)] == steps for v in paper.formation.vessels):
+        assert rows == expected
+    else:  # telemetry is DROP: a loaded machine may lose a few
+        for entity, n in expected.items():
+            assert 0.99 * n <= rows[entity] <= n, entity
 
 
 def test_lockstep_run_records_what_the_observer_saw(tmp_path: Path, paper: Scenario) -> None:
@@ -87,6 +228,10 @@ def test_a_stalled_viewer_never_slows_the_vessels(tmp_path: Path) -> None:
         assert s["deadline_misses"] <= 0.05 * 600, (v, s)
     for link, a in doc["links"].items():
         assert a["n"] > 550 and a["p50_ms"] < 15.0, (link, a)  # one step old, as without viewer
+    # and the observer still wrote the whole recording, and left without the viewer
+    seen = json.loads((tmp_path / "run" / "observer.json").read_text())["logged"]
+    assert all(n >= 0.99 * 601 for n in seen.values()), seen
+    assert temporal_rows(tmp_path / "run" / "recording.rrd")["/map/vessels/1"] == seen["1"]
 
 
 def test_view_serves_the_web_viewer_and_stops(simulated: Path) -> None:

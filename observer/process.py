@@ -1,0 +1,154 @@
+"""The observer: the one process that subscribes to the whole fleet and talks to Rerun.
+
+It records DIR/recording.rrd and, given a viewer's gRPC address, streams to it live. Vessels
+never import rerun; the observer only listens to their `telemetry` keys (congestion control
+DROP, no flow control), so a slow or absent viewer never slows a vessel down.
+
+Each telemetry payload is a batch of messages, of any size. Zenoh's callback only queues the
+payload; the main loop decodes what has arrived, and every TAKE_EVERY_S turns it into columns
+(common.record) and hands it to the logger, which sends chunks of seconds to the file and of a
+fraction of a second to a live viewer. What it holds is bounded by those spans, however long
+the run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from agents import transport
+from common import keys
+from common.config import Scenario
+from common.messages import MessageError, decode_batch
+from common.record import RecordBuilder
+from observer.rerun_log import FleetLogger, close_recording, open_recording
+
+TAKE_EVERY_S = 0.1
+RECORDING = "recording.rrd"
+
+
+class Ingest:
+    """Telemetry payloads in, the logger fed: everything of the observer but Zenoh."""
+
+    def __init__(self, scenario: Scenario, logger: FleetLogger) -> None:
+        self.scenario = scenario
+        self.logger = logger
+        fm = scenario.formation
+        self.builder = RecordBuilder(fm.vessels, [(e.follower, e.neighbour) for e in fm.edges])
+        self.bad = 0
+        self.last_step = np.full(len(self.builder.vessels), -1, dtype=np.int64)
+
+    def payload(self, data: bytes) -> None:
+        try:
+            self.builder.add(decode_batch(data))
+        except MessageError:
+            self.bad += 1
+
+    def log(self) -> None:
+        """Log what has arrived since the last call."""
+        block = self.builder.take()
+        if len(block):
+            self.logger.log(block)
+            latest = np.where(block.present, block.steps[:, None], -1).max(axis=0)
+            np.maximum(self.last_step, latest, out=self.last_step)
+
+    def complete(self) -> bool:
+        """Every vessel's last step has been seen."""
+        return bool((self.last_step >= self.scenario.steps).all())
+
+    def summary(self, viewer: str | None) -> dict[str, object]:
+        return {
+            "logged": {str(v): n for v, n in sorted(self.logger.logged_by_vessel().items())},
+            "bad_messages": self.bad,
+            "other_vessels_messages": self.builder.ignored,
+            "viewer": viewer,
+        }
+
+
+@dataclass(frozen=True)
+class ObserverOptions:
+    scenario: Scenario
+    fleet: str
+    out: Path
+    zenoh: transport.ZenohOptions
+    viewer_url: str | None = None
+    exit_with_parent: int | None = None
+
+
+def observe(o: ObserverOptions) -> int:
+    """Record the fleet until every vessel's last step has been seen, or SIGTERM / SIGINT."""
+    o.out.mkdir(parents=True, exist_ok=True)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    if o.exit_with_parent is not None:
+        parent = o.exit_with_parent
+
+        def watch() -> None:
+            while not stop.wait(0.2):
+                if os.getppid() != parent:
+                    stop.set()
+
+        threading.Thread(target=watch, daemon=True).start()
+
+    logger = open_recording(o.scenario, o.out / RECORDING, o.viewer_url)
+    ingest = Ingest(o.scenario, logger)
+    inbox: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+    try:
+        with transport.session_scope(o.zenoh) as session:
+            transport.subscribe(
+                session, keys.telemetry_key(o.fleet, "*"), lambda _k, payload: inbox.put(payload)
+            )
+            token = transport.declare_token(session, keys.observer_key(o.fleet))
+            next_log = time.monotonic() + TAKE_EVERY_S
+            while not stop.is_set():
+                _drain(inbox, ingest, timeout=0.02)
+                if time.monotonic() >= next_log:
+                    ingest.log()
+                    next_log = time.monotonic() + TAKE_EVERY_S
+                    if ingest.complete():
+                        break
+            token.undeclare()
+            # stopped: what has already arrived is still recorded
+            _drain(inbox, ingest, timeout=None)
+    finally:
+        ingest.log()
+        viewer_took_all = close_recording(logger)
+        (o.out / "observer.json").write_text(
+            json.dumps(ingest.summary(o.viewer_url), indent=2) + "\n"
+        )
+    print(
+        f"observer: recorded {sum(logger.logged_by_vessel().values())} messages to "
+        f"{o.out / RECORDING}",
+        file=sys.stderr,
+    )
+    if not viewer_took_all:
+        # the recording and observer.json are written; Rerun would hold the exit until the
+        # viewer reads (rerun-io/rerun#12620)
+        print("observer: the viewer is not reading; leaving without it", file=sys.stderr)
+        sys.stderr.flush()
+        os._exit(0)
+    return 0
+
+
+def _drain(inbox: queue.SimpleQueue[bytes], ingest: Ingest, timeout: float | None) -> None:
+    """Decode every payload queued; with a timeout, wait that long for the first one."""
+    try:
+        payload = inbox.get(timeout=timeout) if timeout is not None else inbox.get_nowait()
+    except queue.Empty:
+        return
+    while True:
+        ingest.payload(payload)
+        try:
+            payload = inbox.get_nowait()
+        except queue.Empty:
+            return

@@ -1,0 +1,646 @@
+"""Everything Flotilla shows in Rerun: one logger, fed with records (common.record) of a run
+as it goes (the observer process) or a block at a time from `flotilla simulate`.
+
+Entities (2D, metres, the inertial frame):
+    map/reference          the leader's reference path (static)
+    map/vessels/<id>       hull-shaped marker at the vessel's pose, pointing along its heading
+    map/trails/<id>        the path so far: a segment every TRAIL_EVERY steps, shown from the
+                           start of the run up to the time cursor (the blueprint's visible time
+                           range for these entities), so no row repeats an earlier one
+    map/slots              desired formation slots around the leader  (every SHAPE_EVERY steps
+    map/formation          the formation polygon (followers in slot order)   at which every
+    map/graph              communication graph: arrows neighbour -> follower  vessel is known)
+    errors/position/<i>_from_<j>   |(q~_ij)_xy| (m), and errors/heading/... (rad): Fig. 3
+    vessels/<id>/z         z1, z2, z3;  vessels/<id>/s;  vessels/<id>/tau  tau1, tau2
+    vessels/<id>/law       0 sliding, 1 hybrid, 2 hold, 3 down, 4 late
+    links/<i>_from_<j>/age_ms      realtime: age of the neighbour message a follower used
+    vessels/<id>/deadline_misses   realtime: deadline misses so far, every MISSES_EVERY steps
+                                   and at each step it changed
+Timelines: `sim_time` (s) and `step`.
+
+How it is written. Rerun costs about 1.2 KB and 30-100 us of CPU per chunk (one entity's rows
+sent at once), whatever its size, so rows are buffered per stream and sent in chunks spanning
+`chunk_s` of simulated time: seconds for the file (about 28 B per scalar row), a fraction of a
+second for a live viewer, which has a stream of its own. Entities of one kind whose rows share
+their steps go to Rerun as one Arrow record batch, cut into chunks there: one call for a kind,
+not one per entity. Nothing is ever re-logged, so a recording grows linearly with the run.
+"""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import rerun as rr
+import rerun.blueprint as rrb
+from rerun.chunk import Chunk
+
+from common.config import Scenario
+from common.graph import LEADER
+from common.palette import vessel_colour
+from common.record import NO_LAW, RunRecord
+from common.simulation import LeaderStepper
+
+APP_ID = "flotilla"
+# Hull outline in the body frame (bow along +x), metres: about a fifth of the paper's 6 m square.
+HULL = np.array([(0.7, 0.0), (0.35, 0.3), (-0.55, 0.3), (-0.55, -0.3), (0.35, -0.3), (0.7, 0.0)])
+TRAIL_EVERY = 10  # steps between trail points
+SHAPE_EVERY = 10  # steps between formation polygon / graph rows
+MISSES_EVERY = 10  # steps between deadline-miss rows (besides the steps it changes)
+KEEP_STEPS = 256  # steps an incomplete step is kept waiting for the ends of its edges
+FILE_CHUNK_S = 5.0  # simulated seconds per chunk in the file
+LIVE_CHUNK_S = 0.2  # ... and to a live viewer
+# rows buffered per stream before they are sent whatever their span: at a thousand vessels a
+# chunk of FILE_CHUNK_S would hold half a million vessel-steps
+MAX_ROWS = 2 << 20
+LIVE_FLUSH_TIMEOUT_S = 2.0  # a live viewer's time to take the last of the stream
+LAW_LABEL = "law (0 sliding, 1 hybrid, 2 hold, 3 down, 4 late)"
+
+
+def edge_path(follower: int, neighbour: int) -> str:
+    """An edge's entity path part: `4_from_2` (Rerun escapes "<" in paths; the label keeps it)."""
+    return f"{follower}_from_{neighbour}"
+
+
+def rgb(vessel: int) -> tuple[int, int, int]:
+    h = vessel_colour(vessel).lstrip("#")
+    return (int(h[0:2], 16), int(h[2:4], 16), int(h[4:6], 16))
+
+
+def hulls(pose: np.ndarray) -> np.ndarray:
+    """(n, 3) poses -> (n, 6, 2) hull outlines in the inertial frame."""
+    c, s = np.cos(pose[:, 2])[:, None], np.sin(pose[:, 2])[:, None]
+    x, y = HULL[:, 0][None, :], HULL[:, 1][None, :]
+    out = np.empty((len(pose), len(HULL), 2), dtype=np.float32)
+    out[:, :, 0] = pose[:, 0:1] + c * x - s * y
+    out[:, :, 1] = pose[:, 1:2] + s * x + c * y
+    return out
+
+
+def _up_to_cursor(timeline: str) -> rrb.VisibleTimeRange:
+    return rrb.VisibleTimeRange(
+        timeline,
+        start=rrb.TimeRangeBoundary.infinite(),
+        end=rrb.TimeRangeBoundary.cursor_relative(),
+    )
+
+
+def blueprint(scenario: Scenario) -> rrb.Blueprint:
+    """The map large on the left, the error plots and per-vessel series beside it."""
+    whole_run = rrb.VisibleTimeRange(
+        "sim_time", start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.infinite()
+    )
+
+    def series(origin: str, name: str) -> rrb.TimeSeriesView:
+        return rrb.TimeSeriesView(origin=origin, name=name, time_ranges=whole_run)
+
+    per_vessel = rrb.Tabs(
+        *[series(f"/vessels/{v}", f"vessel {v}") for v in scenario.formation.followers],
+        series("/links", "link age (ms)"),
+    )
+    # a trail's rows are its segments: the map shows them all up to the cursor
+    trails = rrb.VisibleTimeRanges([_up_to_cursor("sim_time"), _up_to_cursor("step")])
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            # origin "/" so that the y-up transform logged on /map applies (2D views draw y down)
+            rrb.Spatial2DView(
+                origin="/",
+                contents="/map/**",
+                name="Map (m)",
+                overrides={f"/map/trails/{v}": trails for v in scenario.formation.vessels},
+            ),
+            rrb.Vertical(
+                series("/errors/position", "position error |q~_ij| (m)"),
+                series("/errors/heading", "heading error (rad)"),
+                per_vessel,
+                row_shares=[2, 1, 2],
+            ),
+            column_shares=[3, 2],
+        ),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(timeline="sim_time", state="collapsed"),
+    )
+
+
+@dataclass(frozen=True)
+class _Component:
+    """A Rerun component as its Arrow column: field name, metadata and type, taken from
+    Rerun's own encoding of a sample, so that columns built here from numpy match it."""
+
+    name: str
+    metadata: dict[str, str]
+    type: pa.DataType
+    # numpy values of n rows -> the array nested as `type` is (a leading axis per list level)
+    shape: Callable[[np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True, eq=False)
+class _Kind:
+    """Entities logged alike: their paths, and the components of their rows' values."""
+
+    paths: tuple[str, ...]
+    components: tuple[_Component, ...]
+
+    @cached_property
+    def fields(self) -> tuple[tuple[pa.Field, ...], ...]:
+        """[component][entity]: the Arrow field of that entity's column of that component."""
+        return tuple(
+            tuple(
+                pa.field(
+                    f"/{path}:{comp.name}",
+                    comp.type,
+                    metadata={**comp.metadata, "rerun:entity_path": "/" + path},
+                )
+                for path in self.paths
+            )
+            for comp in self.components
+        )
+
+
+def _components(sample: Any, *shapes: Callable[[np.ndarray], np.ndarray]) -> tuple[_Component, ...]:
+    out = []
+    for col, shape in zip(sample, shapes, strict=True):
+        d = col.component_descriptor()
+        meta = {"rerun:kind": "data", "rerun:component": d.component}
+        if d.archetype:
+            meta["rerun:archetype"] = d.archetype
+        if d.component_type:
+            meta["rerun:component_type"] = d.component_type
+        out.append(_Component(d.component, meta, col.as_arrow_array().type, shape))
+    return tuple(out)
+
+
+def _nested(t: pa.DataType, v: np.ndarray) -> pa.Array:
+    """`v` (n, ...) as an n-row Arrow array of type `t` (lists of lists of ... numbers)."""
+    if pa.types.is_list(t):
+        n, k = v.shape[0], v.shape[1]
+        inner = _nested(t.value_type, v.reshape(n * k, *v.shape[2:]))
+        offsets = pa.array(np.arange(0, n * k + 1, k, dtype=np.int32))
+        return pa.ListArray.from_arrays(offsets, inner, type=t)
+    if pa.types.is_fixed_size_list(t):
+        inner = _nested(t.value_type, v.reshape(-1, *v.shape[2:]))
+        return pa.FixedSizeListArray.from_arrays(inner, type=t)
+    return pa.array(v, type=t)
+
+
+def _one_strip(v: np.ndarray) -> np.ndarray:
+    return v[:, None]  # a row is a list of strips: here one
+
+
+def _as_is(v: np.ndarray) -> np.ndarray:
+    return v
+
+
+def _one_value(v: np.ndarray) -> np.ndarray:
+    return v.reshape(len(v), -1)  # a row is a list of scalars: one, or the row's vector
+
+
+def _kinds_of_component() -> dict[str, tuple[_Component, ...]]:
+    xy = np.zeros((2, 2), dtype=np.float32)
+    return {
+        "strips": _components(rr.LineStrips2D.columns(strips=xy[None]), _one_strip),
+        "scalars": _components(rr.Scalars.columns(scalars=np.zeros(1)), _one_value),
+        "points": _components(rr.Points2D.columns(positions=xy), _as_is),
+        "arrows": _components(
+            rr.Arrows2D.columns(origins=xy, vectors=xy),
+            lambda v: v[:, :, 0],
+            lambda v: v[:, :, 1],
+        ),
+    }
+
+
+@dataclass
+class _Rows:
+    """Rows of one kind, any entities, in the order given: entity index, step, value. (A row's
+    sim_time is step * dt, as every run mode stamps its messages.)"""
+
+    entity: list[np.ndarray] = field(default_factory=list)
+    step: list[np.ndarray] = field(default_factory=list)
+    values: list[np.ndarray] = field(default_factory=list)
+
+
+@dataclass
+class Stream:
+    """One Rerun recording stream (a file, or a live viewer) and its chunk span in steps."""
+
+    rec: rr.RecordingStream
+    chunk_steps: int
+    rows: dict[str, _Rows] = field(default_factory=dict)
+    first: int | None = None  # first step buffered since the last send
+    newest: int = -1
+    buffered: int = 0  # rows
+
+
+class FleetLogger:
+    """Logs a scenario's fleet, from records of its messages, to one or more streams.
+
+    log() takes any record: a block of whole steps (simulate) or whatever messages have
+    arrived (the observer, any order, any gaps). Each vessel's own entities are logged from its
+    messages alone; an edge's errors once both its ends of a step are known (an incomplete step
+    waits up to KEEP_STEPS); the formation shapes at steps where every vessel is known.
+    """
+
+    def __init__(self, scenario: Scenario, streams: Sequence[Stream]) -> None:
+        self.scenario = sc = scenario
+        self.streams = list(streams)
+        fm = sc.formation
+        self.vessels = tuple(sorted(fm.vessels))
+        nv = len(self.vessels)
+        col = {v: i for i, v in enumerate(self.vessels)}
+        followers = fm.followers
+        edges = fm.edges
+        self.edge_ends = (
+            np.array([col[e.follower] for e in edges], dtype=np.int64),
+            np.array([col[e.neighbour] for e in edges], dtype=np.int64),
+        )
+        self.edge_offsets = np.array([e.offset for e in edges], dtype=float).reshape(-1, 3)
+        # per vessel column: its index among the followers (-1 for the leader)
+        self.follower_index = np.full(nv, -1, dtype=np.int64)
+        for i, v in enumerate(followers):
+            self.follower_index[col[v]] = i
+        epaths = [edge_path(e.follower, e.neighbour) for e in edges]
+        ring = sorted(followers, key=lambda v: np.arctan2(fm.slots[v][1], fm.slots[v][0]))
+        self.ring = np.array([col[v] for v in [*ring, ring[0]]], dtype=np.int64)
+        self.slots = np.array([fm.slots[v] for v in followers], dtype=float).reshape(-1, 2)
+        c = _kinds_of_component()
+        strips, scalars = c["strips"], c["scalars"]
+        self.kinds = {
+            "hull": _Kind(tuple(f"map/vessels/{v}" for v in self.vessels), strips),
+            "trail": _Kind(tuple(f"map/trails/{v}" for v in self.vessels), strips),
+            "z": _Kind(tuple(f"vessels/{v}/z" for v in followers), scalars),
+            "tau": _Kind(tuple(f"vessels/{v}/tau" for v in followers), scalars),
+            "s": _Kind(tuple(f"vessels/{v}/s" for v in followers), scalars),
+            "law": _Kind(tuple(f"vessels/{v}/law" for v in followers), scalars),
+            "position": _Kind(tuple(f"errors/position/{p}" for p in epaths), scalars),
+            "heading": _Kind(tuple(f"errors/heading/{p}" for p in epaths), scalars),
+            "age": _Kind(tuple(f"links/{p}/age_ms" for p in epaths), scalars),
+            "misses": _Kind(tuple(f"vessels/{v}/deadline_misses" for v in self.vessels), scalars),
+            "slots": _Kind(("map/slots",), c["points"]),
+            "formation": _Kind(("map/formation",), strips),
+            "graph": _Kind(("map/graph",), c["arrows"]),
+        }
+        self.logged = np.zeros(nv, dtype=np.int64)
+        self._trail_step = np.full(nv, -1, dtype=np.int64)
+        self._trail_xy = np.full((nv, 2), np.nan)
+        self._misses = np.full(nv, -1, dtype=np.int64)
+        self._pending = _Pending.empty(nv, len(edges))
+
+    def logged_by_vessel(self) -> dict[int, int]:
+        """Messages logged per vessel (rows of map/vessels/<id>), vessels seen only."""
+        return {v: int(n) for v, n in zip(self.vessels, self.logged, strict=True) if n}
+
+    # --- static -------------------------------------------------------------------------------
+
+    def static(self) -> None:
+        for stream in self.streams:
+            self._static(stream.rec)
+
+    def _static(self, rec: rr.RecordingStream) -> None:
+        sc = self.scenario
+        # The inertial frame has y up; Rerun's 2D views draw y down: mirror the map's display.
+        rec.log("map", rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
+        rec.log(
+            "map/reference",
+            rr.LineStrips2D(
+                [reference_path(sc)],
+                colors=[(150, 150, 150)],
+                radii=0.02,
+                labels=["leader reference"],
+            ),
+            static=True,
+        )
+        for v in sc.formation.vessels:
+            label = "leader" if v == LEADER else str(v)
+            rec.log(
+                f"map/vessels/{v}",
+                rr.LineStrips2D.from_fields(
+                    colors=[rgb(v)], radii=0.04, labels=[label], show_labels=True
+                ),
+                static=True,
+            )
+            rec.log(
+                f"map/trails/{v}",
+                rr.LineStrips2D.from_fields(colors=[rgb(v)], radii=0.015),
+                static=True,
+            )
+        rec.log(
+            "map/slots", rr.Points2D.from_fields(radii=0.12, colors=[(120, 120, 120)]), static=True
+        )
+        rec.log(
+            "map/formation",
+            rr.LineStrips2D.from_fields(radii=0.02, colors=[(90, 90, 200)]),
+            static=True,
+        )
+        rec.log(
+            "map/graph", rr.Arrows2D.from_fields(radii=0.015, colors=[(200, 200, 200)]), static=True
+        )
+        for e in sc.formation.edges:
+            for kind in ("position", "heading"):
+                rec.log(
+                    f"errors/{kind}/{edge_path(e.follower, e.neighbour)}",
+                    rr.SeriesLines(colors=[rgb(e.follower)], names=[e.name]),
+                    static=True,
+                )
+            rec.log(
+                f"links/{edge_path(e.follower, e.neighbour)}/age_ms",
+                rr.SeriesLines(names=[e.name]),
+                static=True,
+            )
+        for v in sc.formation.followers:
+            rec.log(f"vessels/{v}/z", rr.SeriesLines(names=["z1", "z2", "z3"]), static=True)
+            rec.log(f"vessels/{v}/tau", rr.SeriesLines(names=["tau1", "tau2"]), static=True)
+            rec.log(f"vessels/{v}/s", rr.SeriesLines(names=["s"]), static=True)
+            rec.log(f"vessels/{v}/law", rr.SeriesPoints(names=[LAW_LABEL]), static=True)
+
+    # --- rows ---------------------------------------------------------------------------------
+
+    def log(self, block: RunRecord) -> None:
+        """Log a record's messages; streams send their rows once they span their chunk."""
+        tr = block.track
+        # vessel-major: each vessel's rows together, in step order
+        c, r = np.nonzero(tr.present.T)
+        if len(c) == 0:
+            return
+        steps = tr.steps[r]
+        pose = tr.pose[r, c]
+        self.logged += np.bincount(c, minlength=len(self.vessels))
+        self._emit("hull", c, steps, hulls(pose))
+        self._trails(c, steps, pose)
+        f = self.follower_index[c]
+        has = (block.law[r, c] != NO_LAW) & (f >= 0)
+        fi, sd = f[has], steps[has]
+        diag = block.diagnostics[r[has], c[has]]
+        self._emit("z", fi, sd, diag[:, 2:5])
+        self._emit("tau", fi, sd, diag[:, 0:2])
+        self._emit("s", fi, sd, diag[:, 5])
+        self._emit("law", fi, sd, block.law[r[has], c[has]].astype(float))
+        if block.runtime is not None:
+            self._runtime(block, c, r, steps)
+        self._pairs(block)
+        for stream in self.streams:
+            stream.newest = max(stream.newest, int(steps.max()))
+            if stream.first is None:
+                stream.first = int(steps.min())
+            if (
+                stream.newest - stream.first + 1 >= stream.chunk_steps
+                or stream.buffered >= MAX_ROWS
+            ):
+                self._send(stream)
+
+    def close(self) -> None:
+        """Send everything buffered."""
+        for stream in self.streams:
+            self._send(stream)
+
+    def _emit(self, kind: str, entity: np.ndarray, step: np.ndarray, values: np.ndarray) -> None:
+        if len(entity) == 0:
+            return
+        entity = entity.astype(np.int32)
+        for stream in self.streams:
+            rows = stream.rows.setdefault(kind, _Rows())
+            rows.entity.append(entity)
+            rows.step.append(step)
+            rows.values.append(values)
+            stream.buffered += len(entity)
+
+    def _trails(self, c: np.ndarray, steps: np.ndarray, pose: np.ndarray) -> None:
+        # a trail point every TRAIL_EVERY steps, and a vessel's first message; each new point
+        # is a row: the segment from the vessel's previous point to it
+        first = np.ones(len(c), dtype=bool)
+        first[1:] = c[1:] != c[:-1]
+        point = (steps % TRAIL_EVERY == 0) | (first & (self._trail_step[c] < 0))
+        point &= steps > self._trail_step[c]  # a late message never draws backwards
+        i = np.nonzero(point)[0]
+        if len(i) == 0:
+            return
+        cv, xy = c[i], pose[i, :2]
+        lead = np.ones(len(i), dtype=bool)
+        lead[1:] = cv[1:] != cv[:-1]
+        prev = np.empty_like(xy)
+        prev[1:] = xy[:-1]
+        prev[lead] = self._trail_xy[cv[lead]]
+        ok = ~np.isnan(prev[:, 0])
+        segments = np.stack([prev, xy], axis=1)[ok].astype(np.float32)
+        self._emit("trail", cv[ok], steps[i][ok], segments)
+        tail = np.ones(len(i), dtype=bool)
+        tail[:-1] = cv[1:] != cv[:-1]
+        self._trail_xy[cv[tail]] = xy[tail]
+        self._trail_step[cv[tail]] = steps[i][tail]
+
+    def _runtime(self, block: RunRecord, c: np.ndarray, r: np.ndarray, steps: np.ndarray) -> None:
+        assert block.runtime is not None
+        misses = block.runtime.deadline_misses[r, c]
+        known = misses >= 0
+        cm, mm = c[known], misses[known]
+        lead = np.ones(len(cm), dtype=bool)
+        lead[1:] = cm[1:] != cm[:-1]
+        prev = np.empty_like(mm)
+        prev[1:] = mm[:-1]
+        prev[lead] = self._misses[cm[lead]]
+        sm = steps[known]
+        row = (sm % MISSES_EVERY == 0) | (mm != prev)
+        self._emit("misses", cm[row], sm[row], mm[row].astype(float))
+        tail = np.ones(len(cm), dtype=bool)
+        tail[:-1] = cm[1:] != cm[:-1]
+        self._misses[cm[tail]] = mm[tail]
+        ages = block.runtime.link_age_s
+        k, ra = np.nonzero(~np.isnan(ages.T))
+        self._emit("age", k, block.steps[ra], ages[ra, k] * 1000.0)
+
+    def _pairs(self, block: RunRecord) -> None:
+        """Edge errors for every edge whose two ends of a step are now known; the formation
+        shapes for every SHAPE_EVERY-th step now complete."""
+        p = self._pending.merged(block)
+        fi, ni = self.edge_ends
+        new = p.present[:, fi] & p.present[:, ni] & ~p.done
+        e, r = np.nonzero(new.T)
+        if len(e):
+            d = p.pose[r, fi[e]] - p.pose[r, ni[e]] - self.edge_offsets[e]
+            self._emit("position", e, p.steps[r], np.hypot(d[:, 0], d[:, 1]))
+            self._emit("heading", e, p.steps[r], d[:, 2])
+        p.done |= new
+        complete = p.present.all(axis=1)
+        shaped = np.nonzero(complete & (p.steps % SHAPE_EVERY == 0))[0]
+        if len(shaped):
+            self._shapes(p.steps[shaped], p.pose[shaped])
+        keep = ~complete & (p.steps > p.steps.max() - KEEP_STEPS)
+        self._pending = p.subset(keep)
+
+    def _shapes(self, steps: np.ndarray, pose: np.ndarray) -> None:
+        one = np.zeros(len(steps), dtype=np.int64)
+        xy = pose[:, :, :2]
+        leader = xy[:, self.vessels.index(LEADER)]
+        self._emit("slots", one, steps, (leader[:, None, :] + self.slots).astype(np.float32))
+        self._emit("formation", one, steps, xy[:, self.ring].astype(np.float32))
+        fi, ni = self.edge_ends
+        arrows = np.stack([xy[:, ni], xy[:, fi] - xy[:, ni]], axis=2).astype(np.float32)
+        self._emit("graph", one, steps, arrows)
+
+    # --- sending ------------------------------------------------------------------------------
+
+    def _send(self, stream: Stream) -> None:
+        while stream.rows:
+            name, rows = stream.rows.popitem()  # freed as soon as sent
+            _send_kind(stream.rec, self.kinds[name], rows, self.scenario.dt)
+        stream.first = None
+        stream.buffered = 0
+
+
+@dataclass
+class _Pending:
+    """Steps not yet complete, kept for pairing the ends of their edges: which vessels are
+    known, their poses, and which edges have been logged."""
+
+    steps: np.ndarray
+    present: np.ndarray
+    pose: np.ndarray
+    done: np.ndarray
+
+    @classmethod
+    def empty(cls, nv: int, ne: int) -> _Pending:
+        return cls(
+            np.zeros(0, dtype=np.int64),
+            np.zeros((0, nv), dtype=bool),
+            np.zeros((0, nv, 3)),
+            np.zeros((0, ne), dtype=bool),
+        )
+
+    def merged(self, block: RunRecord) -> _Pending:
+        tr = block.track
+        ne = self.done.shape[1]
+        if len(self.steps) == 0:
+            return _Pending(tr.steps, tr.present, tr.pose, np.zeros((len(tr.steps), ne), bool))
+        steps = np.union1d(self.steps, tr.steps)
+        mine, theirs = np.searchsorted(steps, self.steps), np.searchsorted(steps, tr.steps)
+        nv = self.present.shape[1]
+        out = _Pending(
+            steps,
+            np.zeros((len(steps), nv), dtype=bool),
+            np.full((len(steps), nv, 3), np.nan),
+            np.zeros((len(steps), ne), dtype=bool),
+        )
+        for rows, present, pose in ((mine, self.present, self.pose), (theirs, tr.present, tr.pose)):
+            r, c = np.nonzero(present)
+            out.present[rows[r], c] = True
+            out.pose[rows[r], c] = pose[r, c]
+        out.done[mine] = self.done
+        return out
+
+    def subset(self, keep: np.ndarray) -> _Pending:
+        return _Pending(self.steps[keep], self.present[keep], self.pose[keep], self.done[keep])
+
+
+_INDEX = [
+    pa.field("step", pa.int64(), metadata={"rerun:kind": "index", "rerun:index_name": "step"}),
+    pa.field(
+        "sim_time",
+        pa.duration("ns"),
+        metadata={"rerun:kind": "index", "rerun:index_name": "sim_time"},
+    ),
+]
+
+
+def _send_kind(rec: rr.RecordingStream, kind: _Kind, rows: _Rows, dt: float) -> None:
+    """Send one kind's buffered rows: each entity's rows in the order given, entities whose
+    rows have the same steps in one record batch."""
+    entity = np.concatenate(rows.entity)
+    order = np.argsort(entity, kind="stable")
+    entity = entity[order]
+    step = np.concatenate(rows.step)[order]
+    values = np.concatenate(rows.values)  # gathered once per group, through `order`
+    starts = np.flatnonzero(np.r_[True, entity[1:] != entity[:-1]])
+    ends = np.r_[starts[1:], len(entity)]
+    groups: dict[bytes, list[int]] = {}
+    for i, (a, b) in enumerate(zip(starts.tolist(), ends.tolist(), strict=True)):
+        groups.setdefault(step[a:b].tobytes(), []).append(i)
+    chunks: list[Chunk] = []
+    for members in groups.values():
+        index = step[starts[members[0]] : ends[members[0]]]
+        n = len(index)
+        take = np.concatenate([np.arange(starts[m], ends[m]) for m in members])
+        nanos = np.round(index * dt * 1e9).astype(np.int64)
+        arrays: list[pa.Array] = [pa.array(index), pa.array(nanos, pa.duration("ns"))]
+        fields = list(_INDEX)
+        group = values[order[take]]
+        ids = entity[starts[members]].tolist()
+        for comp, comp_fields in zip(kind.components, kind.fields, strict=True):
+            arr = _nested(comp.type, comp.shape(group))
+            arrays += [arr.slice(j * n, n) for j in range(len(members))]
+            fields += [comp_fields[e] for e in ids]
+        batch = pa.RecordBatch.from_arrays(arrays, schema=pa.schema(fields))
+        chunks += Chunk.from_record_batch(batch)
+    rr.send_chunks(chunks, recording=rec)
+
+
+def reference_path(scenario: Scenario) -> list[tuple[float, float]]:
+    """The leader's reference path, every step of the run."""
+    leader = LeaderStepper(scenario)
+    theta, path = scenario.leader.theta0, []
+    for k in range(scenario.steps + 1):
+        path.append(leader.message(k, theta).pose[:2])
+        if k < scenario.steps:
+            theta = leader.next_heading(k, theta)
+    return path
+
+
+def open_recording(
+    scenario: Scenario,
+    path: Path,
+    viewer_url: str | None = None,
+    file_chunk_s: float = FILE_CHUNK_S,
+    live_chunk_s: float = LIVE_CHUNK_S,
+) -> FleetLogger:
+    """A logger writing `path` and, given a viewer's gRPC address, streaming to it live, its
+    static entities logged. Close it with close_recording()."""
+    # one recording, whichever way it is seen: the file and the live view share its id
+    recording_id = str(uuid.uuid4())
+    bp = blueprint(scenario)
+    file = rr.RecordingStream(APP_ID, recording_id=recording_id)
+    file.save(path, default_blueprint=bp)
+    streams = [Stream(file, _steps(scenario, file_chunk_s))]
+    if viewer_url is not None:
+        live = rr.RecordingStream(APP_ID, recording_id=recording_id)
+        live.set_sinks(rr.GrpcSink(viewer_url), default_blueprint=bp)
+        streams.append(Stream(live, _steps(scenario, live_chunk_s)))
+    logger = FleetLogger(scenario, streams)
+    logger.static()
+    return logger
+
+
+def _steps(scenario: Scenario, seconds: float) -> int:
+    return max(1, round(seconds / scenario.dt))
+
+
+def close_recording(logger: FleetLogger, live_timeout_s: float = LIVE_FLUSH_TIMEOUT_S) -> bool:
+    """Send what is buffered and close the file; then give a live viewer up to
+    `live_timeout_s` to take the rest. False if it did not: Rerun would then block the
+    process's exit until the viewer reads, so such a process should leave with os._exit."""
+    logger.close()
+    file, *live = logger.streams
+    file.rec.flush()
+    file.rec.disconnect()
+    taken = True
+    for stream in live:
+        try:
+            stream.rec.flush(timeout_sec=live_timeout_s)
+        except RuntimeError:  # a viewer that does not read: leave it
+            taken = False
+        else:
+            stream.rec.disconnect()
+    return taken
+
+
+def write_recording(scenario: Scenario, records: Iterable[RunRecord], path: Path) -> dict[int, int]:
+    """A run, from its records (in step order), to `path`; the messages logged per vessel."""
+    logger = open_recording(scenario, path)
+    for block in records:
+        logger.log(block)
+    close_recording(logger)
+    return logger.logged_by_vessel()
