@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import os
 import queue
+import resource
 import signal
 import sys
 import threading
@@ -123,9 +124,13 @@ def observe(o: ObserverOptions) -> int:
     finally:
         ingest.log()
         viewer_took_all = close_recording(logger)
-        (o.out / "observer.json").write_text(
-            json.dumps(ingest.summary(o.viewer_url), indent=2) + "\n"
-        )
+        usage = resource.getrusage(resource.RUSAGE_SELF)
+        doc = {
+            **ingest.summary(o.viewer_url),
+            "cpu_s": round(usage.ru_utime + usage.ru_stime, 3),
+            "max_rss_mb": round(usage.ru_maxrss / 1024, 1),
+        }
+        (o.out / "observer.json").write_text(json.dumps(doc, indent=2) + "\n")
     print(
         f"observer: recorded {sum(logger.logged_by_vessel().values())} messages to "
         f"{o.out / RECORDING}",

@@ -55,7 +55,11 @@ SHAPE_EVERY = 10  # steps between formation polygon / graph rows
 MISSES_EVERY = 10  # steps between deadline-miss rows (besides the steps it changes)
 KEEP_STEPS = 256  # steps an incomplete step is kept waiting for the ends of its edges
 FILE_CHUNK_S = 5.0  # simulated seconds per chunk in the file
-LIVE_CHUNK_S = 0.2  # ... and to a live viewer
+# ... and to a live viewer: the map at 0.2 s, the time series (four fifths of the entities)
+# at 1 s, as every chunk costs some 50 us of CPU
+LIVE_CHUNK_S = 0.2
+LIVE_SERIES_CHUNK_S = 1.0
+MAP_KINDS = frozenset({"hull", "trail", "slots", "formation", "graph"})
 # rows buffered per stream before they are sent whatever their span: at a thousand vessels a
 # chunk of FILE_CHUNK_S would hold half a million vessel-steps
 MAX_ROWS = 2 << 20
@@ -224,18 +228,31 @@ class _Rows:
     entity: list[np.ndarray] = field(default_factory=list)
     step: list[np.ndarray] = field(default_factory=list)
     values: list[np.ndarray] = field(default_factory=list)
+    first: int = 1 << 62  # the oldest step of these rows
 
 
 @dataclass
 class Stream:
-    """One Rerun recording stream (a file, or a live viewer) and its chunk span in steps."""
+    """One Rerun recording stream (a file, or a live viewer), and the steps its chunks span:
+    of the map's entities, and of the time series."""
 
     rec: rr.RecordingStream
-    chunk_steps: int
+    map_steps: int
+    series_steps: int
     rows: dict[str, _Rows] = field(default_factory=dict)
-    first: int | None = None  # first step buffered since the last send
-    newest: int = -1
+    newest: int = -1  # the newest step seen
     buffered: int = 0  # rows
+
+    def due(self) -> list[str]:
+        """The kinds whose rows span their chunk (all of them when too many are buffered)."""
+        if self.buffered >= MAX_ROWS:
+            return list(self.rows)
+        return [
+            kind
+            for kind, rows in self.rows.items()
+            if self.newest - rows.first + 1
+            >= (self.map_steps if kind in MAP_KINDS else self.series_steps)
+        ]
 
 
 class FleetLogger:
@@ -386,18 +403,12 @@ class FleetLogger:
         self._pairs(block)
         for stream in self.streams:
             stream.newest = max(stream.newest, int(steps.max()))
-            if stream.first is None:
-                stream.first = int(steps.min())
-            if (
-                stream.newest - stream.first + 1 >= stream.chunk_steps
-                or stream.buffered >= MAX_ROWS
-            ):
-                self._send(stream)
+            self._send(stream, stream.due())
 
     def close(self) -> None:
         """Send everything buffered."""
         for stream in self.streams:
-            self._send(stream)
+            self._send(stream, list(stream.rows))
 
     def _emit(self, kind: str, entity: np.ndarray, step: np.ndarray, values: np.ndarray) -> None:
         if len(entity) == 0:
@@ -408,6 +419,7 @@ class FleetLogger:
             rows.entity.append(entity)
             rows.step.append(step)
             rows.values.append(values)
+            rows.first = min(rows.first, int(step.min()))
             stream.buffered += len(entity)
 
     def _trails(self, c: np.ndarray, steps: np.ndarray, pose: np.ndarray) -> None:
@@ -485,12 +497,11 @@ class FleetLogger:
 
     # --- sending ------------------------------------------------------------------------------
 
-    def _send(self, stream: Stream) -> None:
-        while stream.rows:
-            name, rows = stream.rows.popitem()  # freed as soon as sent
+    def _send(self, stream: Stream, kinds: list[str]) -> None:
+        for name in kinds:
+            rows = stream.rows.pop(name)  # freed as soon as sent
+            stream.buffered -= sum(len(e) for e in rows.entity)
             _send_kind(stream.rec, self.kinds[name], rows, self.scenario.dt)
-        stream.first = None
-        stream.buffered = 0
 
 
 @dataclass
@@ -596,6 +607,7 @@ def open_recording(
     viewer_url: str | None = None,
     file_chunk_s: float = FILE_CHUNK_S,
     live_chunk_s: float = LIVE_CHUNK_S,
+    live_series_chunk_s: float = LIVE_SERIES_CHUNK_S,
 ) -> FleetLogger:
     """A logger writing `path` and, given a viewer's gRPC address, streaming to it live, its
     static entities logged. Close it with close_recording()."""
@@ -604,11 +616,14 @@ def open_recording(
     bp = blueprint(scenario)
     file = rr.RecordingStream(APP_ID, recording_id=recording_id)
     file.save(path, default_blueprint=bp)
-    streams = [Stream(file, _steps(scenario, file_chunk_s))]
+    steps = _steps(scenario, file_chunk_s)
+    streams = [Stream(file, steps, steps)]
     if viewer_url is not None:
         live = rr.RecordingStream(APP_ID, recording_id=recording_id)
         live.set_sinks(rr.GrpcSink(viewer_url), default_blueprint=bp)
-        streams.append(Stream(live, _steps(scenario, live_chunk_s)))
+        streams.append(
+            Stream(live, _steps(scenario, live_chunk_s), _steps(scenario, live_series_chunk_s))
+        )
     logger = FleetLogger(scenario, streams)
     logger.static()
     return logger
