@@ -30,6 +30,8 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(PY) benchmarks/bench_reference.py
 	$(PY) benchmarks/bench_processes.py
+	$(PY) benchmarks/bench_results.py
+	$(PY) benchmarks/bench_observer.py --minutes 2
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

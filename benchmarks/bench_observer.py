@@ -1,0 +1,170 @@
+"""Benchmark: the observer's work at a realtime fleet's message rate, without Zenoh.
+
+A fleet of N followers is simulated once (20 s) and its messages are replayed, re-stamped
+step by step, for as long as asked, the way realtime vessels send them: each vessel a batch of
+BATCH steps at a time, with its runtime figures (deadline misses, link ages), and a share of
+the batches arriving a tick late. They go through the observer's own Ingest (decode, columns,
+logger) every TICK steps, as its main loop does every 0.1 s. Prints the CPU per message (the
+whole process, the logger's threads included, the replay's own encoding left out), the
+recording's size per vessel-minute as it grows, and the RSS over time. Asserts nothing.
+
+    .venv/bin/python benchmarks/bench_observer.py --followers 100 --minutes 10 [--viewer]
+
+--viewer also streams to a live viewer (a headless `rerun --serve-grpc` on a free port).
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import random
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from agents.transport import free_tcp_port
+from common.config import Scenario, parse_scenario
+from common.fleet_gen import generate_fleet
+from common.messages import RuntimeInfo, StateMessage, encode, encode_batch
+from common.simulation import simulate_steps
+from launch.viewer import rerun_executable
+from observer.process import Ingest
+from observer.rerun_log import close_recording, open_recording
+
+BATCH = 10  # steps per payload, as realtime vessels send them
+TICK = 10  # steps between the observer's takes (0.1 s at dt = 0.01 s)
+LATE = 0.2  # share of batches that arrive one tick late
+TEMPLATE_S = 20.0
+REPORT_EVERY_S = 60.0
+
+
+def rss_mb() -> float:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    return 0.0
+
+
+def template(scenario: Scenario) -> list[list[StateMessage]]:
+    return [list(sent.values()) for sent in simulate_steps(scenario)]
+
+
+def payloads(
+    scenario: Scenario, steps: list[list[StateMessage]], first: int, rng: random.Random
+) -> list[bytes]:
+    """Every vessel's batch of steps first .. first + BATCH - 1."""
+    dt = scenario.dt
+    per_vessel: dict[int, list[bytes]] = {}
+    for g in range(first, min(first + BATCH, scenario.steps + 1)):
+        for m in steps[g % len(steps)]:
+            ages = tuple(
+                (j, dt + rng.uniform(0.0, 0.002))
+                for j in scenario.formation.in_neighbours(m.vessel)
+            )
+            msg = m._replace(step=g, t=g * dt, runtime=RuntimeInfo(g // 5000, ages))
+            per_vessel.setdefault(m.vessel, []).append(encode(msg))
+    return [encode_batch(b) for b in per_vessel.values()]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--followers", type=int, default=100)
+    ap.add_argument("--minutes", type=float, default=10.0)
+    ap.add_argument("--viewer", action="store_true", help="stream to a headless gRPC server too")
+    args = ap.parse_args()
+    data = generate_fleet(args.followers, "grid", "tree", 3.0, TEMPLATE_S, 0)
+    data["duration"] = args.minutes * 60.0
+    scenario = parse_scenario(data, data["name"])
+    print(f"simulating the template ({args.followers} followers, {TEMPLATE_S:.0f} s) ...")
+    template_data = dict(data, duration=TEMPLATE_S)
+    steps = template(parse_scenario(template_data, data["name"]))
+    # the template is the replay's, not the observer's: out of the garbage collector's way
+    gc.collect()
+    gc.freeze()
+    server = None
+    url = None
+    if args.viewer:
+        port = free_tcp_port()
+        server = subprocess.Popen(
+            [
+                rerun_executable(),
+                "--serve-grpc",
+                "--port",
+                str(port),
+                "--bind",
+                "127.0.0.1",
+                "--server-memory-limit",
+                "200MB",
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            env={"CI": "1"},
+        )
+        time.sleep(1.0)
+        url = f"rerun+http://127.0.0.1:{port}/proxy"
+    rng = random.Random(0)
+    vessels = len(scenario.formation.vessels)
+    total_steps = scenario.steps + 1
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            rrd = Path(tmp) / "recording.rrd"
+            cpu0 = time.process_time()
+            logger = open_recording(scenario, rrd, url)
+            ingest = Ingest(scenario, logger)
+            cpu = time.process_time() - cpu0  # the observer's start-up
+            messages = 0
+            late: list[bytes] = []
+            next_report = REPORT_EVERY_S
+            print(
+                f"{'sim min':>7} {'messages':>10} {'us/msg':>7} {'MB':>8} {'MB/vessel-min':>13}"
+                f" {'RSS MB':>7}"
+            )
+            for first in range(0, total_steps, BATCH):
+                batch = payloads(scenario, steps, first, rng)
+                now, later = [], []
+                for p in batch:
+                    (later if rng.random() < LATE else now).append(p)
+                c0 = time.process_time()
+                for p in late + now:
+                    ingest.payload(p)
+                if (first + BATCH) % TICK == 0:
+                    ingest.log()
+                cpu += time.process_time() - c0
+                late = later
+                messages += vessels * min(BATCH, total_steps - first)
+                sim_s = (first + BATCH) * scenario.dt
+                if sim_s >= next_report:
+                    size = rrd.stat().st_size / 1e6
+                    print(
+                        f"{sim_s / 60:7.1f} {messages:10d} {cpu / messages * 1e6:7.2f} "
+                        f"{size:8.1f} {size / (vessels * sim_s / 60):13.3f} {rss_mb():7.0f}",
+                        flush=True,
+                    )
+                    next_report += REPORT_EVERY_S
+            c0 = time.process_time()
+            for p in late:
+                ingest.payload(p)
+            ingest.log()
+            close_recording(logger)
+            cpu += time.process_time() - c0
+            size = rrd.stat().st_size / 1e6
+            minutes = vessels * total_steps * scenario.dt / 60
+            logged = sum(logger.logged_by_vessel().values())
+            print(
+                f"done: {logged} of {vessels * total_steps} messages logged, "
+                f"{cpu / messages * 1e6:.2f} us CPU per message, {size:.1f} MB = "
+                f"{size / minutes:.3f} MB per vessel-minute, peak RSS "
+                f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB"
+            )
+    finally:
+        if server is not None:
+            server.terminate()
+            server.wait(10)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
