@@ -168,10 +168,15 @@ class _Kind:
         )
 
 
-def _components(sample: Any, *shapes: Callable[[np.ndarray], np.ndarray]) -> tuple[_Component, ...]:
+def _components(
+    sample: Any, shapes: dict[str, Callable[[np.ndarray], np.ndarray]]
+) -> tuple[_Component, ...]:
+    """The components of Rerun's columns `sample`, each with the shape of its values, by
+    component name (Rerun lists an archetype's columns in an order of its own)."""
     out = []
-    for col, shape in zip(sample, shapes, strict=True):
+    for col in sample:
         d = col.component_descriptor()
+        shape = shapes[d.component]
         meta = {"rerun:kind": "data", "rerun:component": d.component}
         if d.archetype:
             meta["rerun:archetype"] = d.archetype
@@ -209,13 +214,17 @@ def _one_value(v: np.ndarray) -> np.ndarray:
 def _kinds_of_component() -> dict[str, tuple[_Component, ...]]:
     xy = np.zeros((2, 2), dtype=np.float32)
     return {
-        "strips": _components(rr.LineStrips2D.columns(strips=xy[None]), _one_strip),
-        "scalars": _components(rr.Scalars.columns(scalars=np.zeros(1)), _one_value),
-        "points": _components(rr.Points2D.columns(positions=xy), _as_is),
+        "strips": _components(
+            rr.LineStrips2D.columns(strips=xy[None]), {"LineStrips2D:strips": _one_strip}
+        ),
+        "scalars": _components(
+            rr.Scalars.columns(scalars=np.zeros(1)), {"Scalars:scalars": _one_value}
+        ),
+        "points": _components(rr.Points2D.columns(positions=xy), {"Points2D:positions": _as_is}),
+        # a row's values: (arrows, origin or vector, xy)
         "arrows": _components(
             rr.Arrows2D.columns(origins=xy, vectors=xy),
-            lambda v: v[:, :, 0],
-            lambda v: v[:, :, 1],
+            {"Arrows2D:origins": lambda v: v[:, :, 0], "Arrows2D:vectors": lambda v: v[:, :, 1]},
         ),
     }
 

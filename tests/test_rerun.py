@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 import random
 import re
 import signal
@@ -93,6 +94,34 @@ def test_simulate_records_every_vessel_and_every_step(
     for v in paper.formation.vessels:
         assert rows[f"/map/trails/{v}"] == paper.steps // TRAIL_EVERY
     assert rows == expected_rows(paper, paper_rows)
+
+
+def test_recorded_values_are_the_runs(
+    simulated: Path, paper: Scenario, paper_rows: list[StateMessage]
+) -> None:
+    rrd = simulated / "recording.rrd"
+    last = {m.vessel: m.pose for m in paper_rows if m.step == paper.steps}
+    fm = paper.formation
+    origins = dict(temporal_values(rrd, "/map/graph", "Arrows2D:origins"))[paper.steps]
+    vectors = dict(temporal_values(rrd, "/map/graph", "Arrows2D:vectors"))[paper.steps]
+    for e, o, v in zip(fm.edges, origins, vectors, strict=True):
+        j, i = last[e.neighbour], last[e.follower]
+        assert o == pytest.approx(j[:2], abs=1e-5)
+        assert v == pytest.approx((i[0] - j[0], i[1] - j[1]), abs=1e-5)
+    slots = dict(temporal_values(rrd, "/map/slots", "Points2D:positions"))[paper.steps]
+    lead = last[0]
+    assert slots == [pytest.approx((lead[0] + fm.slots[v][0], lead[1] + fm.slots[v][1]), abs=1e-5)
+                     for v in fm.followers]
+    from common.metrics import edge_series
+
+    for series in edge_series(fm, paper_rows):
+        path = series.name.replace("<-", "_from_")
+        got = temporal_values(rrd, f"/errors/position/{path}", "Scalars:scalars")
+        assert [v[0] for _, v in got] == pytest.approx(series.position.tolist(), abs=1e-12)
+    hull = dict(temporal_values(rrd, "/map/vessels/2", "LineStrips2D:strips"))[paper.steps]
+    bow = hull[0][0]  # the hull's first point is its bow, 0.7 m ahead of the pose
+    x, y, th = last[2]
+    assert bow == pytest.approx((x + 0.7 * math.cos(th), y + 0.7 * math.sin(th)), abs=1e-5)
 
 
 def test_trails_are_segments_never_relogged(simulated: Path, paper: Scenario) -> None:
