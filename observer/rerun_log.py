@@ -18,18 +18,19 @@ Entities (2D, metres, the inertial frame):
                                    and at each step it changed
 Timelines: `sim_time` (s) and `step`.
 
-How it is written. Rerun costs about 1.2 KB and 30-100 us of CPU per chunk (one entity's rows
+How it is written. Rerun costs about 1.2 KB and 50-100 us of CPU per chunk (one entity's rows
 sent at once), whatever its size, so rows are buffered per stream and sent in chunks spanning
-`chunk_s` of simulated time: seconds for the file (about 28 B per scalar row), a fraction of a
-second for a live viewer, which has a stream of its own. Entities of one kind whose rows share
-their steps go to Rerun as one Arrow record batch, cut into chunks there: one call for a kind,
-not one per entity. Nothing is ever re-logged, so a recording grows linearly with the run.
+simulated time: FILE_CHUNK_S for the file (about 28 B per scalar row); for a live viewer, on a
+stream of its own, LIVE_CHUNK_S for the map and LIVE_SERIES_CHUNK_S for the time series.
+Entities of one kind whose rows share their steps go to Rerun as one Arrow record batch, built
+here from numpy and cut into chunks by Rerun: one call for a kind, not one per entity. Nothing
+is ever re-logged, so a recording grows linearly with the run.
 """
 
 from __future__ import annotations
 
 import uuid
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -659,12 +660,3 @@ def close_recording(logger: FleetLogger, live_timeout_s: float = LIVE_FLUSH_TIME
         else:
             stream.rec.disconnect()
     return taken
-
-
-def write_recording(scenario: Scenario, records: Iterable[RunRecord], path: Path) -> dict[int, int]:
-    """A run, from its records (in step order), to `path`; the messages logged per vessel."""
-    logger = open_recording(scenario, path)
-    for block in records:
-        logger.log(block)
-    close_recording(logger)
-    return logger.logged_by_vessel()
