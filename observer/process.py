@@ -110,17 +110,18 @@ def observe(o: ObserverOptions) -> int:
                 session, keys.telemetry_key(o.fleet, "*"), lambda _k, payload: inbox.put(payload)
             )
             token = transport.declare_token(session, keys.observer_key(o.fleet))
+            # woken every TAKE_EVERY_S, not by every payload: at 100 vessels a wake-up per
+            # payload (thread switch, GIL hand-over) cost more than decoding it
             next_log = time.monotonic() + TAKE_EVERY_S
-            while not stop.is_set():
-                _drain(inbox, ingest, timeout=0.02)
-                if time.monotonic() >= next_log:
-                    ingest.log()
-                    next_log = time.monotonic() + TAKE_EVERY_S
-                    if ingest.complete():
-                        break
+            while not stop.wait(max(0.0, next_log - time.monotonic())):
+                next_log = time.monotonic() + TAKE_EVERY_S
+                _drain(inbox, ingest)
+                ingest.log()
+                if ingest.complete():
+                    break
             token.undeclare()
             # stopped: what has already arrived is still recorded
-            _drain(inbox, ingest, timeout=None)
+            _drain(inbox, ingest)
     finally:
         ingest.log()
         viewer_took_all = close_recording(logger)
@@ -145,15 +146,11 @@ def observe(o: ObserverOptions) -> int:
     return 0
 
 
-def _drain(inbox: queue.SimpleQueue[bytes], ingest: Ingest, timeout: float | None) -> None:
-    """Decode every payload queued; with a timeout, wait that long for the first one."""
-    try:
-        payload = inbox.get(timeout=timeout) if timeout is not None else inbox.get_nowait()
-    except queue.Empty:
-        return
+def _drain(inbox: queue.SimpleQueue[bytes], ingest: Ingest) -> None:
+    """Decode every payload queued."""
     while True:
-        ingest.payload(payload)
         try:
             payload = inbox.get_nowait()
         except queue.Empty:
             return
+        ingest.payload(payload)
