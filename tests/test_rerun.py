@@ -297,3 +297,29 @@ def test_view_serves_the_web_viewer_and_stops(simulated: Path) -> None:
 def test_view_of_a_directory_without_a_recording(tmp_path: Path) -> None:
     r = flotilla("view", str(tmp_path))
     assert r.returncode == 2 and "no recording.rrd" in r.stderr
+
+
+def test_the_observer_imports_only_common_and_the_transport() -> None:
+    import ast
+
+    for path in (ROOT / "observer").glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                names = [f"{node.module}.{a.name}" for a in node.names]
+            else:
+                continue
+            for name in names:
+                top = name.split(".")[0]
+                assert top not in {"launch", "leader"}, (path.name, name)
+                assert top != "agents" or name.startswith("agents.transport"), (path.name, name)
+
+
+def test_the_command_line_does_not_import_rerun() -> None:
+    # every vessel process imports launch.cli: rerun must only come with the observer
+    r = subprocess.run(
+        [sys.executable, "-c", "import sys, launch.cli; print('rerun' in sys.modules)"],
+        capture_output=True, text=True, cwd=ROOT, timeout=60,
+    )
+    assert r.stdout.strip() == "False", r.stderr
