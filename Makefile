@@ -20,16 +20,18 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
-	$(VENV)/bin/mypy common launch agents leader
+	$(VENV)/bin/mypy common launch agents leader observer
 	$(PY) -m pytest -q
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
-	$(VENV)/bin/mypy common launch agents leader
+	$(VENV)/bin/mypy common launch agents leader observer
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_reference.py
 	$(PY) benchmarks/bench_processes.py
+	$(PY) benchmarks/bench_results.py
+	$(PY) benchmarks/bench_observer.py --minutes 2
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

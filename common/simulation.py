@@ -8,7 +8,7 @@ messages of that same step; then every plant is integrated over the step.
 from __future__ import annotations
 
 import gc
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
 
@@ -59,6 +59,16 @@ def make_follower(scenario: Scenario, vessel: int, lockstep: bool = True) -> Fol
 def simulate(scenario: Scenario) -> list[StateMessage]:
     """Every vessel's message at every step k = 0 .. steps, in step then topological order.
 
+    Keeping them all, this pauses the garbage collector (see _collector_paused); a consumer of
+    simulate_steps keeps only what it needs and leaves the collector alone."""
+    with _collector_paused():
+        return [m for sent in simulate_steps(scenario) for m in sent.values()]
+
+
+def simulate_steps(scenario: Scenario) -> Iterator[Mapping[int, StateMessage]]:
+    """Each step's messages, vessel -> message in topological order, as the step is taken:
+    a consumer keeps what it needs, never the whole run's messages.
+
     A vessel process's faults (kill, freeze) need processes: here only the network's
     impairments and cuts apply.
     """
@@ -66,26 +76,19 @@ def simulate(scenario: Scenario) -> list[StateMessage]:
     followers = {v: make_follower(scenario, v) for v in scenario.formation.followers}
     theta = scenario.leader.theta0
     steps, dt = scenario.steps, scenario.dt
-    rows: list[StateMessage] = []
-    # The step's messages by vessel, one dict for the run: in topological order, a vessel's
-    # in-neighbours have written their message of step k before it reads them.
-    sent: dict[int, StateMessage] = {}
-    with _collector_paused():
-        for k in range(steps + 1):
-            now = k * dt
-            sent[0] = msg = leader.message(k, theta)
-            rows.append(msg)
-            for v, f in followers.items():
-                for j in f.in_neighbours:
-                    f.receive(sent[j], now)
-                sent[v] = msg = f.step(k, now)
-                rows.append(msg)
-            if k == steps:
-                break
-            theta = leader.next_heading(k, theta)
-            for v, f in followers.items():
-                f.advance(sent[v])
-    return rows
+    for k in range(steps + 1):
+        now = k * dt
+        sent = {0: leader.message(k, theta)}
+        for v, f in followers.items():
+            for j in f.in_neighbours:
+                f.receive(sent[j], now)
+            sent[v] = f.step(k, now)
+        yield sent
+        if k == steps:
+            break
+        theta = leader.next_heading(k, theta)
+        for v, f in followers.items():
+            f.advance(sent[v])
 
 
 @contextmanager
