@@ -25,7 +25,7 @@ from collections import deque
 from collections.abc import Callable
 
 from agents import transport
-from agents.runtime import PROGRESS_EVERY, STALL_REPORT_S, Shell
+from agents.runtime import STALL_REPORT_S, Shell
 from common import keys
 from common.messages import (
     MessageError,
@@ -39,6 +39,7 @@ from common.messages import (
 
 WINDOW = 400  # steps a producer may run ahead of its slowest consumer
 BATCH_MAX = 100  # messages sent in one batch at most
+PROGRESS_EVERY = 100  # steps between progress reports (a batch's worth)
 READY_REPEAT_S = 0.1  # how often a waiting consumer repeats where it is
 RESEND_AFTER_S = 0.05  # a producer held this long re-sends what its consumers lack
 LINGER_S = 10.0  # at the end, how long a producer waits for its consumers to finish
@@ -60,10 +61,13 @@ class Lockstep:
             for j in o.out_neighbours
         ]
         self.pending: dict[int, dict[int, StateMessage]] = {}
+        self.inputs = len(shell.s.in_neighbours)
         self.next_step = 0  # messages of earlier steps are duplicates
         self.history: deque[tuple[int, bytes]] = deque(maxlen=WINDOW + PROGRESS_EVERY + 2)
         self.unsent: list[bytes] = []
         self.progress: dict[int, int] = {}
+        # the last step the consumers' reports let this vessel compute (flow control)
+        self.allowed = -1 if o.out_neighbours else o.steps
 
     def _into(self, kind: str) -> Callable[[str, bytes], None]:
         def on_sample(key: str, payload: bytes) -> None:
@@ -77,17 +81,19 @@ class Lockstep:
         sh = self.sh
         try:
             if kind == "state":
-                for m in decode_batch(payload):
-                    if m.vessel != vessel:
-                        raise MessageError(
-                            f"message of vessel {m.vessel} on vessel {vessel}'s key"
-                        )
-                    sh.received_from[vessel] = sh.received_from.get(vessel, 0) + 1
-                    if m.step >= self.next_step:
-                        self.pending.setdefault(m.step, {})[vessel] = m
+                batch = decode_batch(payload)
+                if any(m.vessel != vessel for m in batch):
+                    raise MessageError(f"a message of another vessel on vessel {vessel}'s key")
+                sh.received_from[vessel] = sh.received_from.get(vessel, 0) + len(batch)
+                pending, first = self.pending, self.next_step
+                for m in batch:
+                    if m.step >= first:
+                        pending.setdefault(m.step, {})[vessel] = m
             else:
                 p = decode_progress(payload)
                 self.progress[vessel] = max(self.progress.get(vessel, -2), p.step)
+                if len(self.progress) == len(sh.o.out_neighbours):
+                    self.allowed = min(self.progress.values()) + WINDOW
         except MessageError as exc:
             sh.dropped(kind, exc)
 
@@ -125,14 +131,16 @@ class Lockstep:
     # -- waiting ---------------------------------------------------------------------------
 
     def _consumers_allow(self, step: int) -> bool:
-        o = self.sh.o
-        if step == 0 and o.out_neighbours and not transport.has_subscribers(self.sh.state_pub):
-            return False  # a consumer's "ready" can arrive before its subscription is in force
-        return all(self.progress.get(c, -2) >= step - WINDOW for c in o.out_neighbours)
+        if step > self.allowed:
+            return False
+        if step == 0 and self.sh.o.out_neighbours:
+            # a consumer's "ready" can arrive before its subscription is in force
+            return transport.has_subscribers(self.sh.state_pub)
+        return True
 
     def _inputs_ready(self, step: int) -> bool:
-        have = self.pending.get(step, {})
-        return all(j in have for j in self.sh.s.in_neighbours)
+        # pending holds in-neighbours' messages only (their keys are all it subscribes to)
+        return len(self.pending.get(step, ())) == self.inputs
 
     def _ready(self, step: int) -> bool:
         return self._inputs_ready(step) and self._consumers_allow(step)
@@ -190,6 +198,7 @@ class Lockstep:
 
     def run(self) -> None:
         sh, o = self.sh, self.sh.o
+        sh.wait_start()
         for k in range(o.steps + 1):
             if not self._ready(k):
                 self._drain(0.0)

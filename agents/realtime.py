@@ -22,7 +22,7 @@ import sys
 import time
 
 from agents import transport
-from agents.runtime import PROGRESS_EVERY, Shell, Stopped
+from agents.runtime import PROGRESS_EVERY, Shell
 from agents.vessel_log import read_log
 from common import keys
 from common.messages import (
@@ -30,12 +30,10 @@ from common.messages import (
     RuntimeInfo,
     StateMessage,
     decode_batch,
-    decode_float,
     encode_batch,
 )
 from common.neighbours import LOST
 
-START_WAIT_S = 120.0  # how long to wait for a start time
 TELEMETRY_EVERY = 10  # steps per telemetry batch: the observer gets 10 Hz, not 100 Hz, of puts
 INBOX_PER_NEIGHBOUR = 64  # newest messages kept per in-neighbour between two steps
 
@@ -52,11 +50,7 @@ class Realtime:
             transport.poll_liveliness(s, keys.alive_key(o.fleet, "*"))
             if shell.s.in_neighbours else None
         )
-        self.start_sub = (
-            transport.subscribe_latest(s, keys.start_key(o.fleet), 1)
-            if o.start_at is None else None
-        )
-        shell.subs += [*self.inputs.values(), self.liveliness, self.start_sub]
+        shell.subs += [*self.inputs.values(), self.liveliness]
         self.alive: set[int] = set()
         self.statuses: dict[int, str] = {}
         self.telemetry: list[bytes] = []
@@ -82,22 +76,6 @@ class Realtime:
         if self.liveliness is not None:
             for key, up in transport.take_liveliness(self.liveliness):
                 (self.alive.add if up else self.alive.discard)(keys.vessel_of(key))
-
-    def _wait_start(self) -> float:
-        sh = self.sh
-        deadline = time.monotonic() + START_WAIT_S
-        while sh.start_wall is None:
-            if time.monotonic() > deadline:
-                raise Stopped(f"no start time received in {START_WAIT_S:.0f} s")
-            assert self.start_sub is not None
-            for payload in transport.take_payloads(self.start_sub):
-                try:
-                    sh.start_wall = decode_float(payload)
-                except MessageError as exc:
-                    sh.dropped("start", exc)
-            sh.stop.check()
-            time.sleep(0.02)
-        return sh.start_wall
 
     # -- recording -------------------------------------------------------------------------
 
@@ -174,7 +152,7 @@ class Realtime:
 
     def run(self) -> None:
         sh, o = self.sh, self.sh.o
-        start = self._wait_start()
+        start = sh.wait_start()
         base = start + o.phase
         k = self._resume(start) if o.resume else 0
         previous = time.time()  # when the previous step began: a SIGCONT since, a stop since

@@ -23,7 +23,14 @@ import zenoh
 from agents import transport
 from agents.vessel_log import FLUSH_EVERY, VesselLog, write_stats
 from common import keys
-from common.messages import MessageError, Progress, StateMessage, encode, encode_progress
+from common.messages import (
+    MessageError,
+    Progress,
+    StateMessage,
+    decode_float,
+    encode,
+    encode_progress,
+)
 from common.stats import Histogram
 
 Clock = Literal["lockstep", "realtime"]
@@ -32,6 +39,7 @@ PROGRESS_EVERY = 25  # steps between progress reports
 STALL_REPORT_S = 5.0  # report a wait this long on stderr (and again every as long)
 STOP_GRACE_S = 3.0  # after a stop request, how long before the process exits regardless
 PEERS_EVERY = 10  # progress reports between looks at the linked Zenoh peers
+START_WAIT_S = 120.0  # how long to wait for the launcher's start
 
 
 class Stepper(Protocol):
@@ -85,6 +93,7 @@ class ProcessOptions:
     resume: bool = False  # realtime: carry on from this vessel's own log (after a crash)
     phase: float = 0.0  # realtime: offset of this vessel's steps within each period dt, s
     down_after_s: float = 0.5  # realtime: stopped (SIGSTOP) longer than this is down, not late
+    await_start: bool = False  # lockstep: wait for the launcher's start (every vessel is up)
 
 
 class Stopped(Exception):
@@ -181,7 +190,29 @@ class Shell:
         self.peers: set[str] = set()  # every Zenoh peer linked at some progress report
         self.events: list[dict[str, object]] = []  # neighbour status changes, for the record
         self.reports = 0
+        waits = opts.start_at is None if opts.clock == "realtime" else opts.await_start
+        self.start_sub = (
+            transport.subscribe_latest(session, keys.start_key(opts.fleet), 1) if waits else None
+        )
         self.token = transport.declare_token(session, keys.alive_key(opts.fleet, opts.vessel))
+
+    def wait_start(self) -> float:
+        """The run's start on the wall clock: --start-at, or the launcher's start message, which
+        it sends once every vessel is up (realtime: the time to start at; lockstep: go)."""
+        deadline = time.monotonic() + START_WAIT_S
+        while self.start_wall is None:
+            if self.start_sub is None:
+                return time.time()  # lockstep, started by hand: no one to wait for
+            if time.monotonic() > deadline:
+                raise Stopped(f"no start time received in {START_WAIT_S:.0f} s")
+            for payload in transport.take_payloads(self.start_sub):
+                try:
+                    self.start_wall = decode_float(payload)
+                except MessageError as exc:
+                    self.dropped("start", exc)
+            self.stop.check()
+            time.sleep(0.005)
+        return self.start_wall
 
     def dropped(self, kind: str, exc: MessageError) -> None:
         self.bad += 1
@@ -226,7 +257,7 @@ class Shell:
             "cpu_s": round(usage.ru_utime + usage.ru_stime, 3),
             "first_step_cpu_s": round(self.first_step_cpu, 3),
             "max_rss_mb": round(usage.ru_maxrss / 1024, 1),
-            "threads": len(os.listdir("/proc/self/task")),
+            "thread_cpu_s": thread_cpu(),
             "received_from": {str(v): n for v, n in sorted(self.received_from.items())},
             "zenoh_peers": len(self.peers),
             "link_age": {f"{self.o.vessel}<-{j}": h.summary_ms() for j, h in self.ages.items()},
@@ -235,6 +266,20 @@ class Shell:
     def close(self) -> None:
         self.log.close()
         write_stats(self.o.out, self.o.vessel, self.stats())
+
+
+def thread_cpu() -> dict[str, float]:
+    """CPU seconds of each of this process's threads, by name (Zenoh's are named by pool)."""
+    out: dict[str, float] = {}
+    tick = os.sysconf("SC_CLK_TCK")
+    try:
+        for tid in os.listdir("/proc/self/task"):
+            stat = Path(f"/proc/self/task/{tid}/stat").read_text().rsplit(")", 1)[1].split()
+            name = Path(f"/proc/self/task/{tid}/comm").read_text().strip()
+            out[name] = out.get(name, 0.0) + (int(stat[11]) + int(stat[12])) / tick
+    except OSError:  # not Linux: no such breakdown
+        return {}
+    return out
 
 
 def run_process(opts: ProcessOptions, stepper: Stepper) -> int:

@@ -166,6 +166,10 @@ def build_config(opts: ZenohOptions) -> zenoh.Config:
     if opts.connect or opts.config_file is None:
         _insert(config, "connect/endpoints", list(opts.connect))
 
+    # Shared memory would add two watchdog threads to every process, for payloads of a few
+    # hundred bytes that a loopback socket carries as fast.
+    _insert(config, "transport/shared_memory/enabled", False)
+
     # The only links must be the ones we connect explicitly (see the module docstring).
     _insert(config, "scouting/multicast/enabled", False)
     _insert(config, "scouting/gossip/enabled", False)

@@ -73,7 +73,7 @@ def one_size(followers: int, tmp: Path, *extra: str) -> dict[str, Any]:
         "cpu_us_per_step_median": statistics.median(cpu),
         "cpu_us_per_step_max": max(cpu),
         "rss_mb_max": max(s["max_rss_mb"] for s in stats),
-        "threads": statistics.median(s.get("threads", 0) for s in stats),
+        "threads": statistics.median(len(s.get("thread_cpu_s", {})) for s in stats),
         "observer_cpu_s": observer.get("cpu_s"),
         "observer_rss_mb": observer.get("max_rss_mb"),
         "observer_recorded": logged / (steps * (followers + 1)),

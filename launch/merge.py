@@ -25,6 +25,7 @@ from launch.results import (
 from launch.scenario_file import keep_with_run, load_scenario
 
 MISSES_WARN = 0.01  # realtime: the summary warns above this share of missed deadlines
+RECORDING = "recording.rrd"
 
 
 def add_parser(sub: Any) -> None:
@@ -48,8 +49,10 @@ def merge_run(
     clock: str | None,
     extra: dict[str, Any],
     started: float | None = None,
+    recording: bool = False,
 ) -> dict[str, Any] | None:
-    """Write trajectory.csv and metrics.json from the vessels' logs; None if there are none."""
+    """Write trajectory.csv and metrics.json (and with `recording`, recording.rrd) from the
+    vessels' logs; None if there are none."""
     vessels = scenario.formation.vessels
     builder = RecordBuilder(vessels)
     blocks: list[RunRecord] = []
@@ -101,6 +104,12 @@ def merge_run(
     if not complete:
         doc["converged"] = False
     write_metrics(out / "metrics.json", doc)
+    if recording:
+        from observer.rerun_log import close_recording, open_recording  # rerun: only here
+
+        logger = open_recording(scenario, out / RECORDING)
+        logger.log(record)
+        close_recording(logger)
     return doc
 
 
@@ -130,8 +139,8 @@ def report(doc: dict[str, Any], out: Path, plot: bool, f: TextIO | None = None) 
                 file=f,
             )
     written = ["trajectory.csv", "metrics.json"]
-    if (out / "recording.rrd").exists():
-        written.append("recording.rrd")
+    if (out / RECORDING).exists():
+        written.append(RECORDING)
     if plot:
         from launch.figures import write_figures
 
@@ -145,7 +154,9 @@ def run(args: argparse.Namespace) -> int:
     if not (args.run_dir / "vessels").is_dir():
         raise UsageError(f"{args.run_dir}: no vessels/ directory of vessel logs")
     keep_with_run(args.scenario, args.run_dir)
-    doc = merge_run(scenario, args.run_dir, None, {})
+    # a recording too, unless an observer made one of the run as it went
+    observed = (args.run_dir / "observer.json").exists()
+    doc = merge_run(scenario, args.run_dir, None, {}, recording=not observed)
     if doc is None:
         raise UsageError(f"{args.run_dir}: no vessel logs of scenario {scenario.name!r}")
     report(doc, args.run_dir, args.plot)

@@ -51,6 +51,7 @@ def _common_arguments(p: argparse.ArgumentParser) -> None:
         "(default: wait for the launcher's start message)",
     )
     p.add_argument("--exit-with-parent", type=int, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--await-start", action="store_true", help=argparse.SUPPRESS)
     p.add_argument(
         "--resume",
         action="store_true",
@@ -132,6 +133,7 @@ def _options(args: argparse.Namespace, scenario: Scenario, vessel: int) -> Proce
         resume=args.resume,
         phase=phase(scenario.formation, vessel, scenario.dt, args.schedule),
         down_after_s=scenario.network.policy.lost_after_s,
+        await_start=args.await_start,
     )
 
 

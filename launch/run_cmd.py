@@ -156,6 +156,13 @@ class Launch:
     network_argv: list[str] = field(default_factory=list)
     schedule: str = "staggered"
     recording: bool = True
+
+    @property
+    def observed(self) -> bool:
+        """Whether an observer process runs: in realtime, to record; in lockstep, only to feed a
+        live viewer (the recording is made from the logs at the end)."""
+        wants_view = self.viewer_kind != "none" or self.viewer_url is not None
+        return self.recording and (self.clock == "realtime" or wants_view)
     lock: threading.Lock = field(default_factory=threading.Lock)
     started: float = field(default_factory=time.time)
     stop_signal: int | None = None
@@ -220,6 +227,7 @@ class Launch:
             str(os.getpid()),
             "--schedule",
             self.schedule,
+            *(["--await-start"] if self.clock == "lockstep" else []),
             *zenoh_args,
             *self.network_argv,
         ]
@@ -312,7 +320,7 @@ def _run(launch: Launch) -> int:
             argv = ["--listen", endpoints[v]]
             for j in sc.formation.in_neighbours(v):
                 argv += ["--connect", endpoints[j]]
-            if launch.recording:
+            if launch.observed:
                 argv += ["--connect", observer_ep]
             zenoh_args[v] = [*argv, "--connect", launcher_ep]
         own = transport.ZenohOptions("peer", (launcher_ep,), ())
@@ -327,7 +335,7 @@ def _run(launch: Launch) -> int:
         transport.watch_liveliness(session, keys.alive_key(launch.fleet, "*"), launch.on_alive)
         transport.watch_liveliness(session, keys.observer_key(launch.fleet), launch.on_observer)
         start_pub = session.declare_publisher(keys.start_key(launch.fleet))
-        if launch.recording:
+        if launch.observed:
             _start_observer(launch, observer_argv)
         launch.zenoh_args = zenoh_args
         for v in vessels:
@@ -518,18 +526,17 @@ def _watch(launch: Launch, vessels: list[int], start_pub: Any) -> Child | None:
             misses = sum(launch.misses.values())
             done = sum(max(0, launch.progress.get(v, -1)) for v in vessels)
         now = time.monotonic()
-        if launch.clock == "realtime":
-            if start_at is None and alive >= set(vessels):
-                margin = START_MARGIN_S + START_MARGIN_PER_VESSEL_S * len(vessels)
-                start_at = time.time() + margin
-                launch.schedule_faults(start_at)
-            if start_at is None and now > up_deadline:
-                raise UsageError(
-                    f"vessels {sorted(set(vessels) - alive)} did not come up "
-                    f"within {up_timeout:.0f} s"
-                )
-            if start_at is not None and time.time() < start_at + 2.0:
-                start_pub.put(encode_float(start_at))  # repeated: a late link still gets it
+        if start_at is None and alive >= set(vessels):
+            # every vessel is up: in realtime, when to start; in lockstep, go
+            margin = START_MARGIN_S + START_MARGIN_PER_VESSEL_S * len(vessels)
+            start_at = time.time() + (margin if launch.clock == "realtime" else 0.0)
+            launch.schedule_faults(start_at)
+        if start_at is None and now > up_deadline:
+            raise UsageError(
+                f"vessels {sorted(set(vessels) - alive)} did not come up within {up_timeout:.0f} s"
+            )
+        if start_at is not None and time.time() < start_at + 2.0:
+            start_pub.put(encode_float(start_at))  # repeated: a late link still gets it
         if slowest != last_progress:
             last_progress, last_change = slowest, now
         elif now - last_change > STALL_TIMEOUT_S and (start_at or launch.clock == "lockstep"):
@@ -580,7 +587,11 @@ def _write_results(launch: Launch, partial: bool) -> int:
     extra: dict[str, Any] = {"zenoh": launch.zenoh_mode}
     if launch.scenario.faults:
         extra["faults"] = launch.fault_log
-    doc = merge_run(launch.scenario, launch.out, launch.clock, extra, launch.started)
+    # lockstep outruns any observer: its recording is written whole from the vessels' logs
+    from_logs = launch.recording and launch.clock == "lockstep"
+    doc = merge_run(
+        launch.scenario, launch.out, launch.clock, extra, launch.started, recording=from_logs
+    )
     if doc is None:
         return 3
     if partial:

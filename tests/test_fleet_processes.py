@@ -66,7 +66,7 @@ def test_lockstep_paper_equals_the_reference(
         heard = {int(k) for k in stats["received_from"]}
         assert heard == set(paper.formation.in_neighbours(v)), v
         linked = len(paper.formation.in_neighbours(v)) + len(paper.formation.out_neighbours(v))
-        assert stats["zenoh_peers"] == linked + 2, v  # + the launcher's and the observer's
+        assert stats["zenoh_peers"] == linked + 1, v  # + the launcher's (no observer in lockstep)
 
 
 def test_lockstep_large_fleet_equals_the_reference(tmp_path: Path) -> None:

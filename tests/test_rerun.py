@@ -217,17 +217,17 @@ def test_realtime_run_records_every_entity(tmp_path: Path, paper: Scenario) -> N
             assert 0.99 * n <= rows[entity] <= n, entity
 
 
-def test_lockstep_run_records_what_the_observer_saw(tmp_path: Path, paper: Scenario) -> None:
+def test_a_lockstep_run_is_recorded_whole_from_the_logs(tmp_path: Path, paper: Scenario) -> None:
+    """Lockstep outruns any observer: with no live viewer there is none, and the recording is
+    made from the vessels' logs at the end, every step of every vessel, as simulate's is."""
     r = flotilla("run", "paper", "--out", str(tmp_path), "--viewer", "none", "--quiet")
     assert r.returncode == 0, r.stderr
     rrd = tmp_path / "recording.rrd"
     assert verify(rrd).returncode == 0
-    seen = json.loads((tmp_path / "observer.json").read_text())["logged"]
+    assert not (tmp_path / "observer.json").exists()
     rows = temporal_rows(rrd)
-    assert set(seen) == {str(v) for v in paper.formation.vessels}
-    for v in paper.formation.vessels:
-        assert rows[f"/map/vessels/{v}"] == seen[str(v)] <= paper.steps + 1
-        assert seen[str(v)] > 0.5 * paper.steps  # DROP may lose some in lockstep, not most
+    for entity in expected_entities(paper):
+        assert rows[entity] == paper.steps + 1, entity
     # vessel processes never import rerun
     for v in paper.formation.vessels:
         stats = json.loads((tmp_path / "vessels" / f"{v}.json").read_text())
