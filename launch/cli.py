@@ -6,46 +6,52 @@ Exit codes: 0 the formation converged, 1 it did not, 2 bad input (scenario, argu
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import sys
 from collections.abc import Sequence
 
 from common.config import ScenarioError
-from launch import (
-    generate_cmd,
-    merge,
-    observe_cmd,
-    process_cmds,
-    run_cmd,
-    simulate_cmd,
-    sweep_cmd,
-    view_cmd,
-)
 from launch.errors import UsageError
 
 EXIT_CONVERGED, EXIT_NOT_CONVERGED, EXIT_BAD_INPUT = 0, 1, 2
 
+# The module that defines each subcommand, in the order of `flotilla --help`.
+COMMANDS = {
+    "simulate": "launch.simulate_cmd",
+    "run": "launch.run_cmd",
+    "vessel": "launch.process_cmds",
+    "leader": "launch.process_cmds",
+    "router": "launch.process_cmds",
+    "observe": "launch.observe_cmd",
+    "view": "launch.view_cmd",
+    "plot": "launch.view_cmd",
+    "sweep": "launch.sweep_cmd",
+    "merge": "launch.merge",
+    "generate": "launch.generate_cmd",
+}
 
-def build_parser() -> argparse.ArgumentParser:
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """Every subcommand; or, given one, only the module that defines it: a vessel process
+    (a hundred of them start at once) then imports what it runs and nothing else."""
     parser = argparse.ArgumentParser(
         prog="flotilla",
         description="Decentralized sliding-mode formation control of underactuated surface "
         "vessels: simulate a fleet, or run it as one OS process per vessel over Zenoh.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    simulate_cmd.add_parser(sub)
-    run_cmd.add_parser(sub)
-    process_cmds.add_parsers(sub)
-    observe_cmd.add_parser(sub)
-    view_cmd.add_parsers(sub)
-    sweep_cmd.add_parser(sub)
-    merge.add_parser(sub)
-    generate_cmd.add_parser(sub)
+    modules = [COMMANDS[command]] if command in COMMANDS else dict.fromkeys(COMMANDS.values())
+    for name in modules:
+        module = importlib.import_module(name)
+        add = module.add_parsers if hasattr(module, "add_parsers") else module.add_parser
+        add(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(argv[0] if argv else None)
     args = parser.parse_args(argv)
     try:
         return int(args.handler(args))
