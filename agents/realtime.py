@@ -35,6 +35,7 @@ from common.messages import (
 from common.neighbours import LOST
 
 TELEMETRY_EVERY = 10  # steps per telemetry batch: the observer gets 10 Hz, not 100 Hz, of puts
+LIVELINESS_EVERY = 5  # steps between looks at the neighbours' liveliness tokens
 INBOX_PER_NEIGHBOUR = 64  # newest messages kept per in-neighbour between two steps
 
 
@@ -58,7 +59,7 @@ class Realtime:
 
     # -- receiving -------------------------------------------------------------------------
 
-    def _take(self, now: float) -> None:
+    def _take(self, step: int, now: float) -> None:
         """Everything that arrived since the last step, as of the step at `now`."""
         sh = self.sh
         for j, sub in self.inputs.items():
@@ -73,7 +74,7 @@ class Realtime:
                 sh.received_from[j] = sh.received_from.get(j, 0) + len(batch)
                 for m in batch:
                     sh.s.receive(m, now)
-        if self.liveliness is not None:
+        if self.liveliness is not None and step % LIVELINESS_EVERY == 0:
             for key, up in transport.take_liveliness(self.liveliness):
                 (self.alive.add if up else self.alive.discard)(keys.vessel_of(key))
 
@@ -175,7 +176,7 @@ class Realtime:
                 due = base + k * o.dt
             previous = wall
             now = k * o.dt
-            self._take(now)
+            self._take(k, now)
             msg = sh.s.step(k, now, wall, self.alive)
             self._note_statuses(now)
             msg = StateMessage(*msg[:10], RuntimeInfo(sh.deadline_misses, self._ages(wall)))

@@ -40,6 +40,7 @@ STALL_REPORT_S = 5.0  # report a wait this long on stderr (and again every as lo
 STOP_GRACE_S = 3.0  # after a stop request, how long before the process exits regardless
 PEERS_EVERY = 10  # progress reports between looks at the linked Zenoh peers
 START_WAIT_S = 120.0  # how long to wait for the launcher's start
+REALTIME_FLUSH_EVERY = 10  # realtime: steps between writes of the vessel's own log
 
 
 class Stepper(Protocol):
@@ -167,7 +168,9 @@ class Shell:
         self.s = stepper
         self.session = session
         self.stop = stop
-        self.log = VesselLog(opts.out, opts.vessel, 1 if opts.clock == "realtime" else FLUSH_EVERY)
+        self.log = VesselLog(
+            opts.out, opts.vessel, REALTIME_FLUSH_EVERY if opts.clock == "realtime" else FLUSH_EVERY
+        )
         lock = opts.clock == "lockstep"
         self.state_pub = transport.declare_state_publisher(
             session, keys.state_key(opts.fleet, opts.vessel), block=lock

@@ -238,27 +238,38 @@ def ephemeral_ports() -> tuple[int, int]:
         return 49152, 65535
 
 
-def free_tcp_port(host: str = "127.0.0.1") -> int:
-    """A TCP port on `host` that was free a moment ago, outside the ephemeral range.
+def free_tcp_ports(n: int, host: str = "127.0.0.1") -> list[int]:
+    """`n` distinct TCP ports on `host` that were free a moment ago, outside the ephemeral range.
 
     Outside it on purpose: between the moment a launcher picks a vessel's port and the moment
     the vessel binds it, other processes' outgoing connections (Zenoh retrying its links) take
     ephemeral ports, and with a hundred vessels one of them would sooner or later take a port
-    picked from that range (seen: "address already in use" at start and at restarts).
+    picked from that range (seen: "address already in use" at start and at restarts). Distinct:
+    a hundred ports drawn one by one from twenty thousand collide one time in four.
     """
     lo, hi = ephemeral_ports()
     # below the range if there is room there (well clear of the well-known ports), else above
     low, high = (10000, lo) if lo > 12000 else (hi + 1, 65536)
     rng = random.SystemRandom()
-    for _ in range(200):
+    out: list[int] = []
+    for _ in range(200 + 2 * n):
+        if len(out) == n:
+            return out
         port = rng.randrange(low, high)
+        if port in out:
+            continue
         with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
             try:
                 sock.bind((host, port))
             except OSError:
                 continue
-        return port
-    raise TransportError(f"no free TCP port on {host} outside the ephemeral range")
+        out.append(port)
+    raise TransportError(f"not {n} free TCP ports on {host} outside the ephemeral range")
+
+
+def free_tcp_port(host: str = "127.0.0.1") -> int:
+    """One TCP port as free_tcp_ports picks them."""
+    return free_tcp_ports(1, host)[0]
 
 
 def loopback_endpoint(port: int) -> str:

@@ -27,8 +27,9 @@ def stats_path(out: Path, vessel: int) -> Path:
 
 
 class VesselLog:
-    """Appends; flush_every 1 (realtime) makes every step durable as it is taken, so that a
-    killed vessel loses nothing it had recorded."""
+    """Appends, and writes out every flush_every messages: a killed vessel loses at most the
+    last flush_every - 1 steps it had taken (realtime flushes every 10 steps, 0.1 s: a write
+    per step was a system call per step in every vessel process)."""
 
     def __init__(self, out: Path, vessel: int, flush_every: int = FLUSH_EVERY) -> None:
         path = log_path(out, vessel)

@@ -311,10 +311,12 @@ def _run(launch: Launch) -> int:
     else:
         # The graph's links, plus one from every vessel to the launcher and to the observer:
         # a vessel dials them as it opens its session, so they are up before its first step.
-        launcher_ep, observer_ep = (
-            transport.loopback_endpoint(transport.free_tcp_port()) for _ in range(2)
-        )
-        endpoints = {v: transport.loopback_endpoint(transport.free_tcp_port()) for v in vessels}
+        launcher_port, observer_port, *ports = transport.free_tcp_ports(len(vessels) + 2)
+        launcher_ep = transport.loopback_endpoint(launcher_port)
+        observer_ep = transport.loopback_endpoint(observer_port)
+        endpoints = {
+            v: transport.loopback_endpoint(p) for v, p in zip(vessels, ports, strict=True)
+        }
         zenoh_args = {}
         for v in vessels:
             argv = ["--listen", endpoints[v]]

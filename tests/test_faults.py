@@ -54,7 +54,8 @@ def test_killed_follower_restarts_and_rejoins_and_a_frozen_one_recovers(tmp_path
     assert [m.step for m in one] == list(range(3001))  # no gap at all
     down = [m.step for m in one if m.diagnostics and m.diagnostics.law == "down"]
     # the reconstructed drift covers the down time (plus the restarted process's start-up)
-    assert down and down[0] * 0.01 == pytest.approx(kill["t"], abs=0.05)
+    # (the log is written every 10 steps: up to 0.09 s before the kill may be reconstructed too)
+    assert down and down[0] * 0.01 == pytest.approx(kill["t"] - 0.05, abs=0.07)
     assert (down[-1] - down[0] + 1) * 0.01 >= restart["t"] - kill["t"] - 0.05
     assert (down[-1] - down[0] + 1) * 0.01 < restart["t"] - kill["t"] + 3.0
     # nothing recorded before the kill is lost: the steps before it are the vessel's own
