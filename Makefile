@@ -28,10 +28,7 @@ lint: $(STAMP)
 	$(VENV)/bin/mypy common launch agents leader observer
 
 bench: $(STAMP)
-	$(PY) benchmarks/bench_reference.py
-	$(PY) benchmarks/bench_processes.py
-	$(PY) benchmarks/bench_results.py
-	$(PY) benchmarks/bench_observer.py --minutes 2
+	$(PY) benchmarks/report.py --out BENCHMARKS.md
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

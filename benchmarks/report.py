@@ -1,0 +1,111 @@
+"""Run every benchmark and write their figures, with the machine they were measured on, to
+BENCHMARKS.md (`make bench`).
+
+Each benchmark runs in its own process and prints its own figures; this keeps their output as
+printed, under a header that says what the machine is (cores, CPU, a pure-Python calibration
+loop to compare machines by, Python and library versions) and how long each one took. Figures
+from a different machine are only comparable through that header. Asserts nothing.
+
+    .venv/bin/python benchmarks/report.py [--out BENCHMARKS.md] [--only reference scale ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import os
+import platform
+import subprocess
+import sys
+import time
+from importlib import metadata
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# name -> (script and arguments, what it answers)
+BENCHES: dict[str, tuple[list[str], str]] = {
+    "reference": (["bench_reference.py"], "`simulate`'s real-time factor, one step's cost"),
+    "processes": (["bench_processes.py"], "lockstep against `simulate`, in the same run"),
+    "latency": (["bench_latency.py"], "one hop of a state message against bare Zenoh"),
+    "scale": (["bench_scale.py"], "realtime fleets of 4 to 100 followers, one process each"),
+    "results": (["bench_results.py"], "`simulate` with its results at 20, 100, 1,000 followers"),
+    "observer": (["bench_observer.py", "--minutes", "2"], "the observer's cost per message"),
+    "soak": (["bench_soak.py"], "ten minutes of realtime: memory and recording over time"),
+}
+PACKAGES = ("eclipse-zenoh", "rerun-sdk", "numpy", "scipy", "msgpack", "pyarrow")
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def calibration_s() -> float:
+    """Best of five of a fixed pure-Python loop: what one core does for interpreted code."""
+    best = float("inf")
+    for _ in range(5):
+        t = time.perf_counter()
+        acc = 0.0
+        for i in range(2_000_000):
+            acc += i * 0.5
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def header() -> str:
+    versions = []
+    for p in PACKAGES:
+        try:
+            versions.append(f"{p} {metadata.version(p)}")
+        except metadata.PackageNotFoundError:
+            versions.append(f"{p} (not installed)")
+    load = os.getloadavg()
+    return "\n".join([
+        "# Benchmarks",
+        "",
+        "Written by `make bench` (benchmarks/report.py); every figure below is the benchmark's",
+        "own output, as printed. Compare machines by the calibration loop.",
+        "",
+        f"- date: {datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC",
+        f"- machine: {os.cpu_count()} cores, {cpu_model()}, {platform.platform()}",
+        f"- calibration: 2e6 pure-Python float additions in {calibration_s() * 1e3:.0f} ms "
+        "(best of 5)",
+        f"- load average at start: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}",
+        f"- Python {platform.python_version()}; " + ", ".join(versions),
+        "",
+    ])
+
+
+def run(name: str) -> str:
+    args, what = BENCHES[name]
+    started = time.perf_counter()
+    r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / args[0]), *args[1:]],
+                       cwd=ROOT, capture_output=True, text=True)
+    took = time.perf_counter() - started
+    body = r.stdout.rstrip()
+    if r.returncode != 0:
+        body += f"\n\n(exit {r.returncode})\n" + r.stderr.rstrip()[-3000:]
+    print(f"{name}: {took:.0f} s, exit {r.returncode}", file=sys.stderr)
+    return (f"## {name}: {what}\n\n`benchmarks/{' '.join(args)}`, {took:.0f} s\n\n"
+            f"```\n{body}\n```\n")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", type=Path, default=ROOT / "BENCHMARKS.md")
+    ap.add_argument("--only", nargs="*", choices=sorted(BENCHES), default=list(BENCHES))
+    a = ap.parse_args()
+    parts = [header()] + [run(n) for n in a.only]
+    a.out.write_text("\n".join(parts))
+    print(f"wrote {a.out}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
