@@ -9,6 +9,7 @@ from common.reference import (
     LemniscatePath,
     LinePath,
     ReferenceError,
+    WaypointPath,
     advance_heading,
     heading_rate,
     heading_rates,
@@ -17,7 +18,20 @@ from common.reference import (
 )
 
 CIRCLE = CirclePath((0.2, 1.0), 0.7, 1.25)
-PATHS = [CIRCLE, LinePath((0.0, 0.0), 0.4, 0.9), LemniscatePath((0.0, 0.0), 6.0, 4.0, 0.2)]
+# corners of several angles, the first turn from t = 1.9 s (a tighter one, e.g. a third of
+# the size, has a heading whose fourth derivative reaches thousands of rad/s^4, too fast for
+# these finite differences at dt = 0.001 s)
+CORNERS = WaypointPath(((0.0, 0.0), (3.0, 0.0), (6.0, 4.5), (4.5, 9.0), (10.5, 12.0)), 0.8)
+# a lawnmower's U-turn: R = half the spacing, the two corners one turn segment
+LAWNMOWER = WaypointPath(((0.0, 0.0), (1.0, 0.0), (1.0, 2.0), (-3.0, 2.0)), 0.6)
+PATHS = [
+    CIRCLE,
+    LinePath((0.0, 0.0), 0.4, 0.9),
+    LemniscatePath((0.0, 0.0), 6.0, 4.0, 0.2),
+    CORNERS,
+    LAWNMOWER,
+]
+IDS = ["circle", "line", "lemniscate", "waypoints", "lawnmower"]
 
 
 def headings(path, dt: float, steps: int) -> list[float]:
@@ -34,7 +48,7 @@ def test_paper_circle_starts_on_the_circle_heading_along_x() -> None:
     assert initial_heading(CIRCLE) == pytest.approx(0.0)
 
 
-@pytest.mark.parametrize("path", PATHS, ids=["circle", "line", "lemniscate"])
+@pytest.mark.parametrize("path", PATHS, ids=IDS)
 def test_heading_derivatives_match_finite_differences(path) -> None:
     dt = 0.001
     th = np.array(headings(path, dt, 4000))
@@ -42,13 +56,21 @@ def test_heading_derivatives_match_finite_differences(path) -> None:
     rates = np.array(
         [heading_rates(PAPER_PARAMS, a, path.at(b))[:3] for a, b in zip(th, t, strict=True)]
     )
+    inner = np.zeros(len(t), dtype=bool)
+    inner[10:-10] = True
+    # A waypoint path is C4: theta0''' (from the snap) is continuous, but its derivative (from
+    # the crackle) jumps at a breakpoint, where a central difference of theta0'' is off by
+    # O(dt x the jump): those samples are left out of order 2 (test_waypoints tests continuity).
+    smooth = inner.copy()
+    for knot in getattr(path, "knots", ()):
+        smooth[np.abs(t - knot) < 2.5 * dt] = False
     for order in range(3):
         fd = np.gradient(th if order == 0 else rates[:, order - 1], dt)
-        inner = slice(10, -10)
-        assert np.allclose(fd[inner], rates[inner, order], rtol=1e-3, atol=1e-4), order
+        m = smooth if order == 2 else inner
+        assert np.allclose(fd[m], rates[m, order], rtol=1e-3, atol=1e-4), order
 
 
-@pytest.mark.parametrize("path", PATHS, ids=["circle", "line", "lemniscate"])
+@pytest.mark.parametrize("path", PATHS, ids=IDS)
 def test_leader_satisfies_the_sway_constraint(path) -> None:
     """The feasible reference obeys eq. 1's unactuated sway equation (eq. 2)."""
     dt = 0.001  # the circle's heading has a fast start (theta0' = 6.7 rad/s at t = 0)
@@ -76,14 +98,14 @@ def test_reversing_leader_is_rejected() -> None:
         heading_rates(PAPER_PARAMS, math.pi, LinePath((0.0, 0.0), 0.0, 1.0).at(0.0))
 
 
-@pytest.mark.parametrize("path", PATHS, ids=lambda p: type(p).__name__)
+@pytest.mark.parametrize("path", PATHS, ids=IDS)
 def test_velocity_acceleration_is_at_to_the_bit(path) -> None:
     for t in np.linspace(-3.0, 40.0, 997):
         d = path.at(float(t))
         assert path.velocity_acceleration(float(t)) == (*d.v, *d.a)
 
 
-@pytest.mark.parametrize("path", PATHS, ids=lambda p: type(p).__name__)
+@pytest.mark.parametrize("path", PATHS, ids=IDS)
 def test_advance_heading_is_rk4_on_heading_rate(path) -> None:
     """advance_heading, written for speed, against RK4 on the public heading_rate."""
     t, dt = 1.3, 0.01
