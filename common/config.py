@@ -24,14 +24,18 @@ from common.impairments import NOMINAL, Burst, Jitter, LinkChannel, LinkImpairme
 from common.model import Vec3, VesselParams, VesselState
 from common.neighbours import LinkPolicy
 from common.reference import (
+    REFERENCE_ACTUATOR_SHARE,
     CirclePath,
     LemniscatePath,
     LinePath,
     Path,
     ReferenceError,
+    WaypointError,
+    WaypointPath,
     advance_heading,
     heading_rates,
     initial_heading,
+    turn_demand,
 )
 
 _MISSING: Any = object()
@@ -314,6 +318,7 @@ def parse_scenario(
     network = _parse_network(_Table(raw_network, "network"), formation)
     faults = _parse_faults(raw_faults, formation)
     if check_reference:
+        _check_waypoints(model, gains, leader)
         _check_reference(model, leader, dt, duration)
     return Scenario(
         name, description, dt, duration, model, gains, leader, formation, followers, metrics,
@@ -358,10 +363,15 @@ def _parse_metrics(t: _Table) -> MetricsConfig:
     return m
 
 
+PATH_KINDS = ("circle", "line", "lemniscate", "waypoints")
+
+
 def _parse_leader(t: _Table) -> LeaderConfig:
-    kind = t.string("path", choices=("circle", "line", "lemniscate"))
+    kind = t.string("path", choices=PATH_KINDS)
     path: Path
-    if kind == "circle":
+    if kind == "waypoints":
+        path = _parse_waypoints(t)
+    elif kind == "circle":
         c = t.vector("center", 2)
         path = CirclePath(
             (c[0], c[1]), t.number("radius", positive=True), t.number("rate", positive=True)
@@ -380,6 +390,27 @@ def _parse_leader(t: _Table) -> LeaderConfig:
     theta0 = t.number("theta0", initial_heading(path))
     t.done()
     return LeaderConfig(path, theta0)
+
+
+def _parse_waypoints(t: _Table) -> WaypointPath:
+    """A waypoint mission: its geometry is checked here, in every process that parses it (it
+    is pure Python); what it asks of the vessel, under check_reference (_check_waypoints)."""
+    raw = t.raw("waypoints")
+    key = t.key("waypoints")
+    if not isinstance(raw, list):
+        raise ScenarioError(key, f"expected an array of [x, y] points, got {_kind(raw)}")
+    points = []
+    for i, p in enumerate(raw):
+        if not isinstance(p, list) or len(p) != 2:
+            raise ScenarioError(f"{key}[{i}]", f"expected [x, y], got {_kind(p)}")
+        x, y = (_number(v, f"{key}[{i}]", False, False, False) for v in p)
+        points.append((x, y))
+    speed = t.number("speed", positive=True)
+    radius = t.number("turn_radius", positive=True) if t.has("turn_radius") else None
+    try:
+        return WaypointPath(tuple(points), speed, radius)
+    except WaypointError as exc:
+        raise ScenarioError(t.key(exc.field), exc.problem) from None
 
 
 DISTURBANCE_KINDS = ("none", "constant", "sinusoidal", "random")
@@ -521,6 +552,34 @@ def with_network(
         change(net.default), {k: change(v) for k, v in net.links.items()},
         net.seed if seed is None else seed, policy,
     ))
+
+
+def _check_waypoints(model: VesselParams, gains: ControllerParams, leader: LeaderConfig) -> None:
+    """A waypoint path's tightest turn, held steadily, must leave the controller at least half
+    of each actuator limit (REFERENCE_ACTUATOR_SHARE of tau1_max, tau2_max)."""
+    path = leader.path
+    if not isinstance(path, WaypointPath):
+        return
+    d = turn_demand(model, path, gains.tau1_max, gains.tau2_max)
+    share = f"{REFERENCE_ACTUATOR_SHARE:.0%}"
+    if d.straight_tau1 > d.tau1_limit:
+        raise ScenarioError(
+            "leader.speed",
+            f"{path.speed:g} m/s is too fast: on a straight leg it takes tau1 = "
+            f"{d.straight_tau1:.3g}, more than {share} of controller.tau1_max = "
+            f"{gains.tau1_max:g}, the share a reference may take",
+        )
+    if not d.feasible:
+        which = "" if path.turn_radius is not None else " (the default: the largest that fits)"
+        raise ScenarioError(
+            "leader.turn_radius",
+            f"{path.radius:.3g} m{which} is too tight at {path.speed:g} m/s: the turns reach a "
+            f"curvature of {d.curvature:.3g} 1/m, where a steady turn takes |tau1| = "
+            f"{d.tau1:.3g}, |tau2| = {d.tau2:.3g}, more than {share} of controller.tau1_max, "
+            f"tau2_max = {gains.tau1_max:g}, {gains.tau2_max:g} (the share a reference may take; "
+            f"the rest is the controller's); the smallest feasible radius at this speed is "
+            f"roughly {d.smallest_radius:.2g} m (spread the waypoints, or slow down)",
+        )
 
 
 def _check_reference(model: VesselParams, leader: LeaderConfig, dt: float, duration: float) -> None:

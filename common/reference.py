@@ -424,6 +424,111 @@ def _pt(p: Vec2) -> str:
 Path = CirclePath | LinePath | LemniscatePath | WaypointPath
 
 
+REFERENCE_ACTUATOR_SHARE = 0.5
+"""The share of the actuator limits tau1_max, tau2_max that a reference's steady turn may take;
+the rest is left to the controller, to correct errors with."""
+
+
+class SteadyTurn(NamedTuple):
+    """A vessel in a steady turn (eq. 1 at rest in its body velocity): rates and inputs."""
+
+    omega: float
+    vy: float
+    tau1: float
+    tau2: float
+
+
+def steady_turn(params: VesselParams, speed: float, curvature: float) -> SteadyTurn:
+    """The steady turn at forward speed vx = speed on a path of the given curvature.
+
+    omega = U kappa; the sway equation at rest gives vy = -(m11/d22) vx omega; surge and yaw
+    at rest give the inputs that hold it:
+        tau1 = (d11/m11) vx - (m22/m11) vy omega,  tau2 = (d33/m33) omega - ((m11-m22)/m33) vx vy
+    (vx ~ U: the drift angle vy/vx is small at the speeds and curvatures that are feasible).
+    """
+    m11, m22, m33, d11, d22, d33 = params
+    w = speed * curvature
+    vx = speed
+    vy = -(m11 / d22) * vx * w
+    tau1 = (d11 / m11) * vx - (m22 / m11) * vy * w
+    tau2 = (d33 / m33) * w - ((m11 - m22) / m33) * vx * vy
+    return SteadyTurn(w, vy, tau1, tau2)
+
+
+class TurnDemand(NamedTuple):
+    """What a waypoint path asks of the vessel at its tightest, against a share of the limits.
+
+    curvature: the path's peak curvature (1/m), sampled along every turn; speed: the path's
+    speed there. tau1, tau2: the largest |tau1|, |tau2| of the steady turn anywhere along the
+    path (at each sample's own curvature and speed; tau1 at least the straight legs' surge).
+    straight_tau1: tau1 on a straight leg, which no radius changes.
+    smallest_radius: the radius at which the largest demand just meets the limits, the turns
+    scaled with it (a turn's shape scales with R at a fixed speed, so curvature goes as 1/R);
+    rough where a smaller radius splits a merged turn. 0 where nothing binds, inf where the
+    speed alone is too much.
+    """
+
+    curvature: float
+    speed: float
+    tau1: float
+    tau2: float
+    tau1_limit: float
+    tau2_limit: float
+    straight_tau1: float
+    smallest_radius: float
+
+    @property
+    def feasible(self) -> bool:
+        return self.tau1 <= self.tau1_limit and self.tau2 <= self.tau2_limit
+
+
+def turn_demand(
+    params: VesselParams,
+    path: WaypointPath,
+    tau1_max: float,
+    tau2_max: float,
+    share: float = REFERENCE_ACTUATOR_SHARE,
+    samples_per_turn: int = 512,
+) -> TurnDemand:
+    """The steady-turn demand of a waypoint path, sampled densely along its turns."""
+    import numpy as np
+
+    limit1, limit2 = share * tau1_max, share * tau2_max
+    straight = steady_turn(params, path.speed, 0.0).tau1
+    peak_k, peak_u, tau1, tau2 = 0.0, path.speed, straight, 0.0
+    scale = math.inf  # by how much the curvature could grow everywhere and still fit
+    if straight > limit1:
+        scale = 0.0
+    spans = path.turn_spans()
+    bpolys = path.bpolys() if spans else ()
+    for t0, t1 in spans:
+        t = np.linspace(t0, t1, samples_per_turn)
+        v, a = bpolys[1](t), bpolys[2](t)
+        u = np.hypot(v[:, 0], v[:, 1])
+        kappa = np.abs(v[:, 0] * a[:, 1] - v[:, 1] * a[:, 0]) / u**3
+        for uk, kk in zip(u.tolist(), kappa.tolist(), strict=True):
+            turn = steady_turn(params, uk, kk)
+            if kk > peak_k:
+                peak_k, peak_u = kk, uk
+            tau1, tau2 = max(tau1, abs(turn.tau1)), max(tau2, abs(turn.tau2))
+            if kk == 0.0:
+                continue
+            # at curvature s kk: tau1 = tau1(0) + (tau1(kk) - tau1(0)) s^2, tau2 = tau2(kk) s
+            rest = steady_turn(params, uk, 0.0).tau1
+            room = limit1 - rest
+            grow = abs(turn.tau1) - rest
+            if room <= 0.0:
+                scale = 0.0
+            elif grow > 0.0:
+                scale = min(scale, math.sqrt(room / grow))
+            if turn.tau2 != 0.0:
+                scale = min(scale, limit2 / abs(turn.tau2))
+    smallest = path.radius / scale if scale > 0.0 else math.inf
+    if not math.isfinite(path.radius):
+        smallest = 0.0 if scale > 0.0 else math.inf
+    return TurnDemand(peak_k, peak_u, tau1, tau2, limit1, limit2, straight, smallest)
+
+
 class HeadingRates(NamedTuple):
     """theta0', theta0'', theta0''' and the body velocity [vx0, vy0] at one instant."""
 
