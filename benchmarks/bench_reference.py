@@ -12,6 +12,7 @@ from collections.abc import Callable
 
 from common.config import Scenario
 from common.messages import StateMessage
+from common.reference import Path, WaypointPath
 from common.simulation import LeaderStepper, make_follower, simulate
 from launch.scenario_file import load_scenario
 
@@ -62,6 +63,47 @@ def leader_step_us(sc: Scenario) -> float:
     return best_of(5, run)
 
 
+def per_call_us(f: Callable[[float], object], ts: list[float]) -> float:
+    """Best of 7 of the mean time of f(t) over ts."""
+    n = 5
+
+    def run() -> float:
+        start = time.perf_counter()
+        for _ in range(n):
+            for t in ts:
+                f(t)
+        return (time.perf_counter() - start) / (n * len(ts)) * 1e6
+
+    return best_of(7, run)
+
+
+def path_evaluation() -> None:
+    """What the leader's reference costs to evaluate: at() once a step, velocity_acceleration()
+    five times (advance_heading's RK4 substeps); a waypoint path on its legs and its turns,
+    against scipy's BPoly called for each derivative, which it replaces."""
+    print("\nreference path evaluation (us per call, best of 7):")
+    print(f"  {'path':<30} {'at':>6} {'velocity_acceleration':>22}")
+
+    def row(label: str, path: Path, ts: list[float]) -> None:
+        at, va = per_call_us(path.at, ts), per_call_us(path.velocity_acceleration, ts)
+        print(f"  {label:<30} {at:>6.2f} {va:>22.2f}")
+
+    for name in ("paper", "large_fleet"):
+        path = load_scenario(name).leader.path
+        row(f"{type(path).__name__} ({name})", path, [k * 0.0137 for k in range(2000)])
+    survey = load_scenario("survey").leader.path
+    assert isinstance(survey, WaypointPath)
+    ts = [survey.end_time * (k + 0.5) / 2000 for k in range(2000)]
+    turns = survey.turn_spans()
+    on_turn = [t for t in ts if any(a < t < b for a, b in turns)]
+    on_leg = [t for t in ts if not any(a < t < b for a, b in turns)]
+    row("WaypointPath, legs (survey)", survey, on_leg)
+    row("WaypointPath, turns (survey)", survey, on_turn)
+    one = per_call_us(survey.bpolys()[1], on_turn)
+    print(f"  {'scipy BPoly, turns':<30} {5 * one:>6.2f} {2 * one:>22.2f}"
+          f"   (one derivative BPoly: {one:.2f} us a call)")
+
+
 def main(repeats: int = 5) -> None:
     print(f"{'scenario':>14} {'vessels':>7} {'steps':>6} {'wall (median)':>14} {'x real time':>12}")
     for name in ("paper", "large_fleet"):
@@ -85,6 +127,9 @@ def main(repeats: int = 5) -> None:
         label = f"follower {v} (listens to {list(sc.formation.in_neighbours(v))})"
         print(f"  {label:<30} {follower_step_us(sc, rows, v):5.1f} us per step")
     print(f"  {'leader':<30} {leader_step_us(sc):5.1f} us per step")
+    survey = load_scenario("survey")
+    print(f"  {'leader (survey, waypoints)':<30} {leader_step_us(survey):5.1f} us per step")
+    path_evaluation()
 
 
 if __name__ == "__main__":
