@@ -575,10 +575,11 @@ def _check_waypoints(model: VesselParams, gains: ControllerParams, leader: Leade
             "leader.turn_radius",
             f"{path.radius:.3g} m{which} is too tight at {path.speed:g} m/s: the turns reach a "
             f"curvature of {d.curvature:.3g} 1/m, where a steady turn takes |tau1| = "
-            f"{d.tau1:.3g}, |tau2| = {d.tau2:.3g}, more than {share} of controller.tau1_max, "
-            f"tau2_max = {gains.tau1_max:g}, {gains.tau2_max:g} (the share a reference may take; "
-            f"the rest is the controller's); the smallest feasible radius at this speed is "
-            f"roughly {d.smallest_radius:.2g} m (spread the waypoints, or slow down)",
+            f"{d.tau1:.3g} and |tau2| = {d.tau2:.3g}, against {d.tau1_limit:g} and "
+            f"{d.tau2_limit:g} ({share} of controller.tau1_max and tau2_max, what a reference "
+            f"may take; the rest is left to the controller); the smallest feasible radius at "
+            f"this speed is roughly {d.smallest_radius:.2g} m (spread the waypoints, or slow "
+            f"down)",
         )
 
 
