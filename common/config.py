@@ -19,6 +19,7 @@ from common.disturbance import (
     RandomDisturbance,
     SinusoidalDisturbance,
 )
+from common.formation_schedule import FormationChange, FormationSchedule, first_overlap
 from common.graph import LEADER, Formation, GraphError, build_formation
 from common.impairments import NOMINAL, Burst, Jitter, LinkChannel, LinkImpairment
 from common.model import Vec3, VesselParams, VesselState
@@ -121,6 +122,12 @@ class Scenario:
     metrics: MetricsConfig
     network: NetworkConfig = field(default_factory=NetworkConfig)
     faults: tuple[Fault, ...] = ()
+    formation_changes: tuple[FormationChange, ...] = ()
+
+    @property
+    def schedule(self) -> FormationSchedule:
+        """The slots over the run: the followers' own, changed by [[formation_change]]."""
+        return FormationSchedule(self.formation.slots, self.formation_changes)
 
     def channels(self, follower: int) -> dict[int, LinkChannel]:
         """The impaired links into `follower`, by neighbour (nominal links are left out)."""
@@ -272,6 +279,7 @@ def parse_scenario(
 
     raw_network = top.raw("network", {})
     raw_faults = top.raw("fault", [])
+    raw_changes = top.raw("formation_change", [])
     raw_followers = top.raw("follower")
     if not isinstance(raw_followers, list) or not raw_followers:
         raise ScenarioError("follower", "expected one or more [[follower]] tables")
@@ -313,11 +321,12 @@ def parse_scenario(
         raise ScenarioError("follower", str(exc)) from exc
     network = _parse_network(_Table(raw_network, "network"), formation)
     faults = _parse_faults(raw_faults, formation)
+    changes = _parse_formation_changes(raw_changes, formation)
     if check_reference:
         _check_reference(model, leader, dt, duration)
     return Scenario(
         name, description, dt, duration, model, gains, leader, formation, followers, metrics,
-        network, faults,
+        network, faults, changes,
     )
 
 
@@ -343,6 +352,12 @@ def _parse_gains(t: _Table) -> ControllerParams:
         tau1_max=t.number("tau1_max", d.tau1_max, positive=True, allow_inf=True),
         tau2_max=t.number("tau2_max", d.tau2_max, positive=True, allow_inf=True),
         jerk_filter_s=t.number("jerk_filter_s", d.jerk_filter_s, non_negative=True),
+        kappa=t.number("kappa", d.kappa, non_negative=True),
+        law_switch=t.string(  # type: ignore[arg-type]
+            "law_switch", d.law_switch, ("own", "reference")
+        ),
+        wrap_heading=_boolean(t, "wrap_heading", d.wrap_heading),
+        switch_blend=t.number("switch_blend", d.switch_blend, non_negative=True),
     )
     t.done()
     return g
@@ -494,6 +509,47 @@ def _parse_faults(raw: Any, formation: Formation) -> tuple[Fault, ...]:
                          t.number("duration_s", math.inf, positive=True, allow_inf=True)))
         t.done()
     return tuple(out)
+
+
+def _parse_formation_changes(raw: Any, formation: Formation) -> tuple[FormationChange, ...]:
+    """[[formation_change]] tables: at_s, duration_s, slots = { <follower id> = [x, y] }."""
+    if not isinstance(raw, list):
+        raise ScenarioError("formation_change", "expected [[formation_change]] tables")
+    parsed: list[tuple[int, FormationChange]] = []
+    for n, item in enumerate(raw):
+        t = _Table(item, f"formation_change[{n}]")
+        at = t.number("at_s", non_negative=True)
+        duration = t.number("duration_s", positive=True)
+        name = t.string("name", "")
+        st = t.table("slots")
+        if not st.data:
+            raise ScenarioError(st.path, "expected at least one follower's new slot")
+        slots: dict[int, tuple[float, float]] = {}
+        for key in list(st.data):
+            try:
+                vid = int(key)
+            except ValueError:
+                raise ScenarioError(st.key(key), "expected a follower id as the key") from None
+            if vid == LEADER:
+                raise ScenarioError(st.key(key), "the leader's slot is the origin: it cannot move")
+            if vid not in formation.followers:
+                raise ScenarioError(st.key(key), f"no follower {vid} in the fleet")
+            xy = st.vector(key, 2)
+            slots[vid] = (xy[0], xy[1])
+        st.done()
+        t.done()
+        parsed.append((n, FormationChange(at, duration, slots, name)))
+    parsed.sort(key=lambda p: p[1].at_s)
+    changes = tuple(c for _, c in parsed)
+    late = first_overlap(changes)
+    if late is not None:
+        a, b = changes[late - 1], changes[late]
+        raise ScenarioError(
+            f"formation_change[{parsed[late][0]}].at_s",
+            f"starts at {b.at_s} s, before the change from {a.at_s} s ends ({a.until_s} s): "
+            "formation changes must not overlap",
+        )
+    return changes
 
 
 def with_network(

@@ -15,8 +15,10 @@ from typing import Literal, NamedTuple
 from common.model import Vec3, VesselParams
 
 EquivalentControl = Literal["exact", "paper"]
+LawSwitch = Literal["own", "reference"]
 Law = Literal["sliding", "hybrid"]
 MIN_SURGE_AUTHORITY = 1e-9
+TAU = 2.0 * math.pi
 
 
 @dataclass(frozen=True, slots=True)
@@ -30,6 +32,18 @@ class ControllerParams:
         0 publishes the raw difference.
     equivalent_control: "exact" solves s' = -k1 sat(s) for tau1 with the true coefficient;
         "paper" uses the paper's ds/dz1 = -omega and a backward difference for psi' (eq. 18).
+    kappa: the hybrid branch's yaw surface s3 = z3 + kappa z2 (SPEC.md, "Beyond the paper"):
+        the vessel turns towards its slot where the reference goes straight; 0 is the paper's
+        law (13), which leaves the lateral error z2 uncontrolled there.
+    wrap_heading: the heading error of each neighbour taken within [-pi, pi] (what a relative
+        heading sensor gives) rather than unwrapped as SPEC.md has it: a vessel that has turned
+        a full circle relative to its neighbour need not turn it back. With kappa > 0 it must:
+        unwrapped, s3 = 0 balances a 2 pi heading error against a lateral error of
+        2 pi lambda3 / (kappa lambda2), a stable false equilibrium (seen in Monte Carlo draws).
+    law_switch: what picks the hybrid law. "own": the paper's |omega_i| < singularity_eps;
+        "reference": the reference's turn rate |sum_j w_ij omega_j| < singularity_eps, which
+        is what the formation does rather than what the vessel does while it corrects (it is
+        zero at rest and swings through zero on every correction).
     """
 
     lambdas: Vec3 = (2.0, 2.0, 2.0)
@@ -42,6 +56,10 @@ class ControllerParams:
     tau1_max: float = 5.0
     tau2_max: float = 2.0
     jerk_filter_s: float = 0.02
+    kappa: float = 1.0
+    switch_blend: float = 0.2
+    law_switch: LawSwitch = "reference"
+    wrap_heading: bool = True
 
 
 class NeighbourInput(NamedTuple):
@@ -104,10 +122,11 @@ def control(
     qd1 = qd2 = qd3 = 0.0
     qa1 = qa2 = qa3 = 0.0
     qj1 = qj2 = 0.0
+    wrap = gains.wrap_heading
     for wt, off, rel, qd, qdd, qddd in neighbours:
         qt1 += wt * (rel[0] - off[0])
         qt2 += wt * (rel[1] - off[1])
-        qt3 += wt * (rel[2] - off[2])
+        qt3 += wt * (math.remainder(rel[2] - off[2], TAU) if wrap else rel[2] - off[2])
         qd1 += wt * qd[0]
         qd2 += wt * qd[1]
         qd3 += wt * qd[2]
@@ -141,19 +160,20 @@ def control(
     fy = -(m11 / m22) * vx * w - (d22 / m22) * vy
     fw = ((m11 - m22) / m33) * vx * vy - (d33 / m33) * w
 
-    # Yaw: u2 = -k2 sign(z3) (13), tau2 by the feedback transformation (11).
-    u2 = -gains.k2 * saturate(z3, gains.boundary_layer)
-    tau2 = clip(u2 + qa3 - l3 * et3 - fw, gains.tau2_max)
-    dw = fw + tau2
-
     # psi_i = g2, which no input reaches (12).
     psi = (fy + w * vx) - rq2 + rl2
 
     # tau1 realising a given u1 = g1 by the feedback transformation (10).
     tau1_offset = w * vy + rq1 - rl1 - fx
+    # tau2 realising a given u2 = g3 by the feedback transformation (11).
+    tau2_offset = qa3 - l3 * et3 - fw
 
-    if abs(w) < gains.singularity_eps:
-        return _hybrid(gains, tau1_offset, tau2, z1, z2, z3, psi)
+    turn = abs(w if gains.law_switch == "own" else qd3) - gains.singularity_eps
+    if turn < 0.0:
+        return _hybrid(gains, tau1_offset, tau2_offset, w, z1, z2, z3, psi)
+    # Yaw: u2 = -k2 sign(z3) (13).
+    tau2 = clip(-gains.k2 * saturate(z3, gains.boundary_layer) + tau2_offset, gains.tau2_max)
+    dw = fw + tau2
     s = -w * z1 + psi + gains.c * z2  # (15)
     target = -gains.k1 * saturate(s, gains.boundary_layer)
     if gains.equivalent_control == "exact":
@@ -162,7 +182,7 @@ def control(
         alpha = -(m11 / m22) * w + (l2 - l1) * sn * c
         if not abs(alpha) > MIN_SURGE_AUTHORITY:
             # tau1 has no hold on s: the surge law is singular here as at w = 0.
-            return _hybrid(gains, tau1_offset, tau2, z1, z2, z3, psi)
+            return _hybrid(gains, tau1_offset, tau2_offset, w, z1, z2, z3, psi)
         # beta = s'(tau1 = 0) = -w' z1 - w z1' + psi' + c z2', with vx' = fx.
         a1 = fx - w * vy
         a2 = fy + w * vx
@@ -184,20 +204,35 @@ def control(
         ds_dt = -dw * z1 + dpsi
         u1 = (target - gains.c * (-w * z1 + psi) - ds_dt) / (-w) - w * z2
         tau1 = u1 + tau1_offset
-    return ControlOutput(clip(tau1, gains.tau1_max), tau2, z1, z2, z3, s, "sliding", psi)
+    out = ControlOutput(clip(tau1, gains.tau1_max), tau2, z1, z2, z3, s, "sliding", psi)
+    if turn < gains.switch_blend:
+        # Past the threshold the sliding law takes over gradually: the inputs stay continuous.
+        h = _hybrid(gains, tau1_offset, tau2_offset, w, z1, z2, z3, psi)
+        r = turn / gains.switch_blend
+        b = r * r * (3.0 - 2.0 * r)
+        out = out._replace(
+            tau1=h.tau1 + b * (out.tau1 - h.tau1), tau2=h.tau2 + b * (out.tau2 - h.tau2)
+        )
+    return out
 
 
 def _hybrid(
     gains: ControllerParams,
     tau1_offset: float,
-    tau2: float,
+    tau2_offset: float,
+    w: float,
     z1: float,
     z2: float,
     z3: float,
     psi: float,
 ) -> ControlOutput:
-    """The paper's hybrid law where the surge law is singular: s = z1, u1 = -k1 sign(z1)."""
+    """The hybrid law where the surge law is singular: s = z1, u1 = -k1 sign(z1) (the paper's),
+    and yaw on s3 = z3 + kappa z2 (SPEC.md): with z2' = -w z1 + psi (eq. 9),
+    u2 = -k2 sign(s3) - kappa (-w z1 + psi) makes s3' = -k2 sign(s3). kappa = 0 is (13)."""
+    k = gains.kappa
     tau1 = -gains.k1 * saturate(z1, gains.boundary_layer) + tau1_offset
+    u2 = -gains.k2 * saturate(z3 + k * z2, gains.boundary_layer) - k * (-w * z1 + psi)
+    tau2 = clip(u2 + tau2_offset, gains.tau2_max)
     return ControlOutput(clip(tau1, gains.tau1_max), tau2, z1, z2, z3, z1, "hybrid", psi)
 
 

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.formation_schedule import FormationSchedule
 from common.graph import Formation
 from common.messages import StateMessage
 from common.record import RunRecord, Track, record_of
@@ -41,24 +42,36 @@ class FleetMetrics:
 
 
 def edge_series(
-    formation: Formation, rows: Track | RunRecord | Iterable[StateMessage]
+    formation: Formation,
+    rows: Track | RunRecord | Iterable[StateMessage],
+    schedule: FormationSchedule | None = None,
 ) -> list[EdgeSeries]:
+    """Every edge's errors; against the slots of `schedule` as they move, if it has changes."""
     track = as_track(formation, rows)
     col = track.column
     out = []
     for e in formation.edges:
         i, j = col[e.follower], col[e.neighbour]
         both = track.present[:, i] & track.present[:, j]
-        d = track.pose[both, i] - track.pose[both, j] - np.array(e.offset)
-        out.append(
-            EdgeSeries(
-                e.name,
-                track.t[both, i],
-                np.nan_to_num(np.hypot(d[:, 0], d[:, 1]), nan=np.inf),
-                d[:, 2],
-            )
+        t = track.t[both, i]
+        offset = (
+            np.asarray(e.offset)
+            if schedule is None or schedule.static
+            else schedule.offsets_at(e.follower, e.neighbour, t)
         )
+        position, heading = edge_errors(track.pose[both, i] - track.pose[both, j] - offset)
+        out.append(EdgeSeries(e.name, t, position, heading))
     return out
+
+
+def edge_errors(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """|(q~_ij)_xy| and (q~_ij)_theta within [-pi, pi) of rows q~_ij = q_i - q_j - l_ij (eq. 4).
+
+    The heading error is wrapped: a vessel a full turn round from its neighbour points the
+    same way (headings themselves stay unwrapped). A diverged (NaN) position error is inf.
+    """
+    position = np.nan_to_num(np.hypot(d[:, 0], d[:, 1]), nan=np.inf)
+    return position, np.remainder(d[:, 2] + np.pi, 2.0 * np.pi) - np.pi
 
 
 def as_track(formation: Formation, rows: Track | RunRecord | Iterable[StateMessage]) -> Track:
@@ -94,8 +107,12 @@ def fleet_metrics(
     rows: Track | RunRecord | Iterable[StateMessage],
     tolerance: float,
     final_window: float,
+    schedule: FormationSchedule | None = None,
 ) -> FleetMetrics:
-    edges = {s.name: edge_metrics(s, tolerance, final_window) for s in edge_series(formation, rows)}
+    edges = {
+        s.name: edge_metrics(s, tolerance, final_window)
+        for s in edge_series(formation, rows, schedule)
+    }
     settles = [m.settle_time_s for m in edges.values()]
     converged = all(s is not None for s in settles)
     return FleetMetrics(

@@ -27,6 +27,7 @@ def follower_setup(scenario: Scenario, vessel: int) -> FollowerSetup:
         scenario.formation.in_edges[vessel],
         scenario.dt,
         scenario.followers[vessel].disturbance,
+        None if scenario.schedule.static else scenario.schedule,
     )
 
 

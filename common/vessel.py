@@ -21,6 +21,7 @@ from common.controller import (
     update_jerk,
 )
 from common.disturbance import Disturbance
+from common.formation_schedule import FormationSchedule
 from common.graph import Edge
 from common.messages import Diagnostics, StateMessage
 from common.model import (
@@ -42,6 +43,7 @@ class FollowerSetup:
     edges: tuple[Edge, ...]
     dt: float
     disturbance: Disturbance
+    schedule: FormationSchedule | None = None  # None: the edges' offsets hold for the whole run
 
 
 class FollowerMemory(NamedTuple):
@@ -73,10 +75,28 @@ def follower_decide(
     default all of the follower's, with their weights)."""
     s = mem.state
     neighbours = []
+    schedule = setup.schedule
     for e in setup.edges if edges is None else edges:
         m = inbox[e.neighbour]
+        if schedule is None:
+            neighbours.append(
+                NeighbourInput(e.weight, e.offset, relative_pose(s, m.pose), m.qd, m.qdd, m.qddd)
+            )
+            continue
+        # a moving slot: the neighbour's slot trajectory q_j + l_ij(t) (common.formation_schedule)
+        (l1, l2), (v1, v2), (a1, a2), (j1, j2) = schedule.offset(
+            setup.vessel, e.neighbour, step * setup.dt
+        )
+        qd, qdd, qddd = m.qd, m.qdd, m.qddd
         neighbours.append(
-            NeighbourInput(e.weight, e.offset, relative_pose(s, m.pose), m.qd, m.qdd, m.qddd)
+            NeighbourInput(
+                e.weight,
+                (l1, l2, 0.0),
+                relative_pose(s, m.pose),
+                (qd[0] + v1, qd[1] + v2, qd[2]),
+                (qdd[0] + a1, qdd[1] + a2, qdd[2]),
+                (qddd[0] + j1, qddd[1] + j2, qddd[2]),
+            )
         )
     _, _, theta, vx, vy, w = s
     tau1, tau2, z1, z2, z3, sv, law, psi = control(

@@ -70,7 +70,7 @@ def write_figures(run_dir: Path) -> list[Path]:
     """Write `run_dir/errors.png` and `run_dir/paths.png` (1600 x 1000 px) and return them."""
     run_dir = Path(run_dir)
     scenario, record, doc = _read_run(run_dir)
-    series = edge_series(scenario.formation, record)
+    series = edge_series(scenario.formation, record, scenario.schedule)
     errors = run_dir / ERRORS_PNG
     paths = run_dir / PATHS_PNG
     _save(_errors_figure(scenario, series, doc, hybrid_intervals(record, scenario.dt)), errors)
@@ -308,8 +308,8 @@ def _oriented_marker(theta: float) -> MarkerStyle:
     return MarkerStyle(MplPath(_BOAT, closed=True), transform=Affine2D().rotate(theta))
 
 
-def _polygon_order(formation: Formation) -> list[int]:
-    """Vessels of the formation outline, in the order of their slots around its centre.
+def _polygon_order(formation: Formation, slots: Mapping[int, tuple[float, float]]) -> list[int]:
+    """Vessels of the formation outline, in the order of their `slots` around its centre.
 
     The followers, ordered by the angle of their slot about the followers' centroid; the leader
     joins the outline when its slot lies outside the followers' polygon (the tip of a V), so
@@ -320,7 +320,7 @@ def _polygon_order(formation: Formation) -> list[int]:
         return [LEADER, *followers]
 
     def around(vessels: list[int]) -> list[int]:
-        pts = np.array([formation.slots[v] for v in vessels], dtype=float)
+        pts = np.array([slots[v] for v in vessels], dtype=float)
         c = pts.mean(axis=0)
         ang = np.arctan2(pts[:, 1] - c[1], pts[:, 0] - c[0])
         dist = np.hypot(pts[:, 0] - c[0], pts[:, 1] - c[1])
@@ -328,8 +328,8 @@ def _polygon_order(formation: Formation) -> list[int]:
 
     ring = around(followers)
     if len(ring) >= 3:
-        outline = MplPath(np.array([formation.slots[v] for v in ring], dtype=float), closed=False)
-        if outline.contains_point(formation.slots[LEADER]):
+        outline = MplPath(np.array([slots[v] for v in ring], dtype=float), closed=False)
+        if outline.contains_point(slots[LEADER]):
             return ring
     return around([LEADER, *followers])
 
@@ -366,7 +366,9 @@ def _paths_figure(scenario: Scenario, record: RunRecord, doc: Mapping[str, Any])
             ax.plot(p[:, 0], p[:, 1], color=colour, linewidth=1.3, label=f"vessel {v}", zorder=2)
 
     final = {v: p[-1] for v, p in poses.items()}
-    ring = [v for v in _polygon_order(formation) if v in final]
+    # the slots as the schedule has them at the end (formation changes move them)
+    slots = {v: scenario.schedule.slot(v, t_final)[0] for v in formation.vessels}
+    ring = [v for v in _polygon_order(formation, slots) if v in final]
     if len(ring) >= 2:
         xy = np.array([final[v][:2] for v in [*ring, ring[0]]], dtype=float)
         # A light fill, so that the outline never reads as a link where the two coincide.
@@ -397,7 +399,7 @@ def _paths_figure(scenario: Scenario, record: RunRecord, doc: Mapping[str, Any])
     if LEADER in final:
         lx, ly = final[LEADER][0], final[LEADER][1]
         for v in formation.followers:
-            sx, sy = formation.slots[v]
+            sx, sy = slots[v]
             ax.scatter(
                 lx + sx,
                 ly + sy,

@@ -183,7 +183,11 @@ def run_metrics(
     scenario: Scenario, rows: Track | RunRecord | Iterable[StateMessage]
 ) -> FleetMetrics:
     return fleet_metrics(
-        scenario.formation, rows, scenario.metrics.tolerance_m, scenario.metrics.final_window_s
+        scenario.formation,
+        rows,
+        scenario.metrics.tolerance_m,
+        scenario.metrics.final_window_s,
+        scenario.schedule,
     )
 
 

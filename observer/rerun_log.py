@@ -44,6 +44,7 @@ from rerun.chunk import Chunk
 
 from common.config import Scenario
 from common.graph import LEADER
+from common.metrics import edge_errors
 from common.palette import vessel_colour
 from common.record import NO_LAW, RunRecord
 from common.simulation import LeaderStepper
@@ -296,6 +297,7 @@ class FleetLogger:
         ring = sorted(followers, key=lambda v: np.arctan2(fm.slots[v][1], fm.slots[v][0]))
         self.ring = np.array([col[v] for v in [*ring, ring[0]]], dtype=np.int64)
         self.slots = np.array([fm.slots[v] for v in followers], dtype=float).reshape(-1, 2)
+        self.schedule = None if sc.schedule.static else sc.schedule
         c = _kinds_of_component()
         strips, scalars = c["strips"], c["scalars"]
         self.kinds = {
@@ -484,9 +486,16 @@ class FleetLogger:
         new = p.present[:, fi] & p.present[:, ni] & ~p.done
         e, r = np.nonzero(new.T)
         if len(e):
-            d = p.pose[r, fi[e]] - p.pose[r, ni[e]] - self.edge_offsets[e]
-            self._emit("position", e, p.steps[r], np.hypot(d[:, 0], d[:, 1]))
-            self._emit("heading", e, p.steps[r], d[:, 2])
+            if self.schedule is None:
+                offsets = self.edge_offsets[e]
+            else:  # the slots move: each row against the offsets of its own time
+                at = self.schedule.slots_at(self.vessels, p.steps[r] * self.scenario.dt)
+                rows = np.arange(len(r))
+                offsets = np.zeros((len(r), 3))
+                offsets[:, :2] = at[rows, fi[e]] - at[rows, ni[e]]
+            position, heading = edge_errors(p.pose[r, fi[e]] - p.pose[r, ni[e]] - offsets)
+            self._emit("position", e, p.steps[r], position)
+            self._emit("heading", e, p.steps[r], heading)
         p.done |= new
         complete = p.present.all(axis=1)
         shaped = np.nonzero(complete & (p.steps % SHAPE_EVERY == 0))[0]
@@ -499,7 +508,12 @@ class FleetLogger:
         one = np.zeros(len(steps), dtype=np.int64)
         xy = pose[:, :, :2]
         leader = xy[:, self.vessels.index(LEADER)]
-        self._emit("slots", one, steps, (leader[:, None, :] + self.slots).astype(np.float32))
+        slots = (
+            self.slots
+            if self.schedule is None
+            else self.schedule.slots_at(self.scenario.formation.followers, steps * self.scenario.dt)
+        )
+        self._emit("slots", one, steps, (leader[:, None, :] + slots).astype(np.float32))
         self._emit("formation", one, steps, xy[:, self.ring].astype(np.float32))
         fi, ni = self.edge_ends
         arrows = np.stack([xy[:, ni], xy[:, fi] - xy[:, ni]], axis=2).astype(np.float32)

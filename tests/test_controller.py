@@ -9,12 +9,14 @@ import math
 import numpy as np
 import pytest
 
-from common.config import Scenario
+from common.config import Scenario, parse_scenario
 from common.controller import ControllerParams, NeighbourInput, clip, control, saturate
+from common.formation_schedule import FormationChange
 from common.messages import StateMessage
 from common.model import VesselState, body_acceleration, rk4_step, rotate
 from common.simulation import simulate
 from common.vessel import relative_pose
+from tests.conftest import scenario_data
 
 H = 1e-5
 
@@ -40,9 +42,18 @@ def controller_at(
 ):
     """z and s of `vessel` at t + h: own plant integrated with the step's inputs held."""
     nbrs = []
+    t = nbr_msgs[vessel].t + h
     for e in sc.formation.in_edges[vessel]:
         q, qd, qdd, qddd = taylor(nbr_msgs[e.neighbour], h)
-        nbrs.append(NeighbourInput(e.weight, e.offset, relative_pose(own, q), qd, qdd, qddd))
+        offset = e.offset
+        if not sc.schedule.static:
+            # the neighbour's slot trajectory q_j + l_ij(t), as the follower hands it over
+            (l1, l2), *ls = sc.schedule.offset(vessel, e.neighbour, t)
+            offset = (l1, l2, 0.0)
+            qd, qdd, qddd = (
+                (a[0] + b[0], a[1] + b[1], a[2]) for a, b in zip((qd, qdd, qddd), ls, strict=True)
+            )
+        nbrs.append(NeighbourInput(e.weight, offset, relative_pose(own, q), qd, qdd, qddd))
     return control(sc.model, gains, own.theta, (own.vx, own.vy, own.omega), nbrs, sc.dt), nbrs
 
 
@@ -57,7 +68,7 @@ def samples(sc: Scenario, rows: list[StateMessage], every: int = 37):
 
 def finite_difference_check(sc: Scenario):
     rows = simulate(sc)
-    checked = {"eq9": 0, "yaw": 0, "sliding": 0, "hybrid": 0}
+    checked = {"eq9": 0, "yaw": 0, "sliding": 0, "hybrid": 0, "s3": 0, "blend": 0}
     for msgs, v in samples(sc, rows):
         m = msgs[v]
         d = m.diagnostics
@@ -89,12 +100,25 @@ def finite_difference_check(sc: Scenario):
         assert out0.psi == pytest.approx(g[1], rel=1e-9, abs=1e-9)  # psi = g2 (eq. 12)
         checked["eq9"] += 1
 
-        # yaw law (13): z3' = -k2 sat(z3) wherever tau2 is not clipped
-        if abs(d.tau2) < gains.tau2_max - 1e-9:
+        # which law: the turn rate past the threshold, and the band where the laws are blended
+        turn = abs(w if gains.law_switch == "own" else qd_n[2]) - gains.singularity_eps
+        if 0.0 <= turn < gains.switch_blend:
+            checked["blend"] += 1
+            continue
+        tau2_free = abs(d.tau2) < gains.tau2_max - 1e-9
+        if d.law == "sliding" and tau2_free:
+            # yaw law (13): z3' = -k2 sat(z3)
             assert dz[2] == pytest.approx(
                 -gains.k2 * saturate(d.z3, gains.boundary_layer), abs=1e-5
             )
             checked["yaw"] += 1
+        if d.law == "hybrid" and tau2_free:
+            # hybrid yaw: s3 = z3 + kappa z2, s3' = -k2 sat(s3) (kappa = 0: the paper's (13))
+            s3 = d.z3 + gains.kappa * d.z2
+            assert dz[2] + gains.kappa * dz[1] == pytest.approx(
+                -gains.k2 * saturate(s3, gains.boundary_layer), abs=1e-5
+            )
+            checked["s3"] += 1
         if abs(d.tau1) < gains.tau1_max - 1e-9:
             if d.law == "sliding":
                 # equivalent control (18)-(19): s' = -k1 sat(s)
@@ -114,6 +138,28 @@ def finite_difference_check(sc: Scenario):
 def test_eq9_and_reaching_laws_along_the_paper_trajectory(paper: Scenario) -> None:
     checked = finite_difference_check(paper)
     assert checked["eq9"] > 300 and checked["yaw"] > 300 and checked["sliding"] > 200
+
+
+@pytest.mark.parametrize("name", ["straight_line", "large_fleet"])
+def test_lateral_law_and_the_blend_along_other_scenarios(name: str) -> None:
+    """kappa > 0 switched on the reference's turn rate: s3' = -k2 sat(s3) on the hybrid
+    branch (straight_line is hybrid throughout), the paper's laws elsewhere, blended between."""
+    sc = parse_scenario(scenario_data(name), name)
+    assert sc.gains.kappa > 0 and sc.gains.law_switch == "reference"
+    checked = finite_difference_check(sc)
+    assert checked["eq9"] > 300 and checked["s3"] > 100 and checked["hybrid"] > 100
+    if name == "large_fleet":
+        assert checked["sliding"] > 100 and checked["yaw"] > 100 and checked["blend"] > 5
+
+
+def test_eq9_and_the_laws_hold_while_the_formation_changes(paper: Scenario) -> None:
+    """With moving slots, z of eq. 5 is taken against q_j + l_ij(t): its finite differences
+    still match eq. 9 with the offsets' derivatives in Q', Q'' and Q''', and the laws hold."""
+    change = FormationChange(4.0, 6.0, {1: (0.0, 3.0), 2: (0.0, 6.0), 3: (0.0, -3.0),
+                                         4: (0.0, -6.0)})
+    sc = dataclasses.replace(paper, formation_changes=(change,), duration=12.0)
+    checked = finite_difference_check(sc)
+    assert checked["eq9"] > 100 and checked["sliding"] > 50 and checked["yaw"] > 50
 
 
 def test_eq9_with_unequal_lambdas(paper: Scenario) -> None:
@@ -161,3 +207,47 @@ def test_clip_is_max_of_min_to_the_bit(limit: float) -> None:
         sat = max(-1.0, min(1.0, x / limit)) if limit < math.inf else None
         if sat is not None:
             assert saturate(x, limit) == sat, (x, limit)
+
+
+def test_reference_switch_looks_at_the_neighbours_turn_rate(paper: Scenario) -> None:
+    gains = dataclasses.replace(paper.gains, kappa=1.0, law_switch="reference", switch_blend=0.0)
+
+    def nb(turn: float) -> NeighbourInput:
+        return NeighbourInput(
+            1.0, (3.0, 3.0, 0.0), (2.0, 2.5, 0.1), (0.9, 0.0, turn), (0.0, 0.0, 0.0),
+            (0.0, 0.0, 0.0),
+        )
+
+    # own omega turning, reference straight: hybrid; own omega still, reference turning: sliding
+    assert control(paper.model, gains, 0.1, (0.8, 0.0, 0.5), [nb(0.0)], paper.dt).law == "hybrid"
+    assert control(paper.model, gains, 0.1, (0.8, 0.0, 0.05), [nb(0.5)], paper.dt).law == "sliding"
+    # kappa = 0 on the hybrid branch is the paper's yaw law (13) to the bit
+    paper_law = control(paper.model, paper.gains, 0.1, (0.8, 0.0, 0.05), [nb(0.0)], paper.dt)
+    k0 = dataclasses.replace(gains, kappa=0.0, law_switch="own")
+    assert control(paper.model, k0, 0.1, (0.8, 0.0, 0.05), [nb(0.0)], paper.dt) == paper_law
+    # kappa > 0 turns a vessel left of its slot (z2 > 0 in its frame) to the right
+    left = NeighbourInput(1.0, (0.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.5, 0.0, 0.0),
+                          (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    out = control(paper.model, gains, 0.0, (0.5, 0.0, 0.0), [left], paper.dt)
+    assert out.law == "hybrid" and out.z2 > 0 and out.tau2 < 0
+
+
+def test_blend_makes_the_inputs_continuous_across_the_switch(paper: Scenario) -> None:
+    """Sweeping the reference's turn rate through singularity_eps: without a blend the inputs
+    jump where the law changes; with one they move by no more than the sweep's step allows."""
+
+    def inputs(blend: float) -> np.ndarray:
+        gains = dataclasses.replace(paper.gains, kappa=1.0, law_switch="reference",
+                                    switch_blend=blend)
+        out = []
+        for turn in np.linspace(0.05, 0.4, 3501):
+            nb = NeighbourInput(1.0, (3.0, 3.0, 0.0), (2.9, 3.1, 0.02), (0.9, 0.05, turn),
+                                (0.0, 0.3, 0.0), (0.0, 0.0, 0.0))
+            r = control(paper.model, gains, 0.05, (0.9, 0.01, 0.3), [nb], paper.dt)
+            out.append((r.tau1, r.tau2))
+        return np.array(out)
+
+    hard = np.abs(np.diff(inputs(0.0), axis=0)).max()
+    soft = np.abs(np.diff(inputs(0.2), axis=0)).max()
+    assert hard > 0.05
+    assert soft < 0.01

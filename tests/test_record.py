@@ -101,7 +101,8 @@ def per_row_edge_series(sc: Scenario, rows: list[StateMessage]) -> list[EdgeSeri
             dy = pi[k][1] - pj[k][1] - e.offset[1]
             d = math.hypot(dx, dy)
             pos.append(math.inf if math.isnan(d) else d)
-            head.append(pi[k][2] - pj[k][2] - e.offset[2])
+            # the heading error within [-pi, pi)
+            head.append((pi[k][2] - pj[k][2] - e.offset[2] + math.pi) % (2 * math.pi) - math.pi)
         out.append(EdgeSeries(e.name, np.array([times[k] for k in steps]), np.array(pos),
                               np.array(head)))
     return out

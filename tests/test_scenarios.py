@@ -40,25 +40,46 @@ def test_paper_equivalent_control_also_converges(paper: Scenario) -> None:
     assert m.converged and m.final_error_m < 0.01
 
 
-def test_straight_line_runs_on_the_hybrid_law_and_stays_bounded() -> None:
+def test_straight_line_converges_laterally_from_metres_beside_the_slots() -> None:
     sc = parse_scenario(scenario_data("straight_line"))
     rows = simulate(sc)
+    starts = {e.name: s.position[0] for e, s in zip(sc.formation.edges,
+                                                    edge_series(sc.formation, rows), strict=True)}
+    assert min(starts.values()) > 2.0  # several metres from the slots
     followers = [r for r in rows if r.vessel != 0]
-    hybrid = sum(r.diagnostics.law == "hybrid" for r in followers)
-    assert hybrid / len(followers) > 0.8
-    assert all(np.isfinite(r.pose).all() and np.isfinite(r.nu).all() for r in rows)
+    # hybrid but where a follower's neighbour (itself a follower) turns while it corrects
+    assert sum(r.diagnostics.law == "hybrid" for r in followers) / len(followers) > 0.8
+    m = metrics(sc, rows)
+    assert m.converged
+    for name, e in m.edges.items():
+        assert e.final_error_m < 0.01, name
+
+
+def test_the_papers_hybrid_law_leaves_the_lateral_error_on_a_straight_line() -> None:
+    """kappa = 0 (the paper's law): z2 is uncontrolled, the along-track error alone vanishes."""
+    sc = parse_scenario(scenario_data("straight_line"))
+    sc = dataclasses.replace(sc, gains=dataclasses.replace(sc.gains, kappa=0.0, law_switch="own"))
+    rows = simulate(sc)
     for s in edge_series(sc.formation, rows):
-        # bounded: no error grows much beyond where it started, and it ends steady (z2, the
-        # lateral error, is left uncontrolled by the hybrid law, so it need not vanish)
-        assert s.position.max() <= 1.1 * s.position[0], s.name
-        late = s.position[s.t >= 20.0]
-        assert late.max() - late.min() < 0.01, s.name
-        assert abs(s.heading[-1]) < 0.01, s.name
-    # along the line the formation holds: x errors converge, only the lateral one stays
+        assert s.position.max() <= 1.1 * s.position[0], s.name  # bounded
     last = {r.vessel: r.pose for r in rows if r.step == sc.steps}
+    lateral = []
     for e in sc.formation.edges:
         dx = last[e.follower][0] - last[e.neighbour][0] - e.offset[0]
         assert abs(dx) < 0.01, e.name
+        lateral.append(abs(last[e.follower][1] - last[e.neighbour][1] - e.offset[1]))
+    assert max(lateral) > 1.0
+
+
+def test_two_hundred_random_starts_on_a_straight_line_all_converge() -> None:
+    """Monte Carlo on the straight leader path: positions anywhere in a 10 m box around the
+    slots, headings within +-1 rad of the path's."""
+    sc = parse_scenario(scenario_data("straight_line"))
+    box = PoseBox(-5.0, 5.0, -5.0, 5.0, -1.0, 1.0)
+    draws = draw_initial_poses(sorted(sc.followers), box, seed=9, draws=200)
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        results = list(pool.map(_converges, [with_initial_poses(sc, d) for d in draws]))
+    assert sum(results) == 200
 
 
 DISTURBANCES = [
