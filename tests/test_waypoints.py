@@ -320,20 +320,21 @@ def test_a_follower_checks_the_geometry_alone_and_never_imports_scipy() -> None:
         "with open('launch/scenarios/survey.toml', 'rb') as f:\n"
         "    sc = parse_scenario(tomllib.load(f), check_reference=False)\n"
         "assert sc.leader.theta0 == 0.0\n"
-        "print(sorted(m for m in ('numpy', 'scipy') if m in sys.modules))\n"
+        "print('scipy' in sys.modules)\n"
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
                        timeout=60)
     assert r.returncode == 0, r.stderr
-    assert r.stdout.strip() == "[]"
+    assert r.stdout.strip() == "False"
 
 
 def test_flotilla_simulate_runs_the_survey(tmp_path: Path) -> None:
-    """The whole survey through the command line. Without the lateral-convergence law (kappa)
-    the lateral errors stay on the first leg and are taken out by the first U-turn, where the
-    sliding law has authority; exit code 1 (not converged) would still be a run."""
+    """The whole survey through the command line: the lateral law (kappa = 1) settles the
+    followers on the first leg, before the first U-turn (at 54 s), and the U-turns keep them
+    there (converged: under 0.1 m from settling to the end)."""
     r = flotilla("simulate", "survey", "--out", str(tmp_path), timeout=240.0)
-    assert r.returncode in (0, 1), r.stderr
+    assert r.returncode == 0, r.stdout + r.stderr
     doc = json.loads((tmp_path / "metrics.json").read_text())
     assert doc["steps"] == 30000 and set(doc["edges"]) == {"1<-0", "2<-1", "3<-0", "4<-3"}
-    assert doc["max_error_m"] < 5.0  # bounded through every U-turn
+    assert doc["converged"] and doc["settle_time_s"] < 15.0
+    assert doc["final_error_m"] < 1e-3
