@@ -21,8 +21,10 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:
+    import numpy as np
 
 Vec2 = tuple[float, float]
 
@@ -65,6 +67,8 @@ def smoothstep(r: float) -> tuple[float, float, float, float]:
 
 
 def _smoothstep_array(r: np.ndarray) -> np.ndarray:
+    import numpy as np
+
     r = np.clip(r, 0.0, 1.0)
     return r**4 * (35.0 - 84.0 * r + 70.0 * r * r - 20.0 * r**3)
 
@@ -127,6 +131,9 @@ class FormationSchedule:
 
     def slots_at(self, vessels: tuple[int, ...], t: np.ndarray) -> np.ndarray:
         """Every vessel's slot at every time in t: shape (len(t), len(vessels), 2)."""
+        # numpy only here, for the results: a vessel process steps without it
+        import numpy as np
+
         t = np.asarray(t, dtype=float)
         out = np.empty((len(t), len(vessels), 2))
         out[:] = np.array([self.initial[v] for v in vessels], dtype=float).reshape(-1, 2)
@@ -143,6 +150,8 @@ class FormationSchedule:
 
     def offsets_at(self, follower: int, neighbour: int, t: np.ndarray) -> np.ndarray:
         """l_ij at every time in t, as rows [lx, ly, 0]: shape (len(t), 3)."""
+        import numpy as np
+
         s = self.slots_at((follower, neighbour), t)
         out = np.zeros((len(s), 3))
         out[:, :2] = s[:, 0] - s[:, 1]

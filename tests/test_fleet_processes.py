@@ -107,6 +107,34 @@ def test_realtime_paper_converges(tmp_path: Path) -> None:
     assert rows["/links/4_from_3/age_ms"] > 2900
 
 
+def test_lockstep_survey_with_formation_changes_equals_the_reference(tmp_path: Path) -> None:
+    """The waypoint mission and its two formation changes, as processes: equal to simulate."""
+    sc = parse_scenario(scenario_data("survey_formations"), "survey_formations")
+    assert len(sc.formation_changes) == 2
+    r = flotilla("run", "survey_formations", "--out", str(tmp_path), "--quiet", timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert_equal_to_reference(tmp_path, simulate(sc), sc.dt)
+
+
+def test_realtime_follows_a_formation_change(tmp_path: Path) -> None:
+    """The paper's square becomes a line abreast from 12 s over 10 s, in realtime: the fleet
+    ends in the line, and the metrics measure it against the slots as they moved."""
+    line = {"1": [0.0, 3.0], "2": [0.0, 6.0], "3": [0.0, -3.0], "4": [0.0, -6.0]}
+    path = variant(tmp_path, "paper", formation_change=[
+        {"at_s": 12.0, "duration_s": 10.0, "slots": line}
+    ])
+    r = flotilla("run", str(path), "--clock", "realtime", "--out", str(tmp_path / "run"),
+                 "--quiet", "--viewer", "none")
+    assert r.returncode == 0, r.stdout + r.stderr
+    doc = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert doc["converged"] and doc["final_error_m"] < 0.05
+    last = {m.vessel: m.pose for m in read_trajectory(tmp_path / "run" / "trajectory.csv", 0.01)
+            if m.step == 3000}
+    for v, slot in line.items():
+        rel = np.array(last[int(v)][:2]) - np.array(last[0][:2])
+        assert np.allclose(rel, slot, atol=0.05), v
+
+
 # -- lifetimes -----------------------------------------------------------------------------
 
 

@@ -320,12 +320,15 @@ def test_a_follower_checks_the_geometry_alone_and_never_imports_scipy() -> None:
         "with open('launch/scenarios/survey.toml', 'rb') as f:\n"
         "    sc = parse_scenario(tomllib.load(f), check_reference=False)\n"
         "assert sc.leader.theta0 == 0.0\n"
-        "print('scipy' in sys.modules)\n"
+        "import agents.realtime, agents.lockstep\n"
+        "from common.simulation import make_follower\n"
+        "make_follower(sc, 1)\n"
+        "print('scipy' in sys.modules, 'numpy' in sys.modules)\n"
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
                        timeout=60)
     assert r.returncode == 0, r.stderr
-    assert r.stdout.strip() == "False"
+    assert r.stdout.strip() == "False False"  # nor numpy: a vessel process starts in 0.13 s
 
 
 def test_flotilla_simulate_runs_the_survey(tmp_path: Path) -> None:
