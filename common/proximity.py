@@ -1,0 +1,340 @@
+"""Closest approach: how near the vessels of a fleet came to each other.
+
+For every pair of vessels a < b (the leader included) it measures the minimum over the run of
+the centre-to-centre distance |(x_a, y_a) - (x_b, y_b)| in the inertial frame, over the steps
+at which both vessels are in the track (`present`) with a finite position, and the first step
+at which that minimum happened. The clearance is that distance less two hull radii (the hulls
+as circles: a negative clearance is an overlap); a pair is a violation when its distance is
+below the safety distance.
+
+Computed on a run's Track (common.record), a block of steps at a time (ApproachTracker.add;
+`closest_approach` for a whole track), so memory is bounded by BLOCK_ELEMENTS whatever the
+run's length, and the result does not depend on how the steps are cut into blocks or in what
+order they come (ties go to the earliest step). Two ways, the same numbers:
+
+- every pair, by brute force over blocks of steps: O(steps x pairs), vectorized. Used when the
+  fleet has at most BRUTE_FORCE_PAIRS pairs (about 180 vessels), or when every pair is asked
+  for (`keep=None`).
+- pruned, for larger fleets: per step a k-d tree (scipy.spatial.cKDTree) of the vessels gives
+  only the pairs within r = max(safety distance, the `keep`-th smallest minimum found so far);
+  r never grows. A pair among the `keep` closest of the run, or closer than the safety
+  distance, is within r at the step of its minimum, so those pairs are exact; the others are
+  not needed. About O(vessels log vessels) per step. The result holds the `keep` closest
+  pairs (`every_pair` False) and the exact count of violations.
+
+Pure: numpy and scipy, no I/O.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from common.record import Track
+
+# float64 elements per temporary array of a brute-force block: a block of steps is cut so that
+# steps x pairs stays below this (2 MB per array, two at a time; measured at 100 vessels,
+# 1.5 times as fast as 8 MB blocks, and blocks of a few steps cost more per step)
+BLOCK_ELEMENTS = 1 << 18
+# above this many pairs (and unless every pair is asked for) the pruned computation is used
+BRUTE_FORCE_PAIRS = 1 << 14
+
+
+@dataclass(frozen=True, slots=True)
+class Approach:
+    """One pair's closest approach: vessel ids a < b, the distance, the clearance (distance
+    less two hull radii), and the first step (and its time) at which it happened."""
+
+    a: int
+    b: int
+    distance_m: float
+    clearance_m: float
+    step: int
+    t_s: float
+
+    @property
+    def name(self) -> str:
+        return f"{self.a}-{self.b}"
+
+
+@dataclass(frozen=True, slots=True)
+class ClosestApproach:
+    """The closest approach of a fleet's pairs.
+
+    `pairs`: closest first (ties: earliest, then by vessel ids). With `every_pair`, every pair
+    of vessels that was ever in the track together; otherwise the `keep` closest (so every
+    violation, if there are at most `keep`). `violation_count` counts the pairs closer than
+    `safety_distance_m`, exactly, in both cases.
+    """
+
+    vessels: tuple[int, ...]
+    hull_radius_m: float
+    safety_distance_m: float
+    pairs: tuple[Approach, ...]
+    every_pair: bool
+    violation_count: int
+
+    @property
+    def closest(self) -> Approach | None:
+        return self.pairs[0] if self.pairs else None
+
+    @property
+    def violations(self) -> tuple[Approach, ...]:
+        """The pairs in `pairs` closer than the safety distance, closest first."""
+        return tuple(p for p in self.pairs if p.distance_m < self.safety_distance_m)
+
+    @property
+    def pair_count(self) -> int:
+        """Pairs of vessels in the fleet."""
+        n = len(self.vessels)
+        return n * (n - 1) // 2
+
+
+class ApproachTracker:
+    """Closest approach of `vessels`, fed with tracks of any steps (ApproachTracker.add).
+
+    `keep`: None for every pair (brute force, whatever the size); otherwise at least the
+    `keep` closest pairs and every violation are exact, and a fleet of more than
+    `brute_force_pairs` pairs is pruned (module docstring). A step is paired within one
+    added track: a step split over two tracks is not paired across them (give whole steps).
+    """
+
+    def __init__(
+        self,
+        vessels: Sequence[int],
+        hull_radius_m: float,
+        safety_distance_m: float,
+        keep: int | None = None,
+        brute_force_pairs: int = BRUTE_FORCE_PAIRS,
+    ) -> None:
+        if keep is not None and keep < 1:
+            raise ValueError(f"keep {keep}: must be at least 1")
+        self.vessels = tuple(vessels)
+        self.hull_radius_m = hull_radius_m
+        self.safety_distance_m = safety_distance_m
+        self.keep = keep
+        nv = len(self.vessels)
+        self.pruned = keep is not None and nv * (nv - 1) // 2 > brute_force_pairs
+        if self.pruned:
+            # the pairs found so far, by key a * nv + b (columns a < b), sorted
+            self._key = np.zeros(0, dtype=np.int64)
+            ia = ib = np.zeros(0, dtype=np.int64)
+        else:
+            ia, ib = np.triu_indices(nv, 1)
+            self._key = ia.astype(np.int64) * nv + ib
+        self._ia, self._ib = ia.astype(np.int64), ib.astype(np.int64)
+        self._d2 = np.full(len(self._key), np.inf)  # squared distance of the minimum
+        self._step = np.full(len(self._key), -1, dtype=np.int64)
+        self._t = np.full(len(self._key), np.nan)
+
+    def add(self, track: Track) -> None:
+        if track.vessels != self.vessels:
+            raise ValueError(f"track of vessels {track.vessels}, expected {self.vessels}")
+        if len(track.steps) == 0 or len(self.vessels) < 2:
+            return
+        xy = track.pose[:, :, :2]
+        valid = track.present & np.isfinite(xy).all(axis=2)
+        if self.pruned:
+            self._add_pruned(track, xy, valid)
+        else:
+            self._add_brute(track, xy, valid)
+
+    # --- every pair -----------------------------------------------------------------------
+
+    def _add_brute(self, track: Track, xy: np.ndarray, valid: np.ndarray) -> None:
+        ia, ib = self._ia, self._ib
+        cols = np.arange(len(ia))
+        rows = max(1, BLOCK_ELEMENTS // len(ia))
+        for lo in range(0, len(track.steps), rows):
+            sl = slice(lo, lo + rows)
+            d2 = _pair_d2(*_coordinates(xy[sl], valid[sl]), ia, ib)
+            r = d2.argmin(axis=0)  # the first of equal minima: the earliest row
+            best = d2[r, cols]
+            steps = track.steps[sl][r]
+            self._merge_dense(best, steps, track.t[sl][r, ia])
+
+    def _merge_dense(self, d2: np.ndarray, steps: np.ndarray, t: np.ndarray) -> None:
+        better = np.isfinite(d2) & (
+            (d2 < self._d2) | ((d2 == self._d2) & (steps < self._step))
+        )
+        self._d2[better] = d2[better]
+        self._step[better] = steps[better]
+        self._t[better] = t[better]
+
+    # --- pruned ---------------------------------------------------------------------------
+
+    def _add_pruned(self, track: Track, xy: np.ndarray, valid: np.ndarray) -> None:
+        assert self.keep is not None
+        nv = len(self.vessels)
+        safety2 = self.safety_distance_m**2
+        for r in range(len(track.steps)):
+            cols = np.flatnonzero(valid[r])
+            if len(cols) < 2:
+                continue
+            pts = xy[r, cols]
+            tree = cKDTree(pts)
+            kth = _kth_smallest(self._d2, self.keep)
+            radius2 = max(safety2, kth)
+            if np.isfinite(radius2):
+                found = tree.query_pairs(np.sqrt(radius2), output_type="ndarray")
+            else:
+                # fewer than `keep` pairs known: each vessel with its `keep` nearest holds the
+                # step's `keep` closest pairs; with those within the safety distance
+                k = min(self.keep + 1, len(cols))
+                _, near = tree.query(pts, k=k)
+                near = np.asarray(near).reshape(len(cols), k)
+                i = np.repeat(np.arange(len(cols)), k - 1)
+                j = near[:, 1:].ravel()
+                found = np.concatenate(
+                    [
+                        np.stack([i, j], axis=1),
+                        tree.query_pairs(self.safety_distance_m, output_type="ndarray"),
+                    ]
+                )
+            if len(found) == 0:
+                continue
+            a = cols[np.minimum(found[:, 0], found[:, 1])]
+            b = cols[np.maximum(found[:, 0], found[:, 1])]
+            keep = a != b  # a point found as its own neighbour (coincident points)
+            a, b = a[keep], b[keep]
+            d2 = _pair_d2(*_coordinates(xy[r : r + 1], valid[r : r + 1]), a, b)[0]
+            within = d2 <= radius2
+            a, b, d2 = a[within], b[within], d2[within]
+            if len(a) == 0:
+                continue
+            step = np.full(len(a), track.steps[r], dtype=np.int64)
+            self._merge_sparse(a * nv + b, d2, step, track.t[r, a])
+
+    def _merge_sparse(
+        self, key: np.ndarray, d2: np.ndarray, step: np.ndarray, t: np.ndarray
+    ) -> None:
+        """Fold pairs (any order, repeats allowed) into the known pairs, then drop the pairs
+        that can no longer matter (farther than the pruning radius)."""
+        key = np.concatenate([self._key, key])
+        d2 = np.concatenate([self._d2, d2])
+        step = np.concatenate([self._step, step])
+        t = np.concatenate([self._t, t])
+        # per key the smallest d2, then the earliest step
+        order = np.lexsort((step, d2, key))
+        key, d2, step, t = key[order], d2[order], step[order], t[order]
+        first = np.ones(len(key), dtype=bool)
+        first[1:] = key[1:] != key[:-1]
+        key, d2, step, t = key[first], d2[first], step[first], t[first]
+        assert self.keep is not None
+        radius2 = max(self.safety_distance_m**2, _kth_smallest(d2, self.keep))
+        near = d2 <= radius2
+        nv = len(self.vessels)
+        self._key, self._d2, self._step, self._t = key[near], d2[near], step[near], t[near]
+        self._ia, self._ib = self._key // nv, self._key % nv
+
+    # --- result ---------------------------------------------------------------------------
+
+    def result(self) -> ClosestApproach:
+        seen = np.flatnonzero(np.isfinite(self._d2))
+        d = np.sqrt(self._d2[seen])
+        ia, ib, step, t = self._ia[seen], self._ib[seen], self._step[seen], self._t[seen]
+        ids = np.array(self.vessels, dtype=np.int64)
+        a, b = ids[ia], ids[ib]
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        order = np.lexsort((hi, lo, step, d))
+        violation_count = int((d < self.safety_distance_m).sum())
+        if self.keep is not None:
+            order = order[: self.keep]
+        r2 = 2.0 * self.hull_radius_m
+        pairs = tuple(
+            Approach(int(lo[i]), int(hi[i]), float(d[i]), float(d[i]) - r2, int(step[i]),
+                     float(t[i]))
+            for i in order.tolist()
+        )
+        return ClosestApproach(
+            self.vessels,
+            self.hull_radius_m,
+            self.safety_distance_m,
+            pairs,
+            self.keep is None,
+            violation_count,
+        )
+
+
+def _coordinates(xy: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """x and y (S, V), contiguous, NaN where not valid."""
+    x, y = np.array(xy[:, :, 0]), np.array(xy[:, :, 1])
+    if not valid.all():
+        x[~valid] = np.nan
+        y[~valid] = np.nan
+    return x, y
+
+
+def _pair_d2(x: np.ndarray, y: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(S, P) squared distances of pairs (columns a, b) at each row, from _coordinates; inf
+    where either is not valid. The one formula of every computation here, so that they agree
+    to the bit."""
+    # np.take and in place: half the time of fancy indexing and new arrays
+    dx = np.take(x, a, axis=1)
+    dx -= np.take(x, b, axis=1)
+    dy = np.take(y, a, axis=1)
+    dy -= np.take(y, b, axis=1)
+    with np.errstate(over="ignore"):
+        dx *= dx
+        dy *= dy
+    dx += dy
+    np.copyto(dx, np.inf, where=np.isnan(dx))
+    return dx
+
+
+def _kth_smallest(d2: np.ndarray, k: int) -> float:
+    """The k-th smallest of d2 (inf where fewer than k are finite)."""
+    if len(d2) < k:
+        return float("inf")
+    return float(np.partition(d2, k - 1)[k - 1])
+
+
+def closest_approach(
+    track: Track, hull_radius_m: float, safety_distance_m: float, keep: int | None = None
+) -> ClosestApproach:
+    """The closest approach of the pairs of a whole track (see ApproachTracker)."""
+    tracker = ApproachTracker(track.vessels, hull_radius_m, safety_distance_m, keep)
+    tracker.add(track)
+    return tracker.result()
+
+
+def fleet_minimum(
+    xy: np.ndarray, valid: np.ndarray, brute_force_pairs: int = BRUTE_FORCE_PAIRS
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per row (a step): the smallest distance between two valid vessels and the columns of
+    that pair, a < b; (inf, -1, -1) for a row with fewer than two. xy (S, V, 2), valid (S, V)."""
+    n, nv = valid.shape
+    dist = np.full(n, np.inf)
+    ca = np.full(n, -1, dtype=np.int64)
+    cb = np.full(n, -1, dtype=np.int64)
+    valid = valid & np.isfinite(xy).all(axis=2)
+    if nv < 2 or n == 0:
+        return dist, ca, cb
+    if nv * (nv - 1) // 2 <= brute_force_pairs:
+        ia, ib = np.triu_indices(nv, 1)
+        rows = max(1, BLOCK_ELEMENTS // len(ia))
+        for lo in range(0, n, rows):
+            d2 = _pair_d2(*_coordinates(xy[lo : lo + rows], valid[lo : lo + rows]), ia, ib)
+            p = d2.argmin(axis=1)
+            r = np.arange(len(p))
+            dist[lo : lo + rows] = np.sqrt(d2[r, p])
+            ca[lo : lo + rows], cb[lo : lo + rows] = ia[p], ib[p]
+        none = ~np.isfinite(dist)
+        ca[none], cb[none] = -1, -1
+        return dist, ca, cb
+    for k in range(n):
+        cols = np.flatnonzero(valid[k])
+        if len(cols) < 2:
+            continue
+        pts = xy[k, cols]
+        d, j = cKDTree(pts).query(pts, k=2)
+        # with coincident points a point may be given as its own second neighbour
+        other = np.where(j[:, 1] == np.arange(len(cols)), j[:, 0], j[:, 1])
+        i = int(np.argmin(d[:, 1]))
+        a, b = sorted((int(cols[i]), int(cols[other[i]])))
+        dx, dy = xy[k, a] - xy[k, b]
+        dist[k], ca[k], cb[k] = np.sqrt(dx * dx + dy * dy), a, b
+    return dist, ca, cb

@@ -1,0 +1,157 @@
+"""Closest approach (common/proximity.py) against a brute-force loop."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+
+from common.proximity import ApproachTracker, closest_approach, fleet_minimum
+from common.record import Track
+
+HULL, SAFETY = 0.2, 0.5
+
+
+def random_track(vessels: int, steps: int, seed: int, spread: float = 3.0) -> Track:
+    """Vessels wandering in a small box (so that pairs come close), with gaps: absent
+    messages, and a few present ones with a non-finite position (a diverged vessel)."""
+    rng = np.random.default_rng(seed)
+    ids = tuple(sorted(rng.choice(50, vessels, replace=False).tolist()))
+    walk = np.cumsum(rng.normal(0.0, 0.05, (steps, vessels, 3)), axis=0)
+    pose = walk + rng.uniform(-spread, spread, (1, vessels, 3))
+    present = rng.random((steps, vessels)) > 0.2
+    present[:, 0] &= np.arange(steps) % 7 != 0  # a vessel with a regular gap
+    pose[~present] = np.nan
+    bad = rng.random((steps, vessels)) < 0.01
+    pose[bad & present, 0] = np.inf
+    step_ids = np.sort(rng.choice(10 * steps, steps, replace=False)).astype(np.int64)
+    t = np.where(present, step_ids[:, None] * 0.01, np.nan)
+    return Track(ids, step_ids, present, t, pose)
+
+
+def brute(track: Track) -> dict[tuple[int, int], tuple[float, int, float]]:
+    """(a, b) -> (distance, step, t) of the first minimum, by a loop over every step and pair."""
+    out: dict[tuple[int, int], tuple[float, int, float]] = {}
+    nv = len(track.vessels)
+    for r in range(len(track.steps)):
+        for i in range(nv):
+            for j in range(i + 1, nv):
+                if not (track.present[r, i] and track.present[r, j]):
+                    continue
+                xi, yi = track.pose[r, i, :2].tolist()
+                xj, yj = track.pose[r, j, :2].tolist()
+                if not all(math.isfinite(v) for v in (xi, yi, xj, yj)):
+                    continue
+                dx, dy = xi - xj, yi - yj
+                d = math.sqrt(dx * dx + dy * dy)
+                key = (track.vessels[i], track.vessels[j])
+                if key not in out or d < out[key][0]:
+                    out[key] = (d, int(track.steps[r]), float(track.t[r, i]))
+    return out
+
+
+def rows(track: Track, sl: slice | np.ndarray) -> Track:
+    return Track(track.vessels, track.steps[sl], track.present[sl], track.t[sl], track.pose[sl])
+
+
+def test_every_pair_is_the_brute_force_loop() -> None:
+    track = random_track(7, 300, seed=1)
+    want = brute(track)
+    got = closest_approach(track, HULL, SAFETY)
+    assert got.every_pair
+    assert {(p.a, p.b) for p in got.pairs} == set(want)
+    for p in got.pairs:
+        d, step, t = want[(p.a, p.b)]
+        assert (p.distance_m, p.step, p.t_s) == (d, step, t), p.name
+        assert p.clearance_m == p.distance_m - 2 * HULL
+    distances = [p.distance_m for p in got.pairs]
+    assert distances == sorted(distances)
+    assert got.closest == got.pairs[0]
+    below = sorted(d for d, _, _ in want.values() if d < SAFETY)
+    assert [p.distance_m for p in got.violations] == below
+    assert got.violation_count == len(below) > 0
+
+
+def test_blocks_in_any_order_give_the_same_result() -> None:
+    track = random_track(6, 200, seed=2)
+    whole = closest_approach(track, HULL, SAFETY)
+    tracker = ApproachTracker(track.vessels, HULL, SAFETY)
+    cuts = [0, 1, 17, 90, 91, 200]
+    blocks = [rows(track, slice(a, b)) for a, b in itertools.pairwise(cuts)]
+    for b in reversed(blocks):
+        tracker.add(b)
+    tracker.add(rows(track, slice(0, 0)))  # an empty block
+    assert tracker.result() == whole
+
+
+def test_ties_go_to_the_earliest_step() -> None:
+    pose = np.zeros((4, 2, 3))
+    pose[:, 1, 0] = [1.0, 0.3, 0.3, 2.0]  # the minimum, 0.3 m, twice
+    steps = np.array([0, 1, 2, 3])
+    t = np.tile((steps * 0.1)[:, None], (1, 2))
+    track = Track((0, 5), steps, np.ones((4, 2), dtype=bool), t, pose)
+    tracker = ApproachTracker((0, 5), HULL, SAFETY)
+    tracker.add(rows(track, slice(2, 4)))
+    tracker.add(rows(track, slice(0, 2)))
+    (p,) = tracker.result().pairs
+    assert (p.name, p.distance_m, p.step, p.t_s) == ("0-5", 0.3, 1, 0.1)
+    assert p.clearance_m == pytest.approx(-0.1)
+
+
+def test_pairs_never_together_are_left_out() -> None:
+    present = np.array([[True, True, False], [False, True, True]])
+    pose = np.zeros((2, 3, 3))
+    pose[:, :, 0] = [[0.0, 1.0, 0.0], [0.0, 1.0, 3.0]]
+    t = np.where(present, 0.0, np.nan)
+    track = Track((0, 1, 2), np.array([0, 1]), present, t, pose)
+    got = closest_approach(track, HULL, SAFETY)
+    assert [(p.name, p.distance_m) for p in got.pairs] == [("0-1", 1.0), ("1-2", 2.0)]
+    assert got.pair_count == 3
+
+
+@pytest.mark.parametrize("keep", [1, 5, 40])
+def test_pruned_equals_brute_force(keep: int) -> None:
+    # 40 vessels (780 pairs): pruned as soon as brute_force_pairs is below that
+    track = random_track(40, 120, seed=3, spread=6.0)
+    full = closest_approach(track, HULL, SAFETY)
+    brute_kept = ApproachTracker(track.vessels, HULL, SAFETY, keep)
+    pruned = ApproachTracker(track.vessels, HULL, SAFETY, keep, brute_force_pairs=10)
+    assert pruned.pruned and not brute_kept.pruned
+    brute_kept.add(track)
+    for lo in range(0, 120, 25):
+        pruned.add(rows(track, slice(lo, lo + 25)))
+    a, b = brute_kept.result(), pruned.result()
+    assert a == b
+    assert not a.every_pair and len(a.pairs) == keep
+    assert a.pairs == full.pairs[:keep]
+    assert a.violation_count == full.violation_count == 14
+
+
+def test_a_pile_up_counts_every_violation() -> None:
+    # 300 vessels within 0.4 m of each other: every pair is a violation
+    rng = np.random.default_rng(4)
+    pose = np.zeros((3, 300, 3))
+    pose[:, :, :2] = rng.uniform(0.0, 0.28, (3, 300, 2))
+    track = Track(
+        tuple(range(300)), np.arange(3), np.ones((3, 300), bool), np.zeros((3, 300)), pose
+    )
+    got = closest_approach(track, HULL, SAFETY, keep=20)
+    assert len(got.pairs) == 20 and got.violation_count == 300 * 299 // 2
+
+
+def test_fleet_minimum_per_step() -> None:
+    track = random_track(8, 150, seed=5)
+    xy, valid = track.pose[:, :, :2], track.present
+    d, a, b = fleet_minimum(xy, valid)
+    kd = fleet_minimum(xy, valid, brute_force_pairs=0)
+    assert np.array_equal(d, kd[0]) and np.array_equal(a, kd[1]) and np.array_equal(b, kd[2])
+    for r in range(len(track.steps)):
+        one = brute(rows(track, slice(r, r + 1)))
+        if not one:
+            assert d[r] == math.inf and a[r] == b[r] == -1
+            continue
+        (va, vb), (dist, _, _) = min(one.items(), key=lambda kv: kv[1][0])
+        col = track.column
+        assert (d[r], a[r], b[r]) == (dist, col[va], col[vb])
