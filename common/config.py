@@ -65,6 +65,22 @@ class MetricsConfig:
     final_window_s: float = 5.0
 
 
+# The paper's model vessels (m11 = 1.6 kg) are 1-2 kg model ships some 0.3-0.4 m long: a
+# circle of radius 0.2 m holds such a hull.
+HULL_RADIUS_M = 0.2
+SAFETY_MARGIN_M = 0.1  # the default safety distance: two hulls and this margin between them
+
+
+@dataclass(frozen=True, slots=True)
+class SafetyConfig:
+    """How close two vessels may come (common.proximity): each hull a circle of hull_radius_m
+    about the vessel's position; closer than safety_distance_m (centre to centre) is a
+    violation. The default safety distance is two hull radii plus SAFETY_MARGIN_M: 0.5 m."""
+
+    hull_radius_m: float = HULL_RADIUS_M
+    safety_distance_m: float = 2 * HULL_RADIUS_M + SAFETY_MARGIN_M
+
+
 FAULT_KINDS = ("kill", "freeze", "cut")
 
 
@@ -121,6 +137,7 @@ class Scenario:
     metrics: MetricsConfig
     network: NetworkConfig = field(default_factory=NetworkConfig)
     faults: tuple[Fault, ...] = ()
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
 
     def channels(self, follower: int) -> dict[int, LinkChannel]:
         """The impaired links into `follower`, by neighbour (nominal links are left out)."""
@@ -266,6 +283,7 @@ def parse_scenario(
     model = _parse_model(top.table("model", optional=True))
     gains = _parse_gains(top.table("controller", optional=True))
     metrics = _parse_metrics(top.table("metrics", optional=True))
+    safety = _parse_safety(top.table("safety", optional=True))
     fleet_disturbance = top.raw("disturbance", {})
     _parse_disturbance(_Table(fleet_disturbance, "disturbance"), LEADER)
     leader = _parse_leader(top.table("leader"))
@@ -317,7 +335,7 @@ def parse_scenario(
         _check_reference(model, leader, dt, duration)
     return Scenario(
         name, description, dt, duration, model, gains, leader, formation, followers, metrics,
-        network, faults,
+        network, faults, safety,
     )
 
 
@@ -356,6 +374,18 @@ def _parse_metrics(t: _Table) -> MetricsConfig:
     )
     t.done()
     return m
+
+
+def _parse_safety(t: _Table) -> SafetyConfig:
+    hull = t.number("hull_radius_m", HULL_RADIUS_M, non_negative=True)
+    safety = t.number("safety_distance_m", 2 * hull + SAFETY_MARGIN_M, non_negative=True)
+    if safety < 2 * hull:
+        raise ScenarioError(
+            t.key("safety_distance_m"),
+            f"{safety} m is below two hull radii ({2 * hull:g} m): hulls could touch unflagged",
+        )
+    t.done()
+    return SafetyConfig(hull, safety)
 
 
 def _parse_leader(t: _Table) -> LeaderConfig:

@@ -133,6 +133,11 @@ CASES = [
         r"leader: at t = 0.00 s, the leader's forward speed",
     ),
     ("uneven duration", _set("duration", 30.005), r"duration: .* not a whole number of steps"),
+    (
+        "negative safety distance",
+        _set("safety.safety_distance_m", -0.5),
+        r"safety\.safety_distance_m: must not be negative",
+    ),
 ]
 
 

@@ -8,8 +8,10 @@ import math
 import numpy as np
 import pytest
 
+from common.config import SafetyConfig, Scenario, ScenarioError, parse_scenario
 from common.proximity import ApproachTracker, closest_approach, fleet_minimum
 from common.record import Track
+from tests.conftest import scenario_data
 
 HULL, SAFETY = 0.2, 0.5
 
@@ -155,3 +157,37 @@ def test_fleet_minimum_per_step() -> None:
         (va, vb), (dist, _, _) = min(one.items(), key=lambda kv: kv[1][0])
         col = track.column
         assert (d[r], a[r], b[r]) == (dist, col[va], col[vb])
+
+
+# --- [safety] ---------------------------------------------------------------------------------
+
+
+def test_safety_defaults(paper: Scenario) -> None:
+    assert paper.safety == SafetyConfig(0.2, 0.5)
+    data = scenario_data("paper")
+    data["safety"] = {"hull_radius_m": 0.3}
+    # the default safety distance follows the hull: two radii and the margin
+    assert parse_scenario(data).safety == SafetyConfig(0.3, 0.7)
+    data["safety"] = {"hull_radius_m": 0.0, "safety_distance_m": 0.0}
+    assert parse_scenario(data).safety == SafetyConfig(0.0, 0.0)
+
+
+@pytest.mark.parametrize(
+    ("table", "message"),
+    [
+        ({"hull_radius_m": -0.1}, r"safety\.hull_radius_m: must not be negative"),
+        ({"hull_radius_m": "big"}, r"safety\.hull_radius_m: expected a number"),
+        ({"safety_distance_m": -1.0}, r"safety\.safety_distance_m: must not be negative"),
+        ({"safety_distance_m": math.nan}, r"safety\.safety_distance_m: nan is not a finite"),
+        ({"safety_distance_m": math.inf}, r"safety\.safety_distance_m: inf is not a finite"),
+        ({"safety_distance_m": True}, r"safety\.safety_distance_m: expected a number"),
+        ({"safety_distance_m": 0.3}, r"safety\.safety_distance_m: 0.3 m is below two hull radii"),
+        ({"margin_m": 0.1}, r"safety\.margin_m: unknown key"),
+        (0.5, r"safety: expected a table"),
+    ],
+)
+def test_bad_safety_values_name_the_key(table: object, message: str) -> None:
+    data = scenario_data("paper")
+    data["safety"] = table
+    with pytest.raises(ScenarioError, match=message):
+        parse_scenario(data)
