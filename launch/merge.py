@@ -17,6 +17,7 @@ from launch.errors import UsageError
 from launch.network_args import add_network_arguments, apply_network_arguments
 from launch.results import (
     metrics_document,
+    run_approach,
     run_metrics,
     summary_table,
     write_metrics,
@@ -100,7 +101,14 @@ def merge_run(
         }
         misses = sum(s.get("deadline_misses", 0) for s in stats.values())
         doc_extra["deadline_miss_rate"] = misses / max(1, sum(counts.values()))
-    doc = metrics_document(scenario, clock, run_metrics(scenario, record), wall, doc_extra)
+    doc = metrics_document(
+        scenario,
+        clock,
+        run_metrics(scenario, record),
+        wall,
+        doc_extra,
+        run_approach(scenario, record),
+    )
     if not complete:
         doc["converged"] = False
     write_metrics(out / "metrics.json", doc)

@@ -14,7 +14,8 @@ import numpy as np
 
 from common.config import Scenario
 from common.messages import LAWS, StateMessage
-from common.metrics import FleetMetrics, fleet_metrics
+from common.metrics import FleetMetrics, as_track, fleet_metrics
+from common.proximity import ClosestApproach, closest_approach
 from common.record import (
     LAW_CODE,
     NO_LAW,
@@ -187,12 +188,50 @@ def run_metrics(
     )
 
 
+# metrics.json holds every pair's closest approach for fleets of up to ALL_PAIRS_VESSELS
+# vessels (1,225 pairs), otherwise the CLOSEST_PAIRS closest; the terminal shows SHOWN_PAIRS
+ALL_PAIRS_VESSELS = 50
+CLOSEST_PAIRS = 20
+SHOWN_PAIRS = 3
+
+
+def run_approach(
+    scenario: Scenario, rows: Track | RunRecord | Iterable[StateMessage]
+) -> ClosestApproach:
+    """The closest approach of the run's pairs (common.proximity), as metrics.json keeps it."""
+    track = as_track(scenario.formation, rows)
+    keep = None if len(track.vessels) <= ALL_PAIRS_VESSELS else CLOSEST_PAIRS
+    s = scenario.safety
+    return closest_approach(track, s.hull_radius_m, s.safety_distance_m, keep)
+
+
+def approach_document(a: ClosestApproach) -> dict[str, Any]:
+    """metrics.json's `closest_approach`: per pair "a-b" (closest first) the distance,
+    clearance and time; the closest pair; the pairs closer than the safety distance."""
+
+    def pair(p: Any) -> dict[str, Any]:
+        return {"distance_m": p.distance_m, "clearance_m": p.clearance_m, "t_s": p.t_s}
+
+    closest = a.closest
+    return {
+        "hull_radius_m": a.hull_radius_m,
+        "safety_distance_m": a.safety_distance_m,
+        "fleet_pairs": a.pair_count,
+        "every_pair": a.every_pair,
+        "closest": None if closest is None else {"pair": closest.name, **pair(closest)},
+        "violation_count": a.violation_count,
+        "violations": [p.name for p in a.violations],
+        "pairs": {p.name: pair(p) for p in a.pairs},
+    }
+
+
 def metrics_document(
     scenario: Scenario,
     mode: str,
     m: FleetMetrics,
     wall_time_s: float,
     extra: Mapping[str, Any] | None = None,
+    approach: ClosestApproach | None = None,
 ) -> dict[str, Any]:
     doc: dict[str, Any] = {
         "scenario": scenario.name,
@@ -216,6 +255,8 @@ def metrics_document(
             for name, e in m.edges.items()
         },
     }
+    if approach is not None:
+        doc["closest_approach"] = approach_document(approach)
     doc.update(extra or {})
     return doc
 
@@ -249,4 +290,40 @@ def summary_table(doc: Mapping[str, Any]) -> str:
         f"{_fmt(doc['final_error_m'], 'mm', 1000.0):>11}  {_fmt(doc['max_error_m'], 'm'):>9}"
         f"  {verdict} (tolerance {doc['tolerance_m']} m)"
     )
+    if "closest_approach" in doc:
+        lines += approach_lines(doc["closest_approach"])
     return "\n".join(lines)
+
+
+TOO_CLOSE = "TOO CLOSE"
+
+
+def approach_lines(ca: Mapping[str, Any]) -> list[str]:
+    """The SHOWN_PAIRS closest pairs, each closer than the safety distance flagged TOO CLOSE,
+    and a line saying whether any pair came closer than the safety distance."""
+    safety, hull = ca["safety_distance_m"], ca["hull_radius_m"]
+    lines = [f"{'pair':>8}  {'closest':>10}  {'clearance':>11}  {'at':>9}"]
+    for name, p in itertools.islice(ca["pairs"].items(), SHOWN_PAIRS):
+        flag = ""
+        if p["distance_m"] < safety:
+            flag = f"  {TOO_CLOSE}" + (" (hulls overlap)" if p["clearance_m"] < 0 else "")
+        lines.append(
+            f"{name:>8}  {_fmt(p['distance_m'], 'm'):>10}  {_fmt(p['clearance_m'], 'm'):>11}  "
+            f"{_fmt(p['t_s'], 's', digits=2):>9}{flag}"
+        )
+    n = ca["violation_count"]
+    if n == 0:
+        lines.append(
+            f"  safety: no pair closer than {safety:g} m (hull radius {hull:g} m, "
+            f"{ca['fleet_pairs']} pairs)"
+        )
+        return lines
+    c = ca["closest"]
+    names = ca["violations"][:10]
+    more = f", ... ({n - len(names)} more)" if n > len(names) else ""
+    lines.append(
+        f"{TOO_CLOSE}: {n} pair{'s' if n > 1 else ''} closer than the safety distance "
+        f"{safety:g} m: {', '.join(names)}{more}; closest {c['pair']} at "
+        f"{c['distance_m']:.3f} m, t = {c['t_s']:.2f} s"
+    )
+    return lines

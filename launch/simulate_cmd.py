@@ -24,6 +24,7 @@ from launch.network_args import add_network_arguments, apply_network_arguments
 from launch.results import (
     TrajectoryWriter,
     metrics_document,
+    run_approach,
     run_metrics,
     simulated_track,
     write_metrics,
@@ -153,8 +154,16 @@ def simulate_to(scenario: Scenario, out: Path, recording: bool = True) -> Simula
     times.recording += time.perf_counter() - t0
     times.record -= times.stepping  # the blocks' time includes the steps they were made of
     t0 = time.perf_counter()
-    metrics = run_metrics(scenario, merge_tracks(tracks))
-    doc = metrics_document(scenario, "reference", metrics, times.stepping, {"complete": True})
+    track = merge_tracks(tracks)
+    metrics = run_metrics(scenario, track)
+    doc = metrics_document(
+        scenario,
+        "reference",
+        metrics,
+        times.stepping,
+        {"complete": True},
+        run_approach(scenario, track),
+    )
     write_metrics(out / "metrics.json", doc)
     times.metrics = time.perf_counter() - t0
     return Simulated(doc, times)

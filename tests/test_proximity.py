@@ -3,14 +3,27 @@
 from __future__ import annotations
 
 import itertools
+import json
 import math
+from operator import itemgetter
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from common.config import SafetyConfig, Scenario, ScenarioError, parse_scenario
+from common.fleet_gen import generate_fleet
 from common.proximity import ApproachTracker, closest_approach, fleet_minimum
 from common.record import Track
+from launch.results import (
+    ALL_PAIRS_VESSELS,
+    CLOSEST_PAIRS,
+    SHOWN_PAIRS,
+    approach_document,
+    approach_lines,
+    run_approach,
+)
+from tests.cli_helpers import flotilla
 from tests.conftest import scenario_data
 
 HULL, SAFETY = 0.2, 0.5
@@ -20,7 +33,7 @@ def random_track(vessels: int, steps: int, seed: int, spread: float = 3.0) -> Tr
     """Vessels wandering in a small box (so that pairs come close), with gaps: absent
     messages, and a few present ones with a non-finite position (a diverged vessel)."""
     rng = np.random.default_rng(seed)
-    ids = tuple(sorted(rng.choice(50, vessels, replace=False).tolist()))
+    ids = tuple(sorted(rng.choice(2 * vessels + 10, vessels, replace=False).tolist()))
     walk = np.cumsum(rng.normal(0.0, 0.05, (steps, vessels, 3)), axis=0)
     pose = walk + rng.uniform(-spread, spread, (1, vessels, 3))
     present = rng.random((steps, vessels)) > 0.2
@@ -191,3 +204,48 @@ def test_bad_safety_values_name_the_key(table: object, message: str) -> None:
     data["safety"] = table
     with pytest.raises(ScenarioError, match=message):
         parse_scenario(data)
+
+
+# --- metrics.json and the summary -------------------------------------------------------------
+
+
+def test_a_crossing_is_reported_in_metrics_and_summary(tmp_path: Path) -> None:
+    # vessels 1 and 2 start in each other's slots and pass within 0.44 m: the run still
+    # converges (exit 0), and the violation is in metrics.json and on the terminal
+    r = flotilla("simulate", "crossing", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    ca = json.loads((tmp_path / "metrics.json").read_text())["closest_approach"]
+    assert ca["every_pair"] and ca["fleet_pairs"] == len(ca["pairs"]) == 10
+    assert ca["violations"] == ["1-2"] and ca["violation_count"] == 1
+    closest = ca["closest"]
+    assert closest["pair"] == "1-2" and closest == {"pair": "1-2", **ca["pairs"]["1-2"]}
+    assert 0.4 < closest["distance_m"] < 0.5 and 2.0 < closest["t_s"] < 2.5
+    assert closest["clearance_m"] == pytest.approx(closest["distance_m"] - 0.4)
+    assert list(ca["pairs"].values()) == sorted(ca["pairs"].values(), key=itemgetter("distance_m"))
+    flagged = [line for line in r.stdout.splitlines() if "TOO CLOSE" in line]
+    assert len(flagged) == 2, r.stdout
+    assert flagged[0].split()[:1] == ["1-2"]
+    assert flagged[1].startswith("TOO CLOSE: 1 pair closer than the safety distance 0.5 m: 1-2")
+
+
+def test_the_paper_run_has_no_violation(tmp_path: Path) -> None:
+    r = flotilla("simulate", "paper", "--out", str(tmp_path))
+    assert r.returncode == 0 and "TOO CLOSE" not in r.stdout
+    assert "safety: no pair closer than 0.5 m (hull radius 0.2 m, 10 pairs)" in r.stdout
+    ca = json.loads((tmp_path / "metrics.json").read_text())["closest_approach"]
+    assert ca["violations"] == [] and ca["closest"]["pair"] == "0-1"
+
+
+def test_a_large_fleet_keeps_the_closest_pairs_only() -> None:
+    data = generate_fleet(ALL_PAIRS_VESSELS, "grid", "tree", 3.0, 1.0)  # 51 vessels
+    sc = parse_scenario(data)
+    track = random_track(51, 30, seed=6, spread=4.0)
+    track = Track(sc.formation.vessels, track.steps, track.present, track.t, track.pose)
+    doc = approach_document(run_approach(sc, track))
+    assert not doc["every_pair"] and len(doc["pairs"]) == CLOSEST_PAIRS
+    assert doc["fleet_pairs"] == 51 * 50 // 2
+    assert doc["violation_count"] > len(doc["violations"]) == CLOSEST_PAIRS
+    lines = approach_lines(doc)
+    assert len(lines) == 1 + SHOWN_PAIRS + 1
+    assert f"TOO CLOSE: {doc['violation_count']} pairs closer" in lines[-1]
+    assert lines[-1].count(",") >= 10 and "more)" in lines[-1]
