@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from matplotlib import patheffects
 from matplotlib.artist import Artist
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -21,7 +22,7 @@ from matplotlib.figure import Figure
 from matplotlib.legend_handler import HandlerPatch
 from matplotlib.lines import Line2D
 from matplotlib.markers import MarkerStyle
-from matplotlib.patches import FancyArrowPatch, Patch
+from matplotlib.patches import Circle, FancyArrowPatch, Patch
 from matplotlib.path import Path as MplPath
 from matplotlib.transforms import Affine2D
 
@@ -29,9 +30,10 @@ from common.config import Scenario, ScenarioError
 from common.graph import LEADER, Formation
 from common.metrics import EdgeSeries, edge_series
 from common.palette import vessel_colour
+from common.proximity import Approach, ClosestApproach
 from common.record import LAW_CODE, NO_LAW, RunRecord
 from launch.errors import UsageError
-from launch.results import read_record
+from launch.results import read_record, run_approach
 from launch.scenario_file import RUN_SCENARIO, load_run_scenario
 
 ERRORS_PNG = "errors.png"
@@ -60,6 +62,12 @@ _HYBRID_STRIP = 0.045  # of the panel height
 # Dash-dot, so the tolerance never reads as a dashed (second in-neighbour) edge.
 _TOLERANCE_DASH = (0, (7, 2, 1.5, 2))
 
+# The closest approach: the two positions joined, dark grey; a pair closer than the safety
+# distance in a red brighter than any vessel's (vessel 4 is #d62728), on a white outline.
+_CLOSEST_COLOUR = "0.15"
+TOO_CLOSE_COLOUR = "#ff1a1a"
+_TOO_CLOSE_DRAWN = 10  # violations drawn at most (every one is counted in metrics.json)
+
 # Points, for the pose markers' size (their area, as matplotlib's `s` wants it, is the square).
 _POSE_MARKER_PT = 11.0
 # A boat-like triangle pointing along +x; rotated by theta it shows the heading.
@@ -74,7 +82,7 @@ def write_figures(run_dir: Path) -> list[Path]:
     errors = run_dir / ERRORS_PNG
     paths = run_dir / PATHS_PNG
     _save(_errors_figure(scenario, series, doc, hybrid_intervals(record, scenario.dt)), errors)
-    _save(_paths_figure(scenario, record, doc), paths)
+    _save(_paths_figure(scenario, record, doc, run_approach(scenario, record)), paths)
     return [errors, paths]
 
 
@@ -334,7 +342,12 @@ def _polygon_order(formation: Formation) -> list[int]:
     return around([LEADER, *followers])
 
 
-def _paths_figure(scenario: Scenario, record: RunRecord, doc: Mapping[str, Any]) -> Figure:
+def _paths_figure(
+    scenario: Scenario,
+    record: RunRecord,
+    doc: Mapping[str, Any],
+    approach: ClosestApproach | None = None,
+) -> Figure:
     formation = scenario.formation
     tr = record.track
     poses = {
@@ -434,6 +447,8 @@ def _paths_figure(scenario: Scenario, record: RunRecord, doc: Mapping[str, Any])
             zorder=8,
         )
 
+    approach_keys = _closest_approach(ax, record, approach) if approach is not None else []
+
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.grid(True, color="0.9", linewidth=0.8)
@@ -494,6 +509,7 @@ def _paths_figure(scenario: Scenario, record: RunRecord, doc: Mapping[str, Any])
             "link j -> i (final)",
         ),
     ]
+    keys += approach_keys
     handles += [h for h, _ in keys]
     labels += [label for _, label in keys]
     fig.legend(
@@ -506,6 +522,86 @@ def _paths_figure(scenario: Scenario, record: RunRecord, doc: Mapping[str, Any])
         handler_map={FancyArrowPatch: HandlerPatch(patch_func=_legend_arrow)},
     )
     return fig
+
+
+def _closest_approach(
+    ax: Axes, record: RunRecord, approach: ClosestApproach
+) -> list[tuple[Artist, str]]:
+    """Mark the closest pair, and each pair closer than the safety distance (in red): the two
+    positions at that moment, joined, each with a circle of the hull radius; the legend keys."""
+    closest = approach.closest
+    if closest is None:
+        return []
+    tr = record.track
+    safety = approach.safety_distance_m
+    too_close = list(approach.violations[:_TOO_CLOSE_DRAWN])
+    shown = too_close if closest in too_close else [closest, *too_close]
+    outline = [patheffects.withStroke(linewidth=4.0, foreground="white")]
+
+    def at(p: Approach) -> np.ndarray:
+        r = int(np.searchsorted(tr.steps, p.step))
+        return tr.pose[r, [tr.column[p.a], tr.column[p.b]], :2]
+
+    for p in shown:
+        bad = p.distance_m < safety
+        colour = TOO_CLOSE_COLOUR if bad else _CLOSEST_COLOUR
+        xy = at(p)
+        ax.plot(
+            xy[:, 0],
+            xy[:, 1],
+            color=colour,
+            linewidth=2.0 if bad else 1.4,
+            solid_capstyle="round",
+            path_effects=outline,
+            zorder=9,
+        )
+        for x, y in xy:
+            ax.add_patch(
+                Circle(
+                    (x, y),
+                    max(approach.hull_radius_m, 1e-3),
+                    facecolor=(1.0, 0.1, 0.1, 0.25) if bad else "none",
+                    edgecolor=colour,
+                    linewidth=1.0,
+                    zorder=9,
+                )
+            )
+        if p == closest:
+            text = f"closest {p.name}: {p.distance_m:.3f} m at t = {p.t_s:.2f} s"
+            if bad:
+                text += f"\nTOO CLOSE (safety {safety:g} m)"
+            ax.annotate(
+                text,
+                xy=tuple(xy.mean(axis=0)),
+                xytext=(18, -26),
+                textcoords="offset points",
+                fontsize="small",
+                color=colour,
+                fontweight="bold" if bad else "normal",
+                bbox={"boxstyle": "round,pad=0.3", "facecolor": "white", "edgecolor": colour,
+                      "linewidth": 0.8, "alpha": 0.9},
+                arrowprops={"arrowstyle": "-", "color": colour, "linewidth": 0.8},
+                zorder=10,
+            )
+    keys: list[tuple[Artist, str]] = []
+    if closest.distance_m >= safety:
+        keys.append(
+            (
+                Line2D([], [], color=_CLOSEST_COLOUR, linewidth=1.4, marker="o",
+                       markerfacecolor="none", markersize=6),
+                "closest approach",
+            )
+        )
+    if too_close:
+        n = approach.violation_count
+        keys.append(
+            (
+                Line2D([], [], color=TOO_CLOSE_COLOUR, linewidth=2.0, marker="o",
+                       markerfacecolor=(1.0, 0.1, 0.1, 0.25), markersize=6),
+                f"< {safety:g} m: {n} pair{'s' if n > 1 else ''}",
+            )
+        )
+    return keys
 
 
 def _legend_arrow(

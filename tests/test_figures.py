@@ -14,7 +14,13 @@ from matplotlib.image import imread
 
 from common.palette import vessel_colour
 from launch.errors import UsageError
-from launch.figures import PIXELS, edge_styles, hybrid_intervals, write_figures
+from launch.figures import (
+    PIXELS,
+    TOO_CLOSE_COLOUR,
+    edge_styles,
+    hybrid_intervals,
+    write_figures,
+)
 from launch.results import read_record
 from launch.scenario_file import load_run_scenario
 
@@ -140,3 +146,26 @@ def test_figures_without_metrics_json(tmp_path: Path, run_dir: Path) -> None:
         shutil.copyfile(run_dir / name, tmp_path / name)
     for p in write_figures(tmp_path):
         assert png_size(p) == PIXELS
+
+
+def _has_colour(path: Path, hex_colour: str) -> bool:
+    rgb = (imread(path)[:, :, :3] * 255).round().astype(np.int64)
+    target = np.array([int(hex_colour[k : k + 2], 16) for k in (1, 3, 5)])
+    return bool((np.abs(rgb - target).max(axis=2) <= 3).any())
+
+
+def test_paths_mark_a_pass_too_close_in_red(tmp_path: Path, figures: list[Path]) -> None:
+    # the crossing scenario passes closer than the safety distance, the paper's does not
+    out = tmp_path / "crossing"
+    proc = subprocess.run(
+        [sys.executable, "-m", "launch", "simulate", "crossing", "--out", str(out), "--plot"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
+    assert proc.returncode == 0, proc.stderr
+    paths = out / "paths.png"
+    assert png_size(paths) == PIXELS
+    assert _has_colour(paths, TOO_CLOSE_COLOUR)
+    assert not _has_colour(figures[1], TOO_CLOSE_COLOUR)
