@@ -22,7 +22,7 @@ order they come (ties go to the earliest step). Two ways, the same numbers:
   not needed. About O(vessels log vessels) per step. The result holds the `keep` closest
   pairs (`every_pair` False) and the exact count of violations.
 
-Pure: numpy and scipy, no I/O.
+Pure: numpy, and scipy for the pruned computation only (imported there), no I/O.
 """
 
 from __future__ import annotations
@@ -31,7 +31,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from common.record import Track
 
@@ -167,6 +166,8 @@ class ApproachTracker:
     # --- pruned ---------------------------------------------------------------------------
 
     def _add_pruned(self, track: Track, xy: np.ndarray, valid: np.ndarray) -> None:
+        from scipy.spatial import cKDTree  # here only: its import costs some 0.2 s
+
         assert self.keep is not None
         nv = len(self.vessels)
         safety2 = self.safety_distance_m**2
@@ -325,6 +326,8 @@ def fleet_minimum(
         none = ~np.isfinite(dist)
         ca[none], cb[none] = -1, -1
         return dist, ca, cb
+    from scipy.spatial import cKDTree  # here only: its import costs some 0.2 s
+
     for k in range(n):
         cols = np.flatnonzero(valid[k])
         if len(cols) < 2:

@@ -16,6 +16,11 @@ Entities (2D, metres, the inertial frame):
     links/<i>_from_<j>/age_ms      realtime: age of the neighbour message a follower used
     vessels/<id>/deadline_misses   realtime: deadline misses so far, every MISSES_EVERY steps
                                    and at each step it changed
+    proximity/min_distance  the distance of the fleet's closest pair (m), every step at which
+                            every vessel is known (common.proximity.fleet_minimum)
+    proximity/safety_distance      the scenario's safety distance: two rows, first and last step
+    map/too_close          a red segment joining the closest pair at each step it is closer
+                           than the safety distance, cleared at the first step it is not
 Timelines: `sim_time` (s) and `step`.
 
 How it is written. Rerun costs about 1.2 KB and 50-100 us of CPU per chunk (one entity's rows
@@ -45,6 +50,7 @@ from rerun.chunk import Chunk
 from common.config import Scenario
 from common.graph import LEADER
 from common.palette import vessel_colour
+from common.proximity import fleet_minimum
 from common.record import NO_LAW, RunRecord
 from common.simulation import LeaderStepper
 
@@ -66,6 +72,8 @@ MAP_KINDS = frozenset({"hull", "trail", "slots", "formation", "graph"})
 MAX_ROWS = 2 << 20
 LIVE_FLUSH_TIMEOUT_S = 2.0  # a live viewer's time to take the last of the stream
 LAW_LABEL = "law (0 sliding, 1 hybrid, 2 hold, 3 down, 4 late)"
+TOO_CLOSE_PATH = "map/too_close"
+TOO_CLOSE_RGB = (255, 26, 26)  # brighter than any vessel's red, as in paths.png
 
 
 def edge_path(follower: int, neighbour: int) -> str:
@@ -123,8 +131,9 @@ def blueprint(scenario: Scenario) -> rrb.Blueprint:
             rrb.Vertical(
                 series("/errors/position", "position error |q~_ij| (m)"),
                 series("/errors/heading", "heading error (rad)"),
+                series("/proximity", "closest pair distance (m)"),
                 per_vessel,
-                row_shares=[2, 1, 2],
+                row_shares=[2, 1, 1, 2],
             ),
             column_shares=[3, 2],
         ),
@@ -312,7 +321,13 @@ class FleetLogger:
             "slots": _Kind(("map/slots",), c["points"]),
             "formation": _Kind(("map/formation",), strips),
             "graph": _Kind(("map/graph",), c["arrows"]),
+            "proximity": _Kind(("proximity/min_distance",), scalars),
+            "too_close": _Kind((TOO_CLOSE_PATH,), strips),
         }
+        self.safety_distance = sc.safety.safety_distance_m
+        # the newest step checked for the closest pair, and whether it was too close
+        self._proximity_step = -1
+        self._too_close = False
         self.logged = np.zeros(nv, dtype=np.int64)
         self._trail_step = np.full(nv, -1, dtype=np.int64)
         self._trail_xy = np.full((nv, 2), np.nan)
@@ -380,6 +395,31 @@ class FleetLogger:
                 rr.SeriesLines(names=[e.name]),
                 static=True,
             )
+        safety = sc.safety.safety_distance_m
+        rec.log(
+            "proximity/min_distance",
+            rr.SeriesLines(colors=[(40, 40, 40)], names=["closest pair"]),
+            static=True,
+        )
+        rec.log(
+            "proximity/safety_distance",
+            rr.SeriesLines(colors=[TOO_CLOSE_RGB], names=[f"safety distance {safety:g} m"]),
+            static=True,
+        )
+        ends = [0, sc.steps]
+        rr.send_columns(
+            "proximity/safety_distance",
+            indexes=_time_columns(np.array(ends), sc.dt),
+            columns=rr.Scalars.columns(scalars=[safety, safety]),
+            recording=rec,
+        )
+        rec.log(
+            TOO_CLOSE_PATH,
+            rr.LineStrips2D.from_fields(
+                colors=[TOO_CLOSE_RGB], radii=0.06, labels=["too close"], show_labels=True
+            ),
+            static=True,
+        )
         for v in sc.formation.followers:
             rec.log(f"vessels/{v}/z", rr.SeriesLines(names=["z1", "z2", "z3"]), static=True)
             rec.log(f"vessels/{v}/tau", rr.SeriesLines(names=["tau1", "tau2"]), static=True)
@@ -492,6 +532,9 @@ class FleetLogger:
         shaped = np.nonzero(complete & (p.steps % SHAPE_EVERY == 0))[0]
         if len(shaped):
             self._shapes(p.steps[shaped], p.pose[shaped])
+        checked = np.nonzero(complete & (p.steps > self._proximity_step))[0]
+        if len(checked):
+            self._proximity(p.steps[checked], p.pose[checked])
         keep = ~complete & (p.steps > p.steps.max() - KEEP_STEPS)
         self._pending = p.subset(keep)
 
@@ -504,6 +547,34 @@ class FleetLogger:
         fi, ni = self.edge_ends
         arrows = np.stack([xy[:, ni], xy[:, fi] - xy[:, ni]], axis=2).astype(np.float32)
         self._emit("graph", one, steps, arrows)
+
+    def _proximity(self, steps: np.ndarray, pose: np.ndarray) -> None:
+        """The closest pair of each complete step (ascending, each checked once): its distance,
+        and while it is too close a red segment joining it, cleared at the first step it is
+        not. (A vessel's messages arrive in step order, so complete steps come in order.)"""
+        xy = pose[:, :, :2]
+        d, a, b = fleet_minimum(xy, np.ones(xy.shape[:2], dtype=bool))
+        one = np.zeros(len(steps), dtype=np.int64)
+        known = np.isfinite(d)
+        self._emit("proximity", one[known], steps[known], d[known])
+        bad = d < self.safety_distance
+        if bad.any():
+            r = np.nonzero(bad)[0]
+            segments = np.stack([xy[r, a[r]], xy[r, b[r]]], axis=1).astype(np.float32)
+            self._emit("too_close", one[r], steps[r], segments)
+        before = np.r_[self._too_close, bad[:-1]]
+        cleared = steps[before & ~bad]
+        if len(cleared):
+            # rare (the end of each stretch too close): sent at once, not buffered
+            for stream in self.streams:
+                rr.send_columns(
+                    TOO_CLOSE_PATH,
+                    indexes=_time_columns(cleared, self.scenario.dt),
+                    columns=rr.Clear.columns(is_recursive=[False] * len(cleared)),
+                    recording=stream.rec,
+                )
+        self._proximity_step = int(steps[-1])
+        self._too_close = bool(bad[-1])
 
     # --- sending ------------------------------------------------------------------------------
 
@@ -566,6 +637,15 @@ _INDEX = [
         metadata={"rerun:kind": "index", "rerun:index_name": "sim_time"},
     ),
 ]
+
+
+def _time_columns(steps: np.ndarray, dt: float) -> list[rr.TimeColumn]:
+    """The two timelines of rows at `steps`, for rr.send_columns."""
+    nanos = np.round(steps * dt * 1e9).astype(np.int64)
+    return [
+        rr.TimeColumn("step", sequence=steps),
+        rr.TimeColumn("sim_time", duration=nanos.astype("timedelta64[ns]")),
+    ]
 
 
 def _send_kind(rec: rr.RecordingStream, kind: _Kind, rows: _Rows, dt: float) -> None:

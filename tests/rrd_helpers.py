@@ -36,6 +36,8 @@ def temporal_values(rrd: Path, entity: str, component: str) -> list[tuple[int, A
             continue
         batch = chunk.to_record_batch()
         names = batch.schema.names
+        if component not in names:  # e.g. a Clear's chunk
+            continue
         steps = batch.column(names.index("step")).to_pylist()
         values = batch.column(names.index(component)).to_pylist()
         out += [(s, v) for s, v in zip(steps, values, strict=True) if v is not None]

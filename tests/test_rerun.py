@@ -61,7 +61,8 @@ def expected_rows(sc: Scenario, sent: list[StateMessage]) -> Counter[str]:
                 misses = m.runtime.deadline_misses
                 for j, _ in m.runtime.link_ages:
                     rows[f"/links/{v}_from_{j}/age_ms"] += 1
-    for k, known in at.items():
+    too_close = False
+    for k, known in sorted(at.items()):
         for e in sc.formation.edges:
             if e.follower in known and e.neighbour in known:
                 rows[f"/errors/position/{e.follower}_from_{e.neighbour}"] += 1
@@ -69,6 +70,18 @@ def expected_rows(sc: Scenario, sent: list[StateMessage]) -> Counter[str]:
         if len(known) == len(sc.formation.vessels) and k % SHAPE_EVERY == 0:
             for shape in ("slots", "formation", "graph"):
                 rows[f"/map/{shape}"] += 1
+        if len(known) == len(sc.formation.vessels):
+            # the closest pair: its distance, a segment while too close, a clear after
+            rows["/proximity/min_distance"] += 1
+            closest = min(
+                math.dist(a.pose[:2], b.pose[:2])
+                for a, b in itertools.combinations(known.values(), 2)
+            )
+            now = closest < sc.safety.safety_distance_m
+            if now or too_close:
+                rows["/map/too_close"] += 1
+            too_close = now
+    rows["/proximity/safety_distance"] = 2  # the first and the last step
     return rows
 
 
@@ -155,14 +168,15 @@ def test_a_recording_grows_linearly_with_the_run(tmp_path: Path, paper: Scenario
     assert (sizes[60] - sizes[20]) / (vessels * 40 / 60) < 2e6  # ... and as it grows
 
 
-def test_the_observer_does_not_care_how_messages_are_batched(tmp_path: Path) -> None:
+@pytest.mark.parametrize("name", ["paper", "crossing"])  # crossing: too close at 2.2-2.3 s
+def test_the_observer_does_not_care_how_messages_are_batched(tmp_path: Path, name: str) -> None:
     from common.config import parse_scenario
     from observer.process import Ingest
     from observer.rerun_log import close_recording, open_recording
 
-    data = scenario_data("paper")
+    data = scenario_data(name)
     data["duration"] = 3.0
-    sc = parse_scenario(data, "paper")
+    sc = parse_scenario(data, name)
     sent = simulate(sc)
     rng = random.Random(1)
     by_vessel: dict[int, list[bytes]] = defaultdict(list)
@@ -323,3 +337,41 @@ def test_the_command_line_does_not_import_rerun() -> None:
         capture_output=True, text=True, cwd=ROOT, timeout=60,
     )
     assert r.stdout.strip() == "False", r.stderr
+
+
+def test_a_pass_too_close_is_drawn_red_and_cleared(tmp_path: Path) -> None:
+    from rerun.chunk import RrdReader
+
+    from common.config import parse_scenario
+
+    sc = parse_scenario(scenario_data("crossing"), "crossing")
+    r = flotilla("simulate", "crossing", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    rrd = tmp_path / "recording.rrd"
+    assert verify(rrd).returncode == 0
+    sent = simulate(sc)
+    assert temporal_rows(rrd) == expected_rows(sc, sent)
+    closest = json.loads((tmp_path / "metrics.json").read_text())["closest_approach"]["closest"]
+    distances = temporal_values(rrd, "/proximity/min_distance", "Scalars:scalars")
+    assert len(distances) == sc.steps + 1
+    assert min(v[0] for _, v in distances) == closest["distance_m"]
+    safety = temporal_values(rrd, "/proximity/safety_distance", "Scalars:scalars")
+    assert safety == [(0, [0.5]), (sc.steps, [0.5])]
+    # the segment joins vessels 1 and 2 at every step they are too close, one stretch here
+    segments = temporal_values(rrd, "/map/too_close", "LineStrips2D:strips")
+    steps = [s for s, _ in segments]
+    assert steps == list(range(steps[0], steps[-1] + 1))
+    at = round(closest["t_s"] / sc.dt)
+    assert steps[0] < at < steps[-1]
+    pose = {m.vessel: m.pose for m in sent if m.step == at}
+    (strip,) = dict(segments)[at]
+    assert strip == [pytest.approx(pose[1][:2], abs=1e-5), pytest.approx(pose[2][:2], abs=1e-5)]
+    clears = [
+        s
+        for c in RrdReader(rrd).stream()
+        if str(c.entity_path) == "/map/too_close" and not c.is_static
+        for b in [c.to_record_batch()]
+        if "Clear:is_recursive" in b.schema.names
+        for s in b.column(b.schema.names.index("step")).to_pylist()
+    ]
+    assert clears == [steps[-1] + 1]
