@@ -4,7 +4,8 @@ For each generated fleet (grid formation, binary-tree graph; 20 s, 20 s and 5 s)
 process each: the stepping alone, then the whole of `flotilla simulate` (trajectory.csv,
 metrics.json, recording.rrd). Prints the stepping time, the results' time by part (messages
 into columns, csv, recording, metrics), the cost per vessel-step with and without the results,
-the peak RSS of each process and the recording's size. Asserts nothing.
+the peak RSS of each process and the recording's size; of the metrics, the closest approach
+(common/proximity.py). Asserts nothing.
 
     .venv/bin/python benchmarks/bench_results.py [--sizes 20 100 1000]
 """
@@ -49,6 +50,7 @@ def one(followers: int, duration: float, results: bool) -> dict[str, float]:
                 csv=t.csv,
                 recording=t.recording,
                 metrics=t.metrics,
+                proximity=t.proximity,
             )
             out["rrd_mb"] = (Path(tmp) / "recording.rrd").stat().st_size / 1e6
     else:
@@ -87,7 +89,8 @@ def main() -> None:
         return
     print(
         f"{'followers':>9} {'steps':>5} | {'stepping':>8} | {'results':>7} = {'record':>6} "
-        f"{'csv':>6} {'rrd':>6} {'metrics':>7} | {'us/vessel-step':>14} {'with results':>12} | "
+        f"{'csv':>6} {'rrd':>6} {'metrics':>7} ({'closest':>7}) | {'us/vessel-step':>14} "
+        f"{'with results':>12} | "
         f"{'peak RSS MB':>11} {'with':>5} | {'rrd MB/vessel-min':>17}"
     )
     for n in args.sizes:
@@ -99,14 +102,15 @@ def main() -> None:
         print(
             f"{n:>9} {round(d / 0.01):>5} | {full['stepping']:7.2f}s | {results:6.2f}s = "
             f"{full['record']:5.2f}s {full['csv']:5.2f}s {full['recording']:5.2f}s "
-            f"{full['metrics']:6.3f}s | {bare['stepping'] / vs * 1e6:14.1f} "
+            f"{full['metrics']:6.3f}s ({full['proximity']:6.3f}s) | "
+            f"{bare['stepping'] / vs * 1e6:14.1f} "
             f"{full['wall'] / vs * 1e6:12.1f} | {bare['peak_rss_mb']:11.0f} "
             f"{full['peak_rss_mb']:5.0f} | {full['rrd_mb'] / vessel_minutes:17.2f}",
             flush=True,
         )
     print(
         "us/vessel-step: the stepping alone, and the whole `flotilla simulate` (start-up, "
-        "results) over the same vessel-steps"
+        "results) over the same vessel-steps; closest: the closest approach, part of metrics"
     )
 
 

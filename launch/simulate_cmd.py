@@ -112,7 +112,8 @@ class Timings:
     record: float = 0.0  # messages into columns
     csv: float = 0.0
     recording: float = 0.0
-    metrics: float = 0.0
+    metrics: float = 0.0  # metrics.json, the closest approach included ...
+    proximity: float = 0.0  # ... of which the closest approach
 
     @property
     def results(self) -> float:
@@ -156,13 +157,11 @@ def simulate_to(scenario: Scenario, out: Path, recording: bool = True) -> Simula
     t0 = time.perf_counter()
     track = merge_tracks(tracks)
     metrics = run_metrics(scenario, track)
+    t1 = time.perf_counter()
+    approach = run_approach(scenario, track)
+    times.proximity = time.perf_counter() - t1
     doc = metrics_document(
-        scenario,
-        "reference",
-        metrics,
-        times.stepping,
-        {"complete": True},
-        run_approach(scenario, track),
+        scenario, "reference", metrics, times.stepping, {"complete": True}, approach
     )
     write_metrics(out / "metrics.json", doc)
     times.metrics = time.perf_counter() - t0
