@@ -66,7 +66,7 @@ FILE_CHUNK_S = 5.0  # simulated seconds per chunk in the file
 # at 1 s, as every chunk costs some 50 us of CPU
 LIVE_CHUNK_S = 0.2
 LIVE_SERIES_CHUNK_S = 1.0
-MAP_KINDS = frozenset({"hull", "trail", "slots", "formation", "graph"})
+MAP_KINDS = frozenset({"hull", "trail", "slots", "formation", "graph", "too_close"})
 # rows buffered per stream before they are sent whatever their span: at a thousand vessels a
 # chunk of FILE_CHUNK_S would hold half a million vessel-steps
 MAX_ROWS = 2 << 20
