@@ -15,12 +15,14 @@ order they come (ties go to the earliest step). Two ways, the same numbers:
 - every pair, by brute force over blocks of steps: O(steps x pairs), vectorized. Used when the
   fleet has at most BRUTE_FORCE_PAIRS pairs (about 180 vessels), or when every pair is asked
   for (`keep=None`).
-- pruned, for larger fleets: per step a k-d tree (scipy.spatial.cKDTree) of the vessels gives
-  only the pairs within r = max(safety distance, the `keep`-th smallest minimum found so far);
-  r never grows. A pair among the `keep` closest of the run, or closer than the safety
+- pruned, for larger fleets: a k-d tree (scipy.spatial.cKDTree) of the vessels gives only
+  the pairs within r = max(safety distance, the `keep`-th smallest minimum found so far); r
+  never grows. A pair among the `keep` closest of the run, or closer than the safety
   distance, is within r at the step of its minimum, so those pairs are exact; the others are
-  not needed. About O(vessels log vessels) per step. The result holds the `keep` closest
-  pairs (`every_pair` False) and the exact count of violations.
+  not needed. One tree per block of COHERENT_ROWS steps, of the block's first step, searched
+  within r plus twice the farthest any vessel moves in the block (per step where some
+  vessel is missing). The result holds the `keep` closest pairs (`every_pair` False) and
+  the exact count of violations.
 
 Pure: numpy, and scipy for the pruned computation only (imported there), no I/O.
 """
@@ -40,6 +42,9 @@ from common.record import Track
 BLOCK_ELEMENTS = 1 << 18
 # above this many pairs (and unless every pair is asked for) the pruned computation is used
 BRUTE_FORCE_PAIRS = 1 << 14
+# fleet_minimum: rows (steps) per block bounded together; the longer a block, the farther the
+# vessels move within it and the more pairs must be measured
+COHERENT_ROWS = 32
 
 
 @dataclass(frozen=True, slots=True)
@@ -166,46 +171,76 @@ class ApproachTracker:
     # --- pruned ---------------------------------------------------------------------------
 
     def _add_pruned(self, track: Track, xy: np.ndarray, valid: np.ndarray) -> None:
+        for lo in range(0, len(track.steps), COHERENT_ROWS):
+            sl = slice(lo, lo + COHERENT_ROWS)
+            if valid[sl].all() and np.isfinite(_kth_smallest(self._d2, self.keep or 1)):
+                self._add_pruned_block(track, xy, sl)
+            else:
+                for r in range(*sl.indices(len(track.steps))):
+                    self._add_pruned_row(track, xy, valid, r)
+
+    def _add_pruned_block(self, track: Track, xy: np.ndarray, sl: slice) -> None:
+        """Rows whose vessels are all valid, at once: a pair within the pruning radius r at
+        some row is within r + disp_a + disp_b at the first (disp: how far a vessel moves
+        from its first position in the block), so one k-d tree of the first row gives every
+        pair to measure."""
         from scipy.spatial import cKDTree  # here only: its import costs some 0.2 s
 
         assert self.keep is not None
         nv = len(self.vessels)
-        safety2 = self.safety_distance_m**2
-        for r in range(len(track.steps)):
-            cols = np.flatnonzero(valid[r])
-            if len(cols) < 2:
-                continue
-            pts = xy[r, cols]
-            tree = cKDTree(pts)
-            kth = _kth_smallest(self._d2, self.keep)
-            radius2 = max(safety2, kth)
-            if np.isfinite(radius2):
-                found = tree.query_pairs(np.sqrt(radius2), output_type="ndarray")
-            else:
-                # fewer than `keep` pairs known: each vessel with its `keep` nearest holds the
-                # step's `keep` closest pairs; with those within the safety distance
-                k = min(self.keep + 1, len(cols))
-                _, near = tree.query(pts, k=k)
-                near = np.asarray(near).reshape(len(cols), k)
-                i = np.repeat(np.arange(len(cols)), k - 1)
-                j = near[:, 1:].ravel()
-                found = np.concatenate(
-                    [
-                        np.stack([i, j], axis=1),
-                        tree.query_pairs(self.safety_distance_m, output_type="ndarray"),
-                    ]
-                )
-            if len(found) == 0:
-                continue
-            a = cols[np.minimum(found[:, 0], found[:, 1])]
-            b = cols[np.maximum(found[:, 0], found[:, 1])]
-            keep = a != b  # a point found as its own neighbour (coincident points)
-            a, b = a[keep], b[keep]
-            d2 = _pair_d2(*_coordinates(xy[r : r + 1], valid[r : r + 1]), a, b)[0]
-            within = d2 <= radius2
-            a, b, d2 = a[within], b[within], d2[within]
-            if len(a) == 0:
-                continue
+        radius2 = max(self.safety_distance_m**2, _kth_smallest(self._d2, self.keep))
+        x, y = _coordinates(xy[sl], np.ones(xy[sl].shape[:2], dtype=bool))
+        disp = np.hypot(x - x[0], y - y[0]).max(axis=0)
+        reach = float(np.sqrt(radius2)) + 2.0 * float(disp.max())
+        found = cKDTree(xy[sl][0]).query_pairs(reach * (1 + 1e-9) + 1e-9, output_type="ndarray")
+        if len(found) == 0:
+            return
+        a, b = np.minimum(found[:, 0], found[:, 1]), np.maximum(found[:, 0], found[:, 1])
+        d2 = _pair_d2(x, y, a, b)
+        r = d2.argmin(axis=0)  # the first of equal minima: the earliest row
+        best = d2[r, np.arange(len(a))]
+        within = best <= radius2
+        a, b, r, best = a[within], b[within], r[within], best[within]
+        if len(a):
+            self._merge_sparse(a * nv + b, best, track.steps[sl][r], track.t[sl][r, a])
+
+    def _add_pruned_row(self, track: Track, xy: np.ndarray, valid: np.ndarray, r: int) -> None:
+        from scipy.spatial import cKDTree  # here only: its import costs some 0.2 s
+
+        assert self.keep is not None
+        nv = len(self.vessels)
+        cols = np.flatnonzero(valid[r])
+        if len(cols) < 2:
+            return
+        pts = xy[r, cols]
+        tree = cKDTree(pts)
+        radius2 = max(self.safety_distance_m**2, _kth_smallest(self._d2, self.keep))
+        if np.isfinite(radius2):
+            found = tree.query_pairs(np.sqrt(radius2), output_type="ndarray")
+        else:
+            # fewer than `keep` pairs known: each vessel with its `keep` nearest holds the
+            # step's `keep` closest pairs; with those within the safety distance
+            k = min(self.keep + 1, len(cols))
+            _, near = tree.query(pts, k=k)
+            near = np.asarray(near).reshape(len(cols), k)
+            i = np.repeat(np.arange(len(cols)), k - 1)
+            j = near[:, 1:].ravel()
+            found = np.concatenate(
+                [
+                    np.stack([i, j], axis=1),
+                    tree.query_pairs(self.safety_distance_m, output_type="ndarray"),
+                ]
+            )
+        if len(found) == 0:
+            return
+        a = cols[np.minimum(found[:, 0], found[:, 1])]
+        b = cols[np.maximum(found[:, 0], found[:, 1])]
+        keep = a != b  # a point found as its own neighbour (coincident points)
+        a, b = a[keep], b[keep]
+        d2 = _pair_d2(*_coordinates(xy[r : r + 1], valid[r : r + 1]), a, b)[0]
+        within = d2 <= radius2
+        a, b, d2 = a[within], b[within], d2[within]
+        if len(a):
             step = np.full(len(a), track.steps[r], dtype=np.int64)
             self._merge_sparse(a * nv + b, d2, step, track.t[r, a])
 
@@ -306,7 +341,16 @@ def fleet_minimum(
     xy: np.ndarray, valid: np.ndarray, brute_force_pairs: int = BRUTE_FORCE_PAIRS
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per row (a step): the smallest distance between two valid vessels and the columns of
-    that pair, a < b; (inf, -1, -1) for a row with fewer than two. xy (S, V, 2), valid (S, V)."""
+    that pair, a < b (of equal ones the first by a, then b); (inf, -1, -1) for a row with
+    fewer than two. xy (S, V, 2), valid (S, V).
+
+    Rows come in blocks. A block whose vessels are all valid is done at once: the closest
+    pair of its first row, over the whole block, bounds every row's minimum u from above; a
+    vessel moves at most disp_v from its first position within the block, so a pair can be
+    any row's closest only if d_ab(first row) - disp_a - disp_b <= u. Those pairs alone
+    are measured at every row: the same numbers as every pair, a fraction of the work.
+    Other rows are done one by one: every pair, or above `brute_force_pairs` a k-d tree.
+    """
     n, nv = valid.shape
     dist = np.full(n, np.inf)
     ca = np.full(n, -1, dtype=np.int64)
@@ -314,18 +358,73 @@ def fleet_minimum(
     valid = valid & np.isfinite(xy).all(axis=2)
     if nv < 2 or n == 0:
         return dist, ca, cb
-    if nv * (nv - 1) // 2 <= brute_force_pairs:
+    kd = nv * (nv - 1) // 2 > brute_force_pairs
+    for lo in range(0, n, COHERENT_ROWS):
+        sl = slice(lo, lo + COHERENT_ROWS)
+        if valid[sl].all():
+            d2, a, b = _block_minimum(xy[sl], kd)
+        else:
+            d2, a, b = _rows_minimum(xy[sl], valid[sl], kd)
+        dist[sl], ca[sl], cb[sl] = np.sqrt(d2), a, b
+    return dist, ca, cb
+
+
+def _block_minimum(xy: np.ndarray, kd: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """fleet_minimum of rows whose vessels are all valid (its docstring): squared distance
+    and columns per row."""
+    nv = xy.shape[1]
+    x, y = _coordinates(xy, np.ones(xy.shape[:2], dtype=bool))
+    if kd:
+        from scipy.spatial import cKDTree  # here only: its import costs some 0.2 s
+
+        tree = cKDTree(xy[0])
+        d, j = tree.query(xy[0], k=2)
+        other = np.where(j[:, 1] == np.arange(nv), j[:, 0], j[:, 1])
+        i = int(np.argmin(d[:, 1]))
+        a0, b0 = np.array([i]), np.array([other[i]])
+    else:
+        ia, ib = np.triu_indices(nv, 1)
+        first = _pair_d2(x[:1], y[:1], ia, ib)[0]
+        p = int(np.argmin(first))
+        a0, b0 = ia[p : p + 1], ib[p : p + 1]
+    bound = float(np.sqrt(_pair_d2(x, y, a0, b0).max()))
+    disp = np.hypot(x - x[0], y - y[0]).max(axis=0)
+    # a little slack: the bound is a sum of rounded numbers
+    slack = 1e-9 * (1.0 + bound + float(disp.max()))
+    if kd:
+        found = tree.query_pairs(bound + 2.0 * float(disp.max()) + slack, output_type="ndarray")
+        ia, ib = np.minimum(found[:, 0], found[:, 1]), np.maximum(found[:, 0], found[:, 1])
+        first = _pair_d2(x[:1], y[:1], ia, ib)[0]
+    near = np.sqrt(first) - disp[ia] - disp[ib] <= bound + slack
+    ia, ib = ia[near], ib[near]
+    order = np.lexsort((ib, ia))  # the tie-break: first by a, then b
+    ia, ib = ia[order], ib[order]
+    d2 = _pair_d2(x, y, ia, ib)
+    p = d2.argmin(axis=1)
+    return d2[np.arange(len(p)), p], ia[p], ib[p]
+
+
+def _rows_minimum(
+    xy: np.ndarray, valid: np.ndarray, kd: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """fleet_minimum of rows one by one (some vessels not valid): squared distance and
+    columns per row, (inf, -1, -1) for a row with fewer than two."""
+    n, nv = valid.shape
+    d2 = np.full(n, np.inf)
+    ca = np.full(n, -1, dtype=np.int64)
+    cb = np.full(n, -1, dtype=np.int64)
+    if not kd:
         ia, ib = np.triu_indices(nv, 1)
         rows = max(1, BLOCK_ELEMENTS // len(ia))
         for lo in range(0, n, rows):
-            d2 = _pair_d2(*_coordinates(xy[lo : lo + rows], valid[lo : lo + rows]), ia, ib)
-            p = d2.argmin(axis=1)
-            r = np.arange(len(p))
-            dist[lo : lo + rows] = np.sqrt(d2[r, p])
-            ca[lo : lo + rows], cb[lo : lo + rows] = ia[p], ib[p]
-        none = ~np.isfinite(dist)
+            sl = slice(lo, lo + rows)
+            all_d2 = _pair_d2(*_coordinates(xy[sl], valid[sl]), ia, ib)
+            p = all_d2.argmin(axis=1)
+            d2[sl] = all_d2[np.arange(len(p)), p]
+            ca[sl], cb[sl] = ia[p], ib[p]
+        none = ~np.isfinite(d2)
         ca[none], cb[none] = -1, -1
-        return dist, ca, cb
+        return d2, ca, cb
     from scipy.spatial import cKDTree  # here only: its import costs some 0.2 s
 
     for k in range(n):
@@ -339,5 +438,5 @@ def fleet_minimum(
         i = int(np.argmin(d[:, 1]))
         a, b = sorted((int(cols[i]), int(cols[other[i]])))
         dx, dy = xy[k, a] - xy[k, b]
-        dist[k], ca[k], cb[k] = np.sqrt(dx * dx + dy * dy), a, b
-    return dist, ca, cb
+        d2[k], ca[k], cb[k] = dx * dx + dy * dy, a, b
+    return d2, ca, cb

@@ -29,8 +29,10 @@ from tests.conftest import scenario_data
 HULL, SAFETY = 0.2, 0.5
 
 
-def random_track(vessels: int, steps: int, seed: int, spread: float = 3.0) -> Track:
-    """Vessels wandering in a small box (so that pairs come close), with gaps: absent
+def random_track(
+    vessels: int, steps: int, seed: int, spread: float = 3.0, gaps: bool = True
+) -> Track:
+    """Vessels wandering in a small box (so that pairs come close); with gaps: absent
     messages, and a few present ones with a non-finite position (a diverged vessel)."""
     rng = np.random.default_rng(seed)
     ids = tuple(sorted(rng.choice(2 * vessels + 10, vessels, replace=False).tolist()))
@@ -38,9 +40,12 @@ def random_track(vessels: int, steps: int, seed: int, spread: float = 3.0) -> Tr
     pose = walk + rng.uniform(-spread, spread, (1, vessels, 3))
     present = rng.random((steps, vessels)) > 0.2
     present[:, 0] &= np.arange(steps) % 7 != 0  # a vessel with a regular gap
+    if not gaps:
+        present[:] = True
     pose[~present] = np.nan
     bad = rng.random((steps, vessels)) < 0.01
-    pose[bad & present, 0] = np.inf
+    if gaps:
+        pose[bad & present, 0] = np.inf
     step_ids = np.sort(rng.choice(10 * steps, steps, replace=False)).astype(np.int64)
     t = np.where(present, step_ids[:, None] * 0.01, np.nan)
     return Track(ids, step_ids, present, t, pose)
@@ -126,10 +131,11 @@ def test_pairs_never_together_are_left_out() -> None:
     assert got.pair_count == 3
 
 
+@pytest.mark.parametrize("gaps", [True, False], ids=["gaps", "whole"])  # step by step, blocks
 @pytest.mark.parametrize("keep", [1, 5, 40])
-def test_pruned_equals_brute_force(keep: int) -> None:
+def test_pruned_equals_brute_force(keep: int, gaps: bool) -> None:
     # 40 vessels (780 pairs): pruned as soon as brute_force_pairs is below that
-    track = random_track(40, 120, seed=3, spread=6.0)
+    track = random_track(40, 120, seed=3, spread=6.0, gaps=gaps)
     full = closest_approach(track, HULL, SAFETY)
     brute_kept = ApproachTracker(track.vessels, HULL, SAFETY, keep)
     pruned = ApproachTracker(track.vessels, HULL, SAFETY, keep, brute_force_pairs=10)
@@ -141,7 +147,7 @@ def test_pruned_equals_brute_force(keep: int) -> None:
     assert a == b
     assert not a.every_pair and len(a.pairs) == keep
     assert a.pairs == full.pairs[:keep]
-    assert a.violation_count == full.violation_count == 14
+    assert a.violation_count == full.violation_count > 0
 
 
 def test_a_pile_up_counts_every_violation() -> None:
@@ -156,8 +162,9 @@ def test_a_pile_up_counts_every_violation() -> None:
     assert len(got.pairs) == 20 and got.violation_count == 300 * 299 // 2
 
 
-def test_fleet_minimum_per_step() -> None:
-    track = random_track(8, 150, seed=5)
+@pytest.mark.parametrize("gaps", [True, False], ids=["gaps", "whole"])  # step by step, blocks
+def test_fleet_minimum_per_step(gaps: bool) -> None:
+    track = random_track(8, 150, seed=5, gaps=gaps)
     xy, valid = track.pose[:, :, :2], track.present
     d, a, b = fleet_minimum(xy, valid)
     kd = fleet_minimum(xy, valid, brute_force_pairs=0)
