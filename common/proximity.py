@@ -31,6 +31,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -127,7 +128,7 @@ class ApproachTracker:
             self._key = np.zeros(0, dtype=np.int64)
             ia = ib = np.zeros(0, dtype=np.int64)
         else:
-            ia, ib = np.triu_indices(nv, 1)
+            ia, ib = _pairs_of(nv)
             self._key = ia.astype(np.int64) * nv + ib
         self._ia, self._ib = ia.astype(np.int64), ib.astype(np.int64)
         self._d2 = np.full(len(self._key), np.inf)  # squared distance of the minimum
@@ -321,6 +322,16 @@ def _pair_d2(x: np.ndarray, y: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.n
     return dx
 
 
+@lru_cache(maxsize=8)
+def _pairs_of(nv: int) -> tuple[np.ndarray, np.ndarray]:
+    """Columns (a, b), a < b, of every pair of nv vessels, in order of a then b (read only:
+    shared between calls, the observer's every 0.1 s)."""
+    ia, ib = np.triu_indices(nv, 1)
+    ia.flags.writeable = False
+    ib.flags.writeable = False
+    return ia, ib
+
+
 def _kth_smallest(d2: np.ndarray, k: int) -> float:
     """The k-th smallest of d2 (inf where fewer than k are finite)."""
     if len(d2) < k:
@@ -383,7 +394,7 @@ def _block_minimum(xy: np.ndarray, kd: bool) -> tuple[np.ndarray, np.ndarray, np
         i = int(np.argmin(d[:, 1]))
         a0, b0 = np.array([i]), np.array([other[i]])
     else:
-        ia, ib = np.triu_indices(nv, 1)
+        ia, ib = _pairs_of(nv)
         first = _pair_d2(x[:1], y[:1], ia, ib)[0]
         p = int(np.argmin(first))
         a0, b0 = ia[p : p + 1], ib[p : p + 1]
@@ -414,7 +425,7 @@ def _rows_minimum(
     ca = np.full(n, -1, dtype=np.int64)
     cb = np.full(n, -1, dtype=np.int64)
     if not kd:
-        ia, ib = np.triu_indices(nv, 1)
+        ia, ib = _pairs_of(nv)
         rows = max(1, BLOCK_ELEMENTS // len(ia))
         for lo in range(0, n, rows):
             sl = slice(lo, lo + rows)
