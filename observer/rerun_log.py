@@ -415,8 +415,13 @@ class FleetLogger:
         )
         rec.log(
             TOO_CLOSE_PATH,
+            # above the hulls and the formation's lines (Rerun draws 2D lines at order 30)
             rr.LineStrips2D.from_fields(
-                colors=[TOO_CLOSE_RGB], radii=0.06, labels=["too close"], show_labels=True
+                colors=[TOO_CLOSE_RGB],
+                radii=0.08,
+                labels=["too close"],
+                show_labels=True,
+                draw_order=40.0,
             ),
             static=True,
         )
