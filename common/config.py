@@ -7,10 +7,22 @@ Parsing is pure (the caller reads the file). Every error names the key path at f
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
+from common import keys
+from common.bounds import (
+    FIELDS,
+    INTEGERS,
+    MAX_FOLLOWERS,
+    MAX_NAME,
+    MAX_STEPS,
+    MAX_TABLES,
+    MAX_VESSEL_STEPS,
+    Bound,
+)
 from common.controller import ControllerParams
 from common.disturbance import (
     ConstantDisturbance,
@@ -189,34 +201,21 @@ class _Table:
             return default
         return self.data[name]
 
-    def number(
-        self,
-        name: str,
-        default: Any = _MISSING,
-        *,
-        positive: bool = False,
-        non_negative: bool = False,
-        allow_inf: bool = False,
-    ) -> float:
+    def number(self, name: str, default: Any = _MISSING, field: str | None = None) -> float:
+        """The number `name`, within its range in common.bounds.FIELDS (looked up by `field`
+        where one name has two meanings)."""
         v = self.raw(name, default)
-        return _number(v, self.key(name), positive, non_negative, allow_inf)
+        return _number(v, self.key(name), FIELDS[field or name])
 
     def vector(
-        self,
-        name: str,
-        n: int,
-        default: Any = _MISSING,
-        *,
-        positive: bool = False,
-        non_negative: bool = False,
+        self, name: str, n: int, default: Any = _MISSING, field: str | None = None
     ) -> tuple[float, ...]:
         v = self.raw(name, default)
         key = self.key(name)
         if not isinstance(v, list | tuple) or len(v) != n:
             raise ScenarioError(key, f"expected an array of {n} numbers, got {_kind(v)}")
-        return tuple(
-            _number(x, f"{key}[{i}]", positive, non_negative, False) for i, x in enumerate(v)
-        )
+        bound = FIELDS[field or name]
+        return tuple(_number(x, f"{key}[{i}]", bound) for i, x in enumerate(v))
 
     def string(self, name: str, default: Any = _MISSING, choices: tuple[str, ...] = ()) -> str:
         v = self.raw(name, default)
@@ -226,12 +225,15 @@ class _Table:
             raise ScenarioError(self.key(name), f"{v!r} is not one of {', '.join(choices)}")
         return v
 
-    def integer(self, name: str, default: Any = _MISSING, minimum: int = 0) -> int:
+    def integer(self, name: str, default: Any = _MISSING) -> int:
         v = self.raw(name, default)
         if isinstance(v, bool) or not isinstance(v, int):
             raise ScenarioError(self.key(name), f"expected an integer, got {_kind(v)}")
-        if v < minimum:
-            raise ScenarioError(self.key(name), f"{v} is below the minimum {minimum}")
+        low, high = INTEGERS[name]
+        if not low <= v <= high:
+            shown = f"{v}" if len(str(v)) <= 20 else f"an integer of {len(str(v))} digits"
+            raise ScenarioError(self.key(name), f"{shown} is out of range: must be within "
+                                f"[{low}, {high}]")
         return v
 
     def table(self, name: str, optional: bool = False) -> _Table:
@@ -256,17 +258,46 @@ def _kind(v: Any) -> str:
     return f"{type(v).__name__} {v!r}"
 
 
-def _number(v: Any, key: str, positive: bool, non_negative: bool, allow_inf: bool) -> float:
+def _number(v: Any, key: str, bound: Bound) -> float:
     if isinstance(v, bool) or not isinstance(v, int | float):
         raise ScenarioError(key, f"expected a number, got {_kind(v)}")
-    x = float(v)
-    if math.isnan(x) or (math.isinf(x) and not allow_inf):
-        raise ScenarioError(key, f"{x} is not a finite number")
-    if positive and not x > 0:
-        raise ScenarioError(key, f"must be positive, got {x}")
-    if non_negative and x < 0:
-        raise ScenarioError(key, f"must not be negative, got {x}")
+    try:
+        x = float(v)
+    except OverflowError:  # a TOML integer has no size limit; a float has
+        raise ScenarioError(
+            key, f"an integer of {len(str(v))} digits is out of range: must be {bound.describe()}"
+        ) from None
+    problem = bound.problem(x)
+    if problem is not None:
+        raise ScenarioError(key, problem)
     return x
+
+
+def plain_name(text: str) -> str:
+    """A plain name made of `text` (a file's name, as the default scenario name): every other
+    character becomes '_'."""
+    return re.sub(r"[^A-Za-z0-9_-]", "_", text)[:MAX_NAME] or "scenario"
+
+
+def _plain_name(t: _Table, default: str) -> str:
+    """The scenario's name: it names the run's directory (runs/NAME) and the default fleet in
+    the Zenoh keys, so it must be a plain name (no path, no key separator)."""
+    name = t.string("name", default)
+    shown = repr(name) if len(name) <= 80 else f"{name[:80]!r}..."
+    try:
+        keys.check_fleet(name)
+    except ValueError:
+        raise ScenarioError(
+            "name", f"{shown} is not a plain name: use letters, digits, '-' and '_' only"
+        ) from None
+    if len(name) > MAX_NAME:
+        raise ScenarioError("name", f"{shown} is longer than {MAX_NAME} characters")
+    return name
+
+
+def _count(raw: list[Any], key: str, most: int = MAX_TABLES) -> None:
+    if len(raw) > most:
+        raise ScenarioError(key, f"{len(raw):,} entries: at most {most:,}")
 
 
 def _vec3(t: tuple[float, ...]) -> Vec3:
@@ -282,18 +313,23 @@ def parse_scenario(
     a follower process, which never evaluates the reference, may skip it.
     """
     top = _Table(data, "")
-    name = top.string("name", default_name)
+    name = _plain_name(top, plain_name(default_name))
     description = top.string("description", "")
-    dt = top.number("dt", positive=True)
-    duration = top.number("duration", positive=True)
+    dt = top.number("dt")
+    duration = top.number("duration")
     if duration < dt:
         raise ScenarioError("duration", f"{duration} s is shorter than one step dt = {dt} s")
+    if duration / dt > MAX_STEPS:
+        raise ScenarioError(
+            "dt", f"{dt} s makes {duration / dt:.3g} steps of the {duration} s run: at most "
+            f"{MAX_STEPS:,} steps (a longer step, or a shorter run)",
+        )
     if abs(duration / dt - round(duration / dt)) > 1e-6:
         raise ScenarioError("duration", f"{duration} s is not a whole number of steps dt = {dt}")
 
     model = _parse_model(top.table("model", optional=True))
     gains = _parse_gains(top.table("controller", optional=True))
-    metrics = _parse_metrics(top.table("metrics", optional=True))
+    metrics = _parse_metrics(top.table("metrics", optional=True), duration)
     safety = _parse_safety(top.table("safety", optional=True))
     fleet_disturbance = top.raw("disturbance", {})
     _parse_disturbance(_Table(fleet_disturbance, "disturbance"), LEADER)
@@ -305,12 +341,24 @@ def parse_scenario(
     raw_followers = top.raw("follower")
     if not isinstance(raw_followers, list) or not raw_followers:
         raise ScenarioError("follower", "expected one or more [[follower]] tables")
+    if len(raw_followers) > MAX_FOLLOWERS:
+        raise ScenarioError(
+            "follower", f"{len(raw_followers):,} followers: a fleet has at most {MAX_FOLLOWERS:,}"
+        )
+    samples = (len(raw_followers) + 1) * (round(duration / dt) + 1)
+    if samples > MAX_VESSEL_STEPS:
+        raise ScenarioError(
+            "duration",
+            f"{len(raw_followers) + 1} vessels for {round(duration / dt) + 1:,} samples each are "
+            f"{samples:,} vessel-steps, more than the {MAX_VESSEL_STEPS:,} a run's results may "
+            "hold: fewer steps (a longer dt, or a shorter run) or fewer vessels",
+        )
     slots: dict[int, tuple[float, float]] = {LEADER: (0.0, 0.0)}
     neighbours: dict[int, dict[int, float]] = {}
     followers: dict[int, FollowerConfig] = {}
     for n, raw in enumerate(raw_followers):
         f = _Table(raw, f"follower[{n}]")
-        vid = f.integer("id", minimum=1)
+        vid = f.integer("id")
         if vid in slots:
             raise ScenarioError(f.key("id"), f"vessel {vid} is defined twice")
         slot = f.vector("slot", 2)
@@ -355,7 +403,7 @@ def parse_scenario(
 
 def _parse_model(t: _Table) -> VesselParams:
     d = VesselParams()
-    out = VesselParams(*(t.number(k, getattr(d, k), positive=True) for k in VesselParams._fields))
+    out = VesselParams(*(t.number(k, getattr(d, k)) for k in VesselParams._fields))
     t.done()
     return out
 
@@ -363,35 +411,41 @@ def _parse_model(t: _Table) -> VesselParams:
 def _parse_gains(t: _Table) -> ControllerParams:
     d = ControllerParams()
     g = ControllerParams(
-        lambdas=_vec3(t.vector("lambda", 3, list(d.lambdas), positive=True)),
-        k1=t.number("k1", d.k1, positive=True),
-        k2=t.number("k2", d.k2, positive=True),
-        c=t.number("c", d.c, positive=True),
+        lambdas=_vec3(t.vector("lambda", 3, list(d.lambdas))),
+        k1=t.number("k1", d.k1),
+        k2=t.number("k2", d.k2),
+        c=t.number("c", d.c),
         equivalent_control=t.string(  # type: ignore[arg-type]
             "equivalent_control", d.equivalent_control, ("exact", "paper")
         ),
-        boundary_layer=t.number("boundary_layer", d.boundary_layer, non_negative=True),
-        singularity_eps=t.number("singularity_eps", d.singularity_eps, non_negative=True),
-        tau1_max=t.number("tau1_max", d.tau1_max, positive=True, allow_inf=True),
-        tau2_max=t.number("tau2_max", d.tau2_max, positive=True, allow_inf=True),
-        jerk_filter_s=t.number("jerk_filter_s", d.jerk_filter_s, non_negative=True),
-        kappa=t.number("kappa", d.kappa, non_negative=True),
+        boundary_layer=t.number("boundary_layer", d.boundary_layer),
+        singularity_eps=t.number("singularity_eps", d.singularity_eps),
+        tau1_max=t.number("tau1_max", d.tau1_max),
+        tau2_max=t.number("tau2_max", d.tau2_max),
+        jerk_filter_s=t.number("jerk_filter_s", d.jerk_filter_s),
+        kappa=t.number("kappa", d.kappa),
         law_switch=t.string(  # type: ignore[arg-type]
             "law_switch", d.law_switch, ("own", "reference")
         ),
         wrap_heading=_boolean(t, "wrap_heading", d.wrap_heading),
-        switch_blend=t.number("switch_blend", d.switch_blend, non_negative=True),
+        switch_blend=t.number("switch_blend", d.switch_blend),
     )
     t.done()
     return g
 
 
-def _parse_metrics(t: _Table) -> MetricsConfig:
+def _parse_metrics(t: _Table, duration: float) -> MetricsConfig:
+    """The default final window is the last 5 s, or the whole of a shorter run."""
     d = MetricsConfig()
     m = MetricsConfig(
-        t.number("tolerance_m", d.tolerance_m, positive=True),
-        t.number("final_window_s", d.final_window_s, positive=True),
+        t.number("tolerance_m", d.tolerance_m),
+        t.number("final_window_s", min(d.final_window_s, duration)),
     )
+    if m.final_window_s > duration:
+        raise ScenarioError(
+            t.key("final_window_s"),
+            f"{m.final_window_s:g} s is longer than the run (duration = {duration:g} s)",
+        )
     t.done()
     return m
 
@@ -400,8 +454,8 @@ PATH_KINDS = ("circle", "line", "lemniscate", "waypoints")
 
 
 def _parse_safety(t: _Table) -> SafetyConfig:
-    hull = t.number("hull_radius_m", HULL_RADIUS_M, non_negative=True)
-    safety = t.number("safety_distance_m", 2 * hull + SAFETY_MARGIN_M, non_negative=True)
+    hull = t.number("hull_radius_m", HULL_RADIUS_M)
+    safety = t.number("safety_distance_m", 2 * hull + SAFETY_MARGIN_M)
     if safety < 2 * hull:
         raise ScenarioError(
             t.key("safety_distance_m"),
@@ -419,18 +473,18 @@ def _parse_leader(t: _Table) -> LeaderConfig:
     elif kind == "circle":
         c = t.vector("center", 2)
         path = CirclePath(
-            (c[0], c[1]), t.number("radius", positive=True), t.number("rate", positive=True)
+            (c[0], c[1]), t.number("radius"), t.number("rate")
         )
     elif kind == "line":
         s = t.vector("start", 2)
-        path = LinePath((s[0], s[1]), t.number("heading", 0.0), t.number("speed", positive=True))
+        path = LinePath((s[0], s[1]), t.number("heading", 0.0), t.number("speed"))
     else:
         c = t.vector("center", 2)
         path = LemniscatePath(
             (c[0], c[1]),
-            t.number("half_width", positive=True),
-            t.number("half_height", positive=True),
-            t.number("rate", positive=True),
+            t.number("half_width"),
+            t.number("half_height"),
+            t.number("rate"),
         )
     theta0 = t.number("theta0", initial_heading(path))
     t.done()
@@ -444,14 +498,15 @@ def _parse_waypoints(t: _Table) -> WaypointPath:
     key = t.key("waypoints")
     if not isinstance(raw, list):
         raise ScenarioError(key, f"expected an array of [x, y] points, got {_kind(raw)}")
+    _count(raw, key)
     points = []
     for i, p in enumerate(raw):
         if not isinstance(p, list) or len(p) != 2:
             raise ScenarioError(f"{key}[{i}]", f"expected [x, y], got {_kind(p)}")
-        x, y = (_number(v, f"{key}[{i}]", False, False, False) for v in p)
+        x, y = (_number(v, f"{key}[{i}]", FIELDS["waypoints"]) for v in p)
         points.append((x, y))
-    speed = t.number("speed", positive=True)
-    radius = t.number("turn_radius", positive=True) if t.has("turn_radius") else None
+    speed = t.number("speed")
+    radius = t.number("turn_radius") if t.has("turn_radius") else None
     try:
         return WaypointPath(tuple(points), speed, radius)
     except WaypointError as exc:
@@ -470,13 +525,13 @@ def _parse_disturbance(t: _Table, vessel: int) -> Disturbance:
         out = ConstantDisturbance(_vec3(t.vector("value", 3)))
     elif kind == "sinusoidal":
         out = SinusoidalDisturbance(
-            _vec3(t.vector("amplitude", 3, non_negative=True)),
-            t.number("frequency_hz", positive=True),
+            _vec3(t.vector("amplitude", 3)),
+            t.number("frequency_hz"),
             _vec3(t.vector("phase", 3, [0.0, 0.0, 0.0])),
         )
     else:
         out = RandomDisturbance.seeded(
-            _vec3(t.vector("bound", 3, non_negative=True)), t.integer("seed", 0), vessel
+            _vec3(t.vector("bound", 3)), t.integer("seed", 0), vessel
         )
     t.done()
     return out
@@ -489,7 +544,7 @@ IMPAIRMENT_KEYS = ("delay_ms", "jitter", "jitter_ms", "loss", "burst", "duplicat
 def _parse_impairment(t: _Table, base: LinkImpairment = NOMINAL) -> LinkImpairment:
     jitter = Jitter(
         t.string("jitter", base.jitter.kind, ("none", "uniform", "normal", "exponential")),  # type: ignore[arg-type]
-        t.number("jitter_ms", base.jitter.ms, non_negative=True),
+        t.number("jitter_ms", base.jitter.ms),
     )
     if jitter.kind != "none" and jitter.ms == 0.0:
         raise ScenarioError(t.key("jitter_ms"), f"jitter {jitter.kind!r} needs jitter_ms > 0")
@@ -497,36 +552,29 @@ def _parse_impairment(t: _Table, base: LinkImpairment = NOMINAL) -> LinkImpairme
     if t.has("burst"):
         b = t.table("burst")
         burst = Burst(
-            _probability(b, "p_enter"), _probability(b, "p_exit"),
-            _probability(b, "loss_bad", 1.0), _probability(b, "loss_good", 0.0),
+            b.number("p_enter"), b.number("p_exit"),
+            b.number("loss_bad", 1.0), b.number("loss_good", 0.0),
         )
         b.done()
     return LinkImpairment(
-        delay_ms=t.number("delay_ms", base.delay_ms, non_negative=True),
+        delay_ms=t.number("delay_ms", base.delay_ms),
         jitter=jitter,
-        loss=_probability(t, "loss", base.loss),
+        loss=t.number("loss", base.loss),
         burst=burst,
-        duplicate=_probability(t, "duplicate", base.duplicate),
-        reorder=_probability(t, "reorder", base.reorder),
-        reorder_ms=t.number("reorder_ms", base.reorder_ms, non_negative=True),
-        from_s=t.number("from_s", base.from_s, non_negative=True),
-        until_s=t.number("until_s", base.until_s, positive=True, allow_inf=True),
+        duplicate=t.number("duplicate", base.duplicate),
+        reorder=t.number("reorder", base.reorder),
+        reorder_ms=t.number("reorder_ms", base.reorder_ms),
+        from_s=t.number("from_s", base.from_s),
+        until_s=t.number("until_s", base.until_s),
     )
-
-
-def _probability(t: _Table, name: str, default: Any = _MISSING) -> float:
-    p = t.number(name, default, non_negative=True)
-    if p > 1.0:
-        raise ScenarioError(t.key(name), f"a probability must be within [0, 1], got {p}")
-    return p
 
 
 def _parse_network(t: _Table, formation: Formation) -> NetworkConfig:
     default = _parse_impairment(t)
     d = LinkPolicy()
     policy = LinkPolicy(
-        t.number("stale_after_s", d.stale_after_s, positive=True),
-        t.number("lost_after_s", d.lost_after_s, positive=True),
+        t.number("stale_after_s", d.stale_after_s),
+        t.number("lost_after_s", d.lost_after_s),
         _boolean(t, "compensate", d.compensate),
     )
     if policy.lost_after_s < policy.stale_after_s:
@@ -559,6 +607,7 @@ def _boolean(t: _Table, name: str, default: bool) -> bool:
 def _parse_faults(raw: Any, formation: Formation) -> tuple[Fault, ...]:
     if not isinstance(raw, list):
         raise ScenarioError("fault", "expected [[fault]] tables")
+    _count(raw, "fault")
     out = []
     for n, item in enumerate(raw):
         t = _Table(item, f"fault[{n}]")
@@ -566,8 +615,8 @@ def _parse_faults(raw: Any, formation: Formation) -> tuple[Fault, ...]:
         if vessel not in formation.vessels:
             raise ScenarioError(t.key("vessel"), f"no vessel {vessel} in the fleet")
         out.append(Fault(vessel, t.string("kind", choices=FAULT_KINDS),
-                         t.number("at_s", non_negative=True),
-                         t.number("duration_s", math.inf, positive=True, allow_inf=True)))
+                         t.number("at_s"),
+                         t.number("duration_s", math.inf)))
         t.done()
     return tuple(out)
 
@@ -576,11 +625,12 @@ def _parse_formation_changes(raw: Any, formation: Formation) -> tuple[FormationC
     """[[formation_change]] tables: at_s, duration_s, slots = { <follower id> = [x, y] }."""
     if not isinstance(raw, list):
         raise ScenarioError("formation_change", "expected [[formation_change]] tables")
+    _count(raw, "formation_change")
     parsed: list[tuple[int, FormationChange]] = []
     for n, item in enumerate(raw):
         t = _Table(item, f"formation_change[{n}]")
-        at = t.number("at_s", non_negative=True)
-        duration = t.number("duration_s", positive=True)
+        at = t.number("at_s")
+        duration = t.number("duration_s", field="change_duration_s")
         name = t.string("name", "")
         st = t.table("slots")
         if not st.data:
@@ -595,7 +645,7 @@ def _parse_formation_changes(raw: Any, formation: Formation) -> tuple[FormationC
                 raise ScenarioError(st.key(key), "the leader's slot is the origin: it cannot move")
             if vid not in formation.followers:
                 raise ScenarioError(st.key(key), f"no follower {vid} in the fleet")
-            xy = st.vector(key, 2)
+            xy = st.vector(key, 2, field="slot")
             slots[vid] = (xy[0], xy[1])
         st.done()
         t.done()

@@ -28,6 +28,14 @@ def load_scenario(name_or_path: str, check_reference: bool = True) -> Scenario:
         raise ScenarioError("", f"{path}: no such scenario file") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError("", f"{path}: not valid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(
+            "", f"{path}: not UTF-8 text (byte {exc.start} is {exc.object[exc.start]:#04x})"
+        ) from None
+    except RecursionError:  # tomllib reads nested arrays and inline tables recursively
+        raise ScenarioError("", f"{path}: arrays or tables nested too deeply") from None
+    except IsADirectoryError:
+        raise ScenarioError("", f"{path}: is a directory, not a scenario file") from None
     except OSError as exc:
         raise ScenarioError("", f"{path}: cannot read: {exc.strerror}") from None
     return parse_scenario(data, path.stem, check_reference)

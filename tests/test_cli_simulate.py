@@ -110,8 +110,8 @@ CASES = [
     ("missing value", _delete("dt"), r"dt: missing value"),
     ("missing leader", _delete("leader"), r"leader: missing value"),
     ("missing slot", _delete("follower.1.slot"), r"follower\[1\]\.slot: missing value"),
-    ("nan", _set("model.m11", math.nan), r"model\.m11: nan is not a finite number"),
-    ("negative mass", _set("model.m22", -1.982), r"model\.m22: must be positive"),
+    ("nan", _set("model.m11", math.nan), r"model\.m11: nan is not a number: must be within \["),
+    ("negative mass", _set("model.m22", -1.982), r"model\.m22: -1.982 is out of range: must be"),
     (
         "bad vector",
         _set("follower.0.pose", [0.0, 1.0]),
@@ -136,7 +136,7 @@ CASES = [
     (
         "negative safety distance",
         _set("safety.safety_distance_m", -0.5),
-        r"safety\.safety_distance_m: must not be negative",
+        r"safety\.safety_distance_m: -0.5 is out of range: must be within \[0, 1000\] m",
     ),
 ]
 

@@ -96,7 +96,7 @@ def with_changes(changes: list[dict]) -> dict:
         ([{"at_s": 5.0, "duration_s": 4.0, "slots": {"one": [0.0, 3.0]}}],
          "formation_change[0].slots.one", "follower id"),
         ([{"at_s": 5.0, "duration_s": 0.0, "slots": {"1": [0.0, 3.0]}}],
-         "formation_change[0].duration_s", "positive"),
+         "formation_change[0].duration_s", r"must be within \(0, 86400\] s"),
         ([{"at_s": 5.0, "duration_s": 2.0, "slots": {}}],
          "formation_change[0].slots", "at least one"),
         ([{"at_s": 5.0, "duration_s": 2.0, "slots": {"1": [0.0]}}],
