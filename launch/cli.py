@@ -10,6 +10,7 @@ import importlib
 import os
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from common.config import ScenarioError
 from launch.errors import UsageError
@@ -32,10 +33,18 @@ COMMANDS = {
 }
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """argparse, with its errors on one line (`flotilla run: error: argument --delay: ...`)
+    as every other bad input: the usage it would print is what --help is for."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """Every subcommand; or, given one, only the module that defines it: a vessel process
     (a hundred of them start at once) then imports what it runs and nothing else."""
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="flotilla",
         description="Decentralized sliding-mode formation control of underactuated surface "
         "vessels: simulate a fleet, or run it as one OS process per vessel over Zenoh.",

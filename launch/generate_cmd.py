@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 from typing import Any
 
+from common.bounds import MAX_FOLLOWERS, POSITION_M, SEED, Bound
 from common.config import parse_scenario
 from common.fleet_gen import FORMATIONS, GRAPHS, generate_fleet
 from launch.errors import UsageError
+from launch.flag_checks import bounded, count, field_flag, out_file
 from launch.toml_text import to_toml
+
+SPACING = Bound(0.0, POSITION_M / 100, "m", open_low=True)  # the slots stay within POSITION_M
 
 
 def add_parser(sub: Any) -> None:
@@ -21,13 +24,17 @@ def add_parser(sub: Any) -> None:
         "leader on the paper's circle, starting near their slots (seeded). Writes the scenario "
         "to FILE (or standard output), to run as it is or to edit.",
     )
-    p.add_argument("followers", type=int, help="number of followers")
+    p.add_argument("followers", type=count(1, MAX_FOLLOWERS), help="number of followers")
     p.add_argument("--formation", choices=FORMATIONS, default="grid", help="(default grid)")
     p.add_argument("--graph", choices=GRAPHS, default="tree", help="(default tree: binary)")
-    p.add_argument("--spacing", type=float, default=3.0, help="between slots, m (default 3)")
-    p.add_argument("--duration", type=float, default=30.0, help="s (default 30)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the initial poses (default 0)")
-    p.add_argument("--out", type=Path, default=None, help="scenario file to write")
+    p.add_argument(
+        "--spacing", type=bounded(SPACING), default=3.0, help="between slots, m (default 3)"
+    )
+    p.add_argument("--duration", type=field_flag("duration"), default=30.0, help="s (default 30)")
+    p.add_argument(
+        "--seed", type=count(0, SEED), default=0, help="seed of the initial poses (default 0)"
+    )
+    p.add_argument("--out", type=out_file, default=None, help="scenario file to write")
     p.add_argument("--force", action="store_true", help="replace FILE if it exists")
     p.set_defaults(handler=run)
 

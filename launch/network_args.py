@@ -8,28 +8,33 @@ from __future__ import annotations
 
 import argparse
 
+from common.bounds import SEED
 from common.config import Scenario, with_network
-from launch.errors import UsageError
+from launch.flag_checks import count, field_flag
 
 
 def add_network_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("network impairments (every link; override the scenario)")
     g.add_argument(
         "--delay",
-        type=float,
+        type=field_flag("delay_ms"),
         default=None,
         metavar="MS",
         help="constant delay per message, ms (lockstep: rounded to whole steps)",
     )
     g.add_argument(
         "--jitter",
-        type=float,
+        type=field_flag("jitter_ms"),
         default=None,
         metavar="MS",
         help="uniform extra delay on [0, MS] per message",
     )
     g.add_argument(
-        "--loss", type=float, default=None, metavar="P", help="probability that a message is lost"
+        "--loss",
+        type=field_flag("loss"),
+        default=None,
+        metavar="P",
+        help="probability that a message is lost",
     )
     g.add_argument(
         "--compensate",
@@ -39,7 +44,7 @@ def add_network_arguments(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--net-seed",
-        type=int,
+        type=count(0, SEED),
         default=None,
         metavar="S",
         help="seed of the impairments (same seed, same faults)",
@@ -62,13 +67,6 @@ def network_argv(args: argparse.Namespace) -> list[str]:
 
 
 def apply_network_arguments(scenario: Scenario, args: argparse.Namespace) -> Scenario:
-    for name, value, top in (
-        ("--delay", args.delay, None),
-        ("--jitter", args.jitter, None),
-        ("--loss", args.loss, 1.0),
-    ):
-        if value is not None and (value < 0 or (top is not None and value > top)):
-            bound = "[0, 1]" if top else ">= 0"
-            raise UsageError(f"{name} {value}: must be {bound}")
+    """The flags' values, already held by argparse to the fields' ranges (flag_checks)."""
     compensate = None if args.compensate is None else args.compensate == "on"
     return with_network(scenario, args.delay, args.jitter, args.loss, compensate, args.net_seed)

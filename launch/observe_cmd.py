@@ -8,6 +8,7 @@ from typing import Any
 
 from agents import transport
 from launch.errors import UsageError
+from launch.flag_checks import MAX_PID, count, out_dir
 from launch.scenario_file import load_scenario
 
 
@@ -21,14 +22,15 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument("scenario", help="scenario file, or the name of a bundled one")
     p.add_argument("--fleet", default=None, help="fleet name (default: the scenario's name)")
-    p.add_argument("--out", type=Path, default=None, help="run directory (default runs/NAME)")
+    p.add_argument("--out", type=out_dir, default=None, help="run directory (default runs/NAME)")
     p.add_argument(
         "--connect-viewer",
         default=None,
         metavar="URL",
         help="a viewer's gRPC address, e.g. rerun+http://127.0.0.1:9876/proxy",
     )
-    p.add_argument("--exit-with-parent", type=int, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--exit-with-parent", type=count(1, MAX_PID), default=None,
+                   help=argparse.SUPPRESS)
     transport.add_zenoh_arguments(p)
     p.set_defaults(handler=run)
 

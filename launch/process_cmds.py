@@ -5,18 +5,19 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
 from agents import transport
 from agents.runtime import ProcessOptions, Stepper, run_process
 from common import keys
+from common.bounds import MAX_VESSEL_ID
 from common.config import Scenario
 from common.graph import LEADER
 from common.schedule import SCHEDULES, phase
 from common.simulation import make_follower
 from launch.errors import UsageError
+from launch.flag_checks import MAX_PID, count, out_dir, start_time
 from launch.network_args import add_network_arguments, apply_network_arguments
 from launch.scenario_file import load_scenario
 from leader.virtual import VirtualLeader
@@ -39,18 +40,20 @@ def _common_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--out",
-        type=Path,
+        type=out_dir,
         default=None,
         help="run directory; the vessel writes DIR/vessels/<id>.* (default runs/NAME)",
     )
     p.add_argument(
         "--start-at",
+        type=start_time,
         default=None,
         metavar="WHEN",
         help="realtime: wall-clock start, as Unix time or now+SECONDS "
         "(default: wait for the launcher's start message)",
     )
-    p.add_argument("--exit-with-parent", type=int, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--exit-with-parent", type=count(1, MAX_PID), default=None,
+                   help=argparse.SUPPRESS)
     p.add_argument("--await-start", action="store_true", help=argparse.SUPPRESS)
     p.add_argument(
         "--resume",
@@ -81,7 +84,9 @@ def add_parsers(sub: Any) -> None:
         "subscribes to its in-neighbours' state and publishes its own over Zenoh.",
     )
     _common_arguments(p)
-    p.add_argument("--id", type=int, required=True, help="the follower's vessel id")
+    p.add_argument(
+        "--id", type=count(0, MAX_VESSEL_ID), required=True, help="the follower's vessel id"
+    )
     p.set_defaults(handler=run_vessel)
 
     p = sub.add_parser(
@@ -103,17 +108,6 @@ def add_parsers(sub: Any) -> None:
     p.set_defaults(handler=run_router)
 
 
-def parse_start(when: str | None) -> float | None:
-    if when is None:
-        return None
-    try:
-        if when.startswith("now+"):
-            return time.time() + float(when[4:])
-        return float(when)
-    except ValueError:
-        raise UsageError(f"--start-at {when!r}: expected Unix time or now+SECONDS") from None
-
-
 def _options(args: argparse.Namespace, scenario: Scenario, vessel: int) -> ProcessOptions:
     try:
         fleet = keys.check_fleet(args.fleet or scenario.name)
@@ -128,7 +122,7 @@ def _options(args: argparse.Namespace, scenario: Scenario, vessel: int) -> Proce
         out_neighbours=scenario.formation.out_neighbours(vessel),
         zenoh=transport.options_from_args(args),
         out=args.out or Path("runs") / scenario.name,
-        start_at=parse_start(args.start_at),
+        start_at=args.start_at,  # flag_checks.start_time: Unix time
         exit_with_parent=args.exit_with_parent,
         resume=args.resume,
         phase=phase(scenario.formation, vessel, scenario.dt, args.schedule),

@@ -26,6 +26,7 @@ from common.config import Scenario
 from common.graph import LEADER
 from common.messages import MessageError, decode_progress, encode_float
 from launch.errors import UsageError
+from launch.flag_checks import check_out_dir, out_dir
 from launch.merge import MISSES_WARN, merge_run, report
 from launch.network_args import add_network_arguments, apply_network_arguments, network_argv
 from launch.process_cmds import add_schedule_argument
@@ -63,7 +64,7 @@ def add_parser(sub: Any) -> None:
         help="lockstep (deterministic, as fast as possible, equals `simulate`) or "
         "realtime (every vessel on the wall clock at dt)",
     )
-    p.add_argument("--out", type=Path, default=None, help="output directory (default runs/NAME)")
+    p.add_argument("--out", type=out_dir, default=None, help="output directory (default runs/NAME)")
     p.add_argument(
         "--fleet",
         default=None,
@@ -268,7 +269,7 @@ def run(args: argparse.Namespace) -> int:
     if args.no_recording and (args.viewer not in (None, "none") or args.connect_viewer):
         raise UsageError("--no-recording runs no observer, so there is nothing to view: "
                          "leave out --viewer and --connect-viewer")
-    out: Path = args.out or Path("runs") / scenario.name
+    out: Path = args.out or check_out_dir(Path("runs") / scenario.name)
     shutil.rmtree(out / "vessels", ignore_errors=True)  # logs append: start from none
     (out / "vessels").mkdir(parents=True, exist_ok=True)
     keep_with_run(args.scenario, out)

@@ -14,11 +14,13 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
+from common.bounds import HEADING_RAD, POSITION_M, SEED, Bound
 from common.config import Scenario, with_initial_poses
 from common.montecarlo import PoseBox, draw_initial_poses
 from common.record import merge_tracks, record_blocks
 from common.simulation import simulate_steps
 from launch.errors import UsageError
+from launch.flag_checks import bounded, check_out_dir, count, out_dir
 from launch.merge import report
 from launch.network_args import add_network_arguments, apply_network_arguments
 from launch.results import (
@@ -31,6 +33,9 @@ from launch.results import (
 )
 from launch.scenario_file import keep_with_run, load_scenario
 
+MAX_DRAWS = 100_000  # --monte-carlo
+MAX_JOBS = 256  # --jobs: processes at once
+
 
 def add_parser(sub: Any) -> None:
     p = sub.add_parser(
@@ -40,21 +45,21 @@ def add_parser(sub: Any) -> None:
         "topological order. Writes DIR/trajectory.csv, DIR/metrics.json and DIR/recording.rrd.",
     )
     p.add_argument("scenario", help="scenario file, or the name of a bundled one (paper, ...)")
-    p.add_argument("--out", type=Path, default=None, help="output directory (default runs/NAME)")
+    p.add_argument("--out", type=out_dir, default=None, help="output directory (default runs/NAME)")
     p.add_argument("--plot", action="store_true", help="write DIR/errors.png and DIR/paths.png")
     add_network_arguments(p)
     mc = p.add_argument_group("Monte Carlo")
     mc.add_argument(
         "--monte-carlo",
-        type=int,
+        type=count(0, MAX_DRAWS),
         metavar="N",
         default=0,
         help="run N draws of random initial poses instead of the scenario's",
     )
-    mc.add_argument("--seed", type=int, default=0, help="seed of the draws (default 0)")
+    mc.add_argument("--seed", type=count(0, SEED), default=0, help="seed of the draws (default 0)")
     mc.add_argument(
         "--box",
-        type=float,
+        type=bounded(Bound(-POSITION_M, POSITION_M, "m")),
         nargs=4,
         metavar=("XMIN", "XMAX", "YMIN", "YMAX"),
         default=(-5.0, 5.0, -5.0, 5.0),
@@ -62,7 +67,7 @@ def add_parser(sub: Any) -> None:
     )
     mc.add_argument(
         "--heading-range",
-        type=float,
+        type=bounded(Bound(-HEADING_RAD, HEADING_RAD, "rad")),
         nargs=2,
         metavar=("LO", "HI"),
         default=(-math.pi, math.pi),
@@ -70,7 +75,7 @@ def add_parser(sub: Any) -> None:
     )
     mc.add_argument(
         "--jobs",
-        type=int,
+        type=count(1, MAX_JOBS),
         default=os.cpu_count() or 1,
         help="parallel simulations (default: the number of cores)",
     )
@@ -78,7 +83,7 @@ def add_parser(sub: Any) -> None:
 
 
 def output_dir(args: argparse.Namespace, scenario: Scenario) -> Path:
-    out: Path = args.out or Path("runs") / scenario.name
+    out: Path = args.out or check_out_dir(Path("runs") / scenario.name)
     out.mkdir(parents=True, exist_ok=True)
     return out
 

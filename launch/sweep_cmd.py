@@ -16,10 +16,13 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from common.bounds import FIELDS, SEED
 from common.config import Scenario, with_network
 from launch.errors import UsageError
+from launch.flag_checks import check_out_dir, count, out_dir
 from launch.results import run_metrics, simulated_track
 from launch.scenario_file import load_scenario, resolve
+from launch.simulate_cmd import MAX_JOBS
 
 
 @dataclass(frozen=True)
@@ -59,10 +62,12 @@ def add_parser(sub: Any) -> None:
         metavar="on,off",
         help="with and/or without delay compensation (default off)",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of the impairments (default 0)")
+    p.add_argument(
+        "--seed", type=count(0, SEED), default=0, help="seed of the impairments (default 0)"
+    )
     p.add_argument(
         "--jobs",
-        type=int,
+        type=count(1, MAX_JOBS),
         default=os.cpu_count() or 1,
         help="conditions run at once (default: the number of cores)",
     )
@@ -75,12 +80,13 @@ def add_parser(sub: Any) -> None:
         "fleet of processes per condition (default simulate)",
     )
     p.add_argument(
-        "--out", type=Path, default=None, help="output directory (default runs/NAME-sweep)"
+        "--out", type=out_dir, default=None, help="output directory (default runs/NAME-sweep)"
     )
     p.set_defaults(handler=run)
 
 
-def _floats(flag: str, text: str, top: float | None = None) -> list[float]:
+def _floats(flag: str, text: str, field: str) -> list[float]:
+    """Comma-separated values of the scenario field `field`, each within its range."""
     try:
         values = [float(x) for x in text.split(",") if x.strip()]
     except ValueError:
@@ -88,12 +94,9 @@ def _floats(flag: str, text: str, top: float | None = None) -> list[float]:
     if not values:
         raise UsageError(f"{flag}: give at least one value")
     for v in values:
-        if v < 0 or (top is not None and v > top):
-            raise UsageError(
-                f"{flag} {v}: must be within [0, {top}]"
-                if top
-                else f"{flag} {v}: must not be negative"
-            )
+        problem = FIELDS[field].problem(v)
+        if problem is not None:
+            raise UsageError(f"{flag} {problem}")
     return values
 
 
@@ -160,14 +163,14 @@ def run(args: argparse.Namespace) -> int:
         Condition(d, lo, j, comp)
         for comp, d, lo, j in itertools.product(
             _switches(args.compensate),
-            _floats("--delay", args.delay),
-            _floats("--loss", args.loss, 1.0),
-            _floats("--jitter", args.jitter),
+            _floats("--delay", args.delay, "delay_ms"),
+            _floats("--loss", args.loss, "loss"),
+            _floats("--jitter", args.jitter, "jitter_ms"),
         )
     ]
     if args.jobs < 1:
         raise UsageError(f"--jobs {args.jobs}: must be at least 1")
-    out: Path = args.out or Path("runs") / f"{scenario.name}-sweep"
+    out: Path = args.out or check_out_dir(Path("runs") / f"{scenario.name}-sweep")
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     jobs = min(args.jobs, len(grid))

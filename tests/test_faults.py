@@ -141,4 +141,4 @@ def test_sweep_prints_and_writes_the_table(tmp_path: Path) -> None:
     assert by[(50.0, 0.0, False)]["final_error_m"] > 0.05  # the delay's own error
     assert by[(50.0, 0.0, True)]["final_error_m"] < 0.02  # compensated
     r = flotilla("sweep", str(path), "--loss", "2", "--out", str(tmp_path / "bad"))
-    assert r.returncode == 2 and "--loss 2.0: must be within [0, 1.0]" in r.stderr
+    assert r.returncode == 2 and "--loss 2 is out of range: must be within [0, 1]" in r.stderr

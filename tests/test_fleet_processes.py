@@ -252,7 +252,8 @@ def test_scenario_errors_through_run(tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text(to_toml(scenario_data("paper") | {"dt": -0.01}))
     r = flotilla("run", str(bad), "--out", str(tmp_path / "out"))
-    assert r.returncode == 2 and "dt: must be positive" in r.stderr
+    assert r.returncode == 2
+    assert "dt: -0.01 is out of range: must be within [0.0001, 1] s" in r.stderr
     assert not (tmp_path / "out").exists()
 
 

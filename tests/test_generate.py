@@ -58,9 +58,11 @@ def test_generate_writes_a_file_that_runs(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["0"], "a fleet needs at least one"),
-        (["3", "--spacing", "-1"], "spacing -1.0: must be a positive"),
-        (["3", "--spacing", "nan"], "spacing nan: must be a positive"),
+        (["0"], "argument followers: 0 is out of range: must be within [1, 1000]"),
+        (["1001"], "argument followers: 1001 is out of range: must be within [1, 1000]"),
+        (["3", "--spacing", "-1"], "--spacing: -1 is out of range: must be within (0, 1000] m"),
+        (["3", "--spacing", "nan"], "--spacing: nan is not a number: must be within (0, 1000] m"),
+        (["3", "--duration", "inf"], "--duration: inf is out of range: must be within (0, 86400]"),
     ],
 )
 def test_bad_generate_input(args: list[str], message: str) -> None:

@@ -103,7 +103,7 @@ def test_bad_network_values_name_the_key() -> None:
     from common.config import ScenarioError
 
     for network, message in (
-        ({"loss": 1.5}, r"network\.loss: a probability must be within \[0, 1\]"),
+        ({"loss": 1.5}, r"network\.loss: 1.5 is out of range: must be within \[0, 1\]"),
         ({"jitter": "uniform"}, r"network\.jitter_ms: jitter 'uniform' needs jitter_ms > 0"),
         ({"link": [{"follower": 4, "neighbour": 1}]}, r"no edge 4<-1 in the graph"),
         ({"lost_after_s": 0.01}, r"network\.lost_after_s: must not be below stale_after_s"),
