@@ -62,8 +62,9 @@ FIELDS: dict[str, Bound] = {
     "dt": Bound(1e-4, 1.0, "s"),
     "duration": Bound(0.0, TIME_S, "s", open_low=True),
     # [model], eq. 1: inertia (kg; kg m^2 for m33) and damping (kg/s; kg m^2/s for d33)
-    **{f"m{i}{i}": Bound(1e-3, 1e6, "kg or kg m^2") for i in (1, 2, 3)},
-    **{f"d{i}{i}": Bound(1e-3, 1e6, "kg/s or kg m^2/s") for i in (1, 2, 3)},
+    # (and dt * d_ii / m_ii <= STIFFNESS: see there)
+    **{f"m{i}{i}": Bound(0.01, 1e4, "kg or kg m^2") for i in (1, 2, 3)},
+    **{f"d{i}{i}": Bound(0.0, 1e4, "kg/s or kg m^2/s", open_low=True) for i in (1, 2, 3)},
     # [controller]
     "lambda": Bound(0.0, GAIN, open_low=True),
     "k1": Bound(0.0, GAIN, open_low=True),
@@ -72,8 +73,11 @@ FIELDS: dict[str, Bound] = {
     "kappa": Bound(0.0, GAIN),
     "boundary_layer": Bound(0.0, GAIN),
     "singularity_eps": Bound(0.0, TURN_RATE_RAD_S, "rad/s"),
-    "tau1_max": Bound(0.0, 1e6, "N", open_low=True, inf_ok=True),
-    "tau2_max": Bound(0.0, 1e6, "N m", open_low=True, inf_ok=True),
+    # (and a step of full thrust changes the speed by at most SPEED_M_S, TURN_RATE_RAD_S; no
+    # inf, the paper's "no limit": unlimited thrust made the paper's own fleet diverge to NaN
+    # within 0.2 s from large_fleet's start, found by tests/test_scenario_mutations.py)
+    "tau1_max": Bound(0.0, 1e6, "N", open_low=True),
+    "tau2_max": Bound(0.0, 1e6, "N m", open_low=True),
     "jerk_filter_s": Bound(0.0, 10.0, "s"),
     "switch_blend": Bound(0.0, 10.0),
     # [metrics] (final_window_s is also held to the run's duration)
@@ -125,6 +129,14 @@ FIELDS: dict[str, Bound] = {
     "duration_s": Bound(0.0, TIME_S, "s", open_low=True, inf_ok=True),
     "change_duration_s": Bound(0.0, TIME_S, "s", open_low=True),  # a formation change's
 }
+
+# RK4 is stable on a decay rate d/m only while dt * d/m stays below 2.78, and accurate well
+# below it (the paper's vessels: at most 0.064 at dt = 0.01 s); beyond, the plant's own
+# integration diverges to inf whatever the controller does.
+STIFFNESS = 1.0
+# eq. 1's couplings, m22/m11, m11/m22 and |m11 - m22|/m33, scale one velocity by the product
+# of two others: beyond this they outgrow any damping (the paper's vessels: 1.23, 0.81, 0.36)
+COUPLING = 10.0
 
 MAX_FOLLOWERS = 1_000  # the largest fleet benchmarked (BENCHMARKS.md): one process each
 MAX_VESSEL_ID = 1_000_000

@@ -14,6 +14,7 @@ from typing import Any
 
 from common import keys
 from common.bounds import (
+    COUPLING,
     FIELDS,
     INTEGERS,
     MAX_FOLLOWERS,
@@ -21,6 +22,9 @@ from common.bounds import (
     MAX_STEPS,
     MAX_TABLES,
     MAX_VESSEL_STEPS,
+    SPEED_M_S,
+    STIFFNESS,
+    TURN_RATE_RAD_S,
     Bound,
 )
 from common.controller import ControllerParams
@@ -327,8 +331,8 @@ def parse_scenario(
     if abs(duration / dt - round(duration / dt)) > 1e-6:
         raise ScenarioError("duration", f"{duration} s is not a whole number of steps dt = {dt}")
 
-    model = _parse_model(top.table("model", optional=True))
-    gains = _parse_gains(top.table("controller", optional=True))
+    model = _parse_model(top.table("model", optional=True), dt)
+    gains = _parse_gains(top.table("controller", optional=True), model, dt)
     metrics = _parse_metrics(top.table("metrics", optional=True), duration)
     safety = _parse_safety(top.table("safety", optional=True))
     fleet_disturbance = top.raw("disturbance", {})
@@ -401,14 +405,35 @@ def parse_scenario(
     )
 
 
-def _parse_model(t: _Table) -> VesselParams:
+def _parse_model(t: _Table, dt: float) -> VesselParams:
     d = VesselParams()
     out = VesselParams(*(t.number(k, getattr(d, k)) for k in VesselParams._fields))
+    for m, damping in (("m11", "d11"), ("m22", "d22"), ("m33", "d33")):
+        rate = getattr(out, damping) / getattr(out, m)
+        if dt * rate > STIFFNESS:
+            raise ScenarioError(
+                t.key(damping),
+                f"{damping} / {m} = {rate:.3g} 1/s is too stiff for dt = {dt:g} s: dt * "
+                f"{damping} / {m} must be at most {STIFFNESS:g} (a shorter dt, or a heavier or "
+                "less damped vessel)",
+            )
+    m11, m22, m33 = out.m11, out.m22, out.m33
+    for name, coupling in (
+        ("m22 / m11", m22 / m11),
+        ("m11 / m22", m11 / m22),
+        ("|m11 - m22| / m33", abs(m11 - m22) / m33),
+    ):
+        if coupling > COUPLING:
+            raise ScenarioError(
+                t.path,
+                f"{name} = {coupling:.3g}: eq. 1's couplings must be at most {COUPLING:g} (a "
+                "vessel so unlike a hull diverges)",
+            )
     t.done()
     return out
 
 
-def _parse_gains(t: _Table) -> ControllerParams:
+def _parse_gains(t: _Table, model: VesselParams, dt: float) -> ControllerParams:
     d = ControllerParams()
     g = ControllerParams(
         lambdas=_vec3(t.vector("lambda", 3, list(d.lambdas))),
@@ -430,6 +455,17 @@ def _parse_gains(t: _Table) -> ControllerParams:
         wrap_heading=_boolean(t, "wrap_heading", d.wrap_heading),
         switch_blend=t.number("switch_blend", d.switch_blend),
     )
+    for name, limit, inertia, most, unit in (
+        ("tau1_max", g.tau1_max, model.m11, SPEED_M_S, "m/s"),
+        ("tau2_max", g.tau2_max, model.m33, TURN_RATE_RAD_S, "rad/s"),
+    ):
+        if dt * limit / inertia > most:
+            raise ScenarioError(
+                t.key(name),
+                f"{limit:g}: one step of full thrust would change the vessel's speed by "
+                f"{dt * limit / inertia:.3g} {unit}, more than {most:g} {unit} (dt = {dt:g} s): "
+                "the controller would overshoot without end",
+            )
     t.done()
     return g
 
