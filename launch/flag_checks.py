@@ -117,6 +117,16 @@ def check_out_dir(path: Path, flag: str = "--out") -> Path:
     return path
 
 
+def make_out_dir(path: Path, flag: str = "--out") -> Path:
+    """Make the output directory; what the checks above cannot foresee (a read-only or
+    special file system: root passes every permission check) is bad input too."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"{flag} {path}: cannot make it: {exc.strerror}") from None
+    return path
+
+
 def _path_type(problem_of: Callable[[Path], str | None]) -> Callable[[str], Path]:
     def parse(text: str) -> Path:
         problem = problem_of(Path(text))

@@ -26,7 +26,7 @@ from common.config import Scenario
 from common.graph import LEADER
 from common.messages import MessageError, decode_progress, encode_float
 from launch.errors import UsageError
-from launch.flag_checks import check_out_dir, out_dir
+from launch.flag_checks import check_out_dir, make_out_dir, out_dir
 from launch.merge import MISSES_WARN, merge_run, report
 from launch.network_args import add_network_arguments, apply_network_arguments, network_argv
 from launch.process_cmds import add_schedule_argument
@@ -271,7 +271,7 @@ def run(args: argparse.Namespace) -> int:
                          "leave out --viewer and --connect-viewer")
     out: Path = args.out or check_out_dir(Path("runs") / scenario.name)
     shutil.rmtree(out / "vessels", ignore_errors=True)  # logs append: start from none
-    (out / "vessels").mkdir(parents=True, exist_ok=True)
+    make_out_dir(out / "vessels")
     keep_with_run(args.scenario, out)
     launch = Launch(
         scenario, resolve(args.scenario).resolve(), args.clock, out, fleet, args.zenoh, args.quiet

@@ -20,7 +20,7 @@ from common.montecarlo import PoseBox, draw_initial_poses
 from common.record import merge_tracks, record_blocks
 from common.simulation import simulate_steps
 from launch.errors import UsageError
-from launch.flag_checks import bounded, check_out_dir, count, out_dir
+from launch.flag_checks import bounded, check_out_dir, count, make_out_dir, out_dir
 from launch.merge import report
 from launch.network_args import add_network_arguments, apply_network_arguments
 from launch.results import (
@@ -84,8 +84,7 @@ def add_parser(sub: Any) -> None:
 
 def output_dir(args: argparse.Namespace, scenario: Scenario) -> Path:
     out: Path = args.out or check_out_dir(Path("runs") / scenario.name)
-    out.mkdir(parents=True, exist_ok=True)
-    return out
+    return make_out_dir(out)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -19,7 +19,7 @@ from typing import Any
 from common.bounds import FIELDS, SEED
 from common.config import Scenario, with_network
 from launch.errors import UsageError
-from launch.flag_checks import check_out_dir, count, out_dir
+from launch.flag_checks import check_out_dir, count, make_out_dir, out_dir
 from launch.results import run_metrics, simulated_track
 from launch.scenario_file import load_scenario, resolve
 from launch.simulate_cmd import MAX_JOBS
@@ -171,7 +171,7 @@ def run(args: argparse.Namespace) -> int:
     if args.jobs < 1:
         raise UsageError(f"--jobs {args.jobs}: must be at least 1")
     out: Path = args.out or check_out_dir(Path("runs") / f"{scenario.name}-sweep")
-    out.mkdir(parents=True, exist_ok=True)
+    make_out_dir(out)
     start = time.perf_counter()
     jobs = min(args.jobs, len(grid))
     if args.engine == "simulate":

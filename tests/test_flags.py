@@ -80,3 +80,13 @@ def test_a_name_that_is_not_plain_is_refused(name: str) -> None:
     data = generate_fleet(2, duration=0.1) | {"name": name}
     with pytest.raises(ScenarioError, match=r"^name: "):
         parse_scenario(data)
+
+
+@pytest.mark.skipif(not Path("/proc/self").exists(), reason="needs Linux's /proc")
+@pytest.mark.parametrize("command", ["simulate", "run"])
+def test_out_where_no_directory_can_be_made(command: str) -> None:
+    """What no permission check foresees (root passes them all): /proc takes no new
+    directory; the mkdir's own error is the line, before any process starts."""
+    r = flotilla(command, "paper", "--out", "/proc/flotilla-run", timeout=60)
+    assert r.returncode == 2 and len(r.stderr.splitlines()) == 1, r.stderr
+    assert "--out /proc/flotilla-run" in r.stderr and "cannot make it" in r.stderr
