@@ -40,7 +40,10 @@ class Bound:
             return None
         below = x <= self.low if self.open_low else x < self.low
         if below or x > self.high:
-            return f"{x:g} is out of range: must be {self.describe()}"
+            shown = f"{x:g}"
+            if float(shown) != x:  # 100000.3 is not 100000, which would look in range
+                shown = repr(x)
+            return f"{shown} is out of range: must be {self.describe()}"
         return None
 
 
