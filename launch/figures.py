@@ -134,6 +134,13 @@ def _run_label(scenario: Scenario, doc: Mapping[str, Any]) -> str:
     return f"{scenario.name} ({mode})" if mode else scenario.name
 
 
+def _titled(title: str, verdict: str) -> str:
+    """The title and its verdict, on two lines where one would run into the outside legend."""
+    if not verdict:
+        return title
+    return f"{title}: {verdict}" if len(title) + len(verdict) < 80 else f"{title}:\n{verdict}"
+
+
 def _verdict(doc: Mapping[str, Any]) -> str:
     if "converged" not in doc:
         return ""
@@ -279,7 +286,7 @@ def _errors_figure(
     # Over the axes, not fig.suptitle: a figure-wide title would run into the outside legend.
     title = f"Formation errors, {_run_label(scenario, doc)}"
     verdict = _verdict(doc)
-    ax_pos.set_title(f"{title}: {verdict}" if verdict else title)
+    ax_pos.set_title(_titled(title, verdict))
     handles, labels = ax_pos.get_legend_handles_labels()
     fig.legend(
         handles,
@@ -459,7 +466,7 @@ def _paths_figure(
 
     title = f"Paths of the vessels, {_run_label(scenario, doc)}, t = 0 to {t_final:g} s"
     verdict = _verdict(doc)
-    ax.set_title(f"{title}: {verdict}" if verdict else title)
+    ax.set_title(_titled(title, verdict))
 
     handles, labels = ax.get_legend_handles_labels()
     grey = "0.3"

@@ -43,9 +43,10 @@ def test_paper_equivalent_control_also_converges(paper: Scenario) -> None:
 def test_straight_line_converges_laterally_from_metres_beside_the_slots() -> None:
     sc = parse_scenario(scenario_data("straight_line"))
     rows = simulate(sc)
-    starts = {e.name: s.position[0] for e, s in zip(sc.formation.edges,
-                                                    edge_series(sc.formation, rows), strict=True)}
-    assert min(starts.values()) > 2.0  # several metres from the slots
+    leader0 = np.array(rows[0].pose[:2])
+    for v, f in sc.followers.items():  # several metres from their slots, sideways
+        lateral = f.initial.y - (leader0[1] + sc.formation.slots[v][1])
+        assert abs(lateral) >= 2.5, v
     followers = [r for r in rows if r.vessel != 0]
     # hybrid but where a follower's neighbour (itself a follower) turns while it corrects
     assert sum(r.diagnostics.law == "hybrid" for r in followers) / len(followers) > 0.8
