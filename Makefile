@@ -15,8 +15,10 @@ $(STAMP): $(PY) pyproject.toml
 	$(PY) -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
+# --force: a second `make run` replaces the last one's results in $(OUT) (only the files
+# Flotilla writes there; anything else in it stays)
 run: $(STAMP)
-	$(VENV)/bin/flotilla run $(SCENARIO) --clock realtime --out $(OUT)
+	$(VENV)/bin/flotilla run $(SCENARIO) --clock realtime --out $(OUT) --force
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .

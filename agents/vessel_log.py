@@ -8,12 +8,15 @@ FLUSH_EVERY messages and at exit, so a run's trajectory is complete whatever a l
 from __future__ import annotations
 
 import json
+from collections import Counter
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import msgpack
 
-from common.messages import StateMessage, decode
+from agents import atomic_file
+from common.messages import MessageError, StateMessage, decode
 
 FLUSH_EVERY = 100
 
@@ -65,21 +68,61 @@ def _drop_partial_record(path: Path) -> None:
 
 
 def read_log(out: Path, vessel: int) -> list[StateMessage]:
-    """The messages of a vessel's log; a record cut short by a crash ends the list."""
+    """The messages of a vessel's log; a record cut short by a crash ends the list, a record
+    that is not a message is left out (read_log_checked counts them)."""
+    return read_log_checked(out, vessel).messages
+
+
+# why a log record was left out (a vessel's log is a file anyone may have edited or cut)
+NOT_A_MESSAGE = "not a message"  # msgpack, but not a message of the schema
+UNREADABLE = "unreadable bytes"  # not msgpack from here on: the rest of the log is lost
+CUT_SHORT = "cut short"  # the last record is incomplete (a process killed mid-write)
+
+
+@dataclass
+class LogRead:
+    messages: list[StateMessage]
+    bad: Counter[str] = field(default_factory=Counter)  # records left out, per reason
+
+
+def read_log_checked(out: Path, vessel: int) -> LogRead:
+    """The messages of a vessel's log and, per reason, how many records were left out."""
     path = log_path(out, vessel)
-    if not path.exists():
-        return []
+    read = LogRead([])
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return read
     unpacker = msgpack.Unpacker(raw=False)
-    unpacker.feed(path.read_bytes())
-    return [decode(item) for item in unpacker]
+    unpacker.feed(data)
+    while True:
+        try:
+            item = unpacker.unpack()
+        except msgpack.OutOfData:
+            if unpacker.tell() != len(data):
+                read.bad[CUT_SHORT] += 1
+            return read
+        except (ValueError, msgpack.UnpackException):  # FormatError, StackError, ExtraData
+            # a msgpack stream cannot be re-synchronised after a bad byte
+            read.bad[UNREADABLE] += 1
+            return read
+        try:
+            read.messages.append(decode(item))
+        except (MessageError, ValueError, TypeError, OverflowError):
+            read.bad[NOT_A_MESSAGE] += 1
 
 
 def write_stats(out: Path, vessel: int, stats: dict[str, Any]) -> None:
     path = stats_path(out, vessel)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(stats, indent=2) + "\n")
+    atomic_file.write_text(path, json.dumps(stats, indent=2) + "\n")
 
 
 def read_stats(out: Path, vessel: int) -> dict[str, Any] | None:
-    path = stats_path(out, vessel)
-    return json.loads(path.read_text()) if path.exists() else None
+    """The vessel's figures; None if there are none, or they are not a JSON object (a file
+    cut or edited by hand)."""
+    try:
+        doc = json.loads(stats_path(out, vessel).read_text())
+    except (OSError, ValueError):
+        return None
+    return doc if isinstance(doc, dict) else None

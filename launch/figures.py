@@ -26,6 +26,7 @@ from matplotlib.patches import Circle, FancyArrowPatch, Patch
 from matplotlib.path import Path as MplPath
 from matplotlib.transforms import Affine2D
 
+from agents import atomic_file
 from common.config import Scenario, ScenarioError
 from common.graph import LEADER, Formation
 from common.metrics import EdgeSeries, edge_series
@@ -126,7 +127,9 @@ def _new_figure() -> Figure:
 def _save(fig: Figure, path: Path) -> None:
     # No bbox_inches="tight": it would change the pixel size; constrained layout already keeps
     # every label inside the fixed canvas.
-    fig.savefig(path, dpi=DPI, format="png", facecolor="white")
+    # as PATH.partial, renamed when whole: a killed `plot` leaves no cut png
+    with atomic_file.writing(path) as partial:
+        fig.savefig(partial, dpi=DPI, format="png", facecolor="white")
 
 
 def _run_label(scenario: Scenario, doc: Mapping[str, Any]) -> str:

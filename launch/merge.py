@@ -6,13 +6,15 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from collections import Counter
 from pathlib import Path
 from typing import Any, TextIO
 
-from agents.vessel_log import read_log, read_stats
+from agents.vessel_log import read_log_checked, read_stats, stats_path
 from common.config import Scenario
 from common.graph import LEADER
 from common.record import RecordBuilder, RunRecord, merge
+from launch.bad_rows import UNUSABLE_STATS, screen, usable_stats
 from launch.errors import UsageError
 from launch.network_args import add_network_arguments, apply_network_arguments
 from launch.results import (
@@ -23,10 +25,11 @@ from launch.results import (
     write_metrics,
     write_trajectory,
 )
+from launch.run_dir import MERGE_FILES, RECORDING_RRD, add_force_argument, claim
 from launch.scenario_file import keep_with_run, load_scenario
 
 MISSES_WARN = 0.01  # realtime: the summary warns above this share of missed deadlines
-RECORDING = "recording.rrd"
+RECORDING = RECORDING_RRD
 
 
 def add_parser(sub: Any) -> None:
@@ -40,6 +43,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument("scenario", help="the scenario the vessels ran")
     p.add_argument("run_dir", type=Path, help="the directory holding vessels/")
     p.add_argument("--plot", action="store_true", help="write DIR/errors.png and DIR/paths.png")
+    add_force_argument(p)
     add_network_arguments(p)
     p.set_defaults(handler=run)
 
@@ -51,28 +55,42 @@ def merge_run(
     extra: dict[str, Any],
     started: float | None = None,
     recording: bool = False,
+    partial: bool = False,
 ) -> dict[str, Any] | None:
     """Write trajectory.csv and metrics.json (and with `recording`, recording.rrd) from the
-    vessels' logs; None if there are none."""
+    vessels' logs; None if there are none. A vessel's rows that cannot be of this run are left
+    out, counted per vessel and reason on stderr and in metrics.json's `bad_rows`. `partial`:
+    the run was stopped, so it is not converged whatever its errors."""
     vessels = scenario.formation.vessels
     builder = RecordBuilder(vessels)
     blocks: list[RunRecord] = []
     last_sent = -math.inf
     stats: dict[int, dict[str, Any]] = {}
+    bad: dict[int, Counter[str]] = {}
     for v in vessels:
         # a vessel's log at a time: its messages are turned into columns, then dropped
-        mine = read_log(out, v)
+        read = read_log_checked(out, v)
+        mine, bad[v] = screen(scenario, v, read.messages)
+        bad[v].update(read.bad)
         if mine:
             last_sent = max(last_sent, max(m.sent_wall for m in mine))
             builder.add(mine)
             blocks.append(builder.take())
         s = read_stats(out, v)
-        if s is not None:
+        if s is not None and usable_stats(s):
             stats[v] = s
+        elif stats_path(out, v).exists():
+            bad[v][UNUSABLE_STATS] += 1
+    bad_rows = {str(v): {"total": sum(c.values()), **c} for v, c in bad.items() if c}
+    for name, c in bad_rows.items():
+        reasons = ", ".join(f"{n} {why}" for why, n in c.items() if why != "total")
+        print(f"merge: vessel {name}: left out {c['total']} bad rows ({reasons})", file=sys.stderr)
     if not blocks:
         return None
     record = merge(blocks)
     clock = clock or next((s["clock"] for s in stats.values()), "lockstep")
+    # the metrics last: a run killed while merging has no metrics.json (trajectory.csv and
+    # recording.rrd are renamed into place whole, agents.atomic_file)
     write_trajectory(out / "trajectory.csv", record)
     counts = dict(zip(record.vessels, record.present.sum(axis=0).tolist(), strict=True))
     complete = all(n == scenario.steps + 1 for n in counts.values())
@@ -81,6 +99,7 @@ def merge_run(
     doc_extra: dict[str, Any] = {
         "complete": complete,
         "rows_per_vessel": {str(v): n for v, n in counts.items()},
+        "bad_rows": bad_rows,
         "launch_to_first_step_s": (max(firsts) - started) if firsts and started else None,
         **extra,
         "neighbours": {
@@ -94,7 +113,9 @@ def merge_run(
         },
     }
     if clock == "realtime":
-        doc_extra["links"] = {e: a for s in stats.values() for e, a in s["link_age"].items()}
+        doc_extra["links"] = {
+            e: a for s in stats.values() for e, a in s.get("link_age", {}).items()
+        }
         fields = ("deadline_misses", "late_steps", "worst_overrun_ms", "bad_messages")
         doc_extra["vessels"] = {
             str(v): {k: s.get(k, 0) for k in fields} for v, s in stats.items()
@@ -109,15 +130,15 @@ def merge_run(
         doc_extra,
         run_approach(scenario, record),
     )
-    if not complete:
+    if partial or not complete:
         doc["converged"] = False
-    write_metrics(out / "metrics.json", doc)
     if recording:
         from observer.rerun_log import close_recording, open_recording  # rerun: only here
 
         logger = open_recording(scenario, out / RECORDING)
         logger.log(record)
         close_recording(logger)
+    write_metrics(out / "metrics.json", doc)
     return doc
 
 
@@ -161,9 +182,13 @@ def run(args: argparse.Namespace) -> int:
     scenario = apply_network_arguments(load_scenario(args.scenario, check_reference=False), args)
     if not (args.run_dir / "vessels").is_dir():
         raise UsageError(f"{args.run_dir}: no vessels/ directory of vessel logs")
-    keep_with_run(args.scenario, args.run_dir)
     # a recording too, unless an observer made one of the run as it went
     observed = (args.run_dir / "observer.json").exists()
+    # the vessels' logs and the observer's recording are what is merged: never removed
+    claim(
+        args.run_dir, (*MERGE_FILES, *(() if observed else (RECORDING,))), args.force, elsewhere=""
+    )
+    keep_with_run(args.scenario, args.run_dir)
     doc = merge_run(scenario, args.run_dir, None, {}, recording=not observed)
     if doc is None:
         raise UsageError(f"{args.run_dir}: no vessel logs of scenario {scenario.name!r}")

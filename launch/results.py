@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from agents import atomic_file
 from common.config import Scenario
 from common.messages import LAWS, StateMessage
 from common.metrics import FleetMetrics, as_track, fleet_metrics
@@ -58,10 +59,12 @@ class TrajectoryWriter:
     """trajectory.csv, written a record (or a block of one) at a time: one row per vessel per
     step in (step, vessel) order, so blocks must come in step order. Floats are repr(), which
     reads back to the same float; the leader's controller columns are empty. The text is what
-    csv.writer writes (\r\n line ends, nothing to quote)."""
+    csv.writer writes (\r\n line ends, nothing to quote). It is written as PATH.partial and
+    renamed to PATH when closed: a killed run leaves no cut trajectory.csv."""
 
     def __init__(self, path: Path) -> None:
-        self.f = path.open("w", newline="")
+        self.path = path
+        self.f = atomic_file.partial_path(path).open("w", newline="")
         self.f.write(",".join(COLUMNS) + _EOL)
 
     def write(self, record: RunRecord) -> None:
@@ -72,12 +75,17 @@ class TrajectoryWriter:
 
     def close(self) -> None:
         self.f.close()
+        atomic_file.commit(self.path)
 
     def __enter__(self) -> TrajectoryWriter:
         return self
 
-    def __exit__(self, *_: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: object, *_: object) -> None:
+        if exc_type is None:
+            self.close()
+        else:  # an unfinished file is not a result
+            self.f.close()
+            atomic_file.discard(self.path)
 
 
 _EOL = "\r\n"
@@ -270,7 +278,20 @@ def _finite(x: float) -> float | None:
 
 
 def write_metrics(path: Path, doc: Mapping[str, Any]) -> None:
-    path.write_text(json.dumps(doc, indent=2) + "\n")
+    """metrics.json, whole or not at all; written last, it marks a run's results complete.
+    Non-finite numbers are written as null: JSON has no NaN (allow_nan=False would rather
+    raise than write a file other tools cannot read)."""
+    atomic_file.write_text(path, json.dumps(_json_safe(doc), indent=2, allow_nan=False) + "\n")
+
+
+def _json_safe(x: Any) -> Any:
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, Mapping):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    return x
 
 
 def _fmt(x: float | None, unit: str, scale: float = 1.0, digits: int = 3) -> str:

@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -20,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agents import transport
+from agents import atomic_file, transport
 from common import keys
 from common.config import Scenario
 from common.graph import LEADER
@@ -29,9 +28,7 @@ from launch.errors import UsageError
 from launch.merge import MISSES_WARN, merge_run, report
 from launch.network_args import add_network_arguments, apply_network_arguments, network_argv
 from launch.process_cmds import add_schedule_argument
-from launch.results import (
-    write_metrics,
-)
+from launch.run_dir import RUN_FILES, add_force_argument, claim
 from launch.scenario_file import keep_with_run, load_scenario, resolve
 from launch.viewer import VIEWERS, Viewer, default_viewer, start_viewer
 
@@ -100,6 +97,7 @@ def add_parser(sub: Any) -> None:
         "metrics.json come from the vessels' own logs either way)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    add_force_argument(p)
     add_schedule_argument(p)
     add_network_arguments(p)
     p.set_defaults(handler=run)
@@ -269,8 +267,9 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--no-recording runs no observer, so there is nothing to view: "
                          "leave out --viewer and --connect-viewer")
     out: Path = args.out or Path("runs") / scenario.name
-    shutil.rmtree(out / "vessels", ignore_errors=True)  # logs append: start from none
-    (out / "vessels").mkdir(parents=True, exist_ok=True)
+    # the vessels' logs append: an earlier run's are removed (with --force), never mixed in
+    claim(out, RUN_FILES, args.force, vessels=True, source=resolve(args.scenario))
+    (out / "vessels").mkdir(exist_ok=True)
     keep_with_run(args.scenario, out)
     launch = Launch(
         scenario, resolve(args.scenario).resolve(), args.clock, out, fleet, args.zenoh, args.quiet
@@ -461,9 +460,8 @@ def _write_pids(launch: Launch) -> None:
     import json
 
     pids = {c.name: c.proc.pid for c in launch.children}
-    (launch.out / "processes.json").write_text(
-        json.dumps({"launcher": os.getpid(), **pids}, indent=2) + "\n"
-    )
+    doc = json.dumps({"launcher": os.getpid(), **pids}, indent=2) + "\n"
+    atomic_file.write_text(launch.out / "processes.json", doc)
 
 
 def _wait_listening(launch: Launch, endpoint: str, timeout: float = 20.0) -> None:
@@ -592,13 +590,16 @@ def _write_results(launch: Launch, partial: bool) -> int:
     # lockstep outruns any observer: its recording is written whole from the vessels' logs
     from_logs = launch.recording and launch.clock == "lockstep"
     doc = merge_run(
-        launch.scenario, launch.out, launch.clock, extra, launch.started, recording=from_logs
+        launch.scenario,
+        launch.out,
+        launch.clock,
+        extra,
+        launch.started,
+        recording=from_logs,
+        partial=partial,
     )
     if doc is None:
         return 3
-    if partial:
-        doc["converged"] = False
-        write_metrics(launch.out / "metrics.json", doc)
     report(doc, launch.out, launch.plot and not partial)
     if partial:
         return 3

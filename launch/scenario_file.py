@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import shutil
 import tomllib
 from pathlib import Path
 
+from agents import atomic_file
 from common.config import Scenario, ScenarioError, parse_scenario
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
@@ -39,7 +39,10 @@ RUN_SCENARIO = "scenario.toml"
 def keep_with_run(name_or_path: str, out: Path) -> None:
     """Copy the scenario into the run directory, so that a run can be read (plotted, viewed,
     re-run) on its own."""
-    shutil.copyfile(resolve(name_or_path), out / RUN_SCENARIO)
+    source, kept = resolve(name_or_path), out / RUN_SCENARIO
+    if kept.exists() and kept.resolve() == source.resolve():
+        return  # re-run from the run directory's own copy
+    atomic_file.copy_file(source, kept)
 
 
 def load_run_scenario(run_dir: Path) -> Scenario:

@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
+from agents import atomic_file
 from common.config import Scenario, with_initial_poses
 from common.montecarlo import PoseBox, draw_initial_poses
 from common.record import merge_tracks, record_blocks
@@ -29,7 +30,8 @@ from launch.results import (
     simulated_track,
     write_metrics,
 )
-from launch.scenario_file import keep_with_run, load_scenario
+from launch.run_dir import MONTE_CARLO_FILES, RUN_FILES, add_force_argument, claim
+from launch.scenario_file import keep_with_run, load_scenario, resolve
 
 
 def add_parser(sub: Any) -> None:
@@ -42,6 +44,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument("scenario", help="scenario file, or the name of a bundled one (paper, ...)")
     p.add_argument("--out", type=Path, default=None, help="output directory (default runs/NAME)")
     p.add_argument("--plot", action="store_true", help="write DIR/errors.png and DIR/paths.png")
+    add_force_argument(p)
     add_network_arguments(p)
     mc = p.add_argument_group("Monte Carlo")
     mc.add_argument(
@@ -77,9 +80,11 @@ def add_parser(sub: Any) -> None:
     p.set_defaults(handler=run)
 
 
-def output_dir(args: argparse.Namespace, scenario: Scenario) -> Path:
+def output_dir(args: argparse.Namespace, scenario: Scenario, names: tuple[str, ...]) -> Path:
+    """The run directory, claimed for files `names` (a run's own, or Monte Carlo's)."""
     out: Path = args.out or Path("runs") / scenario.name
-    out.mkdir(parents=True, exist_ok=True)
+    # a simulation replaces a `flotilla run`'s vessel logs too: none may be left beside it
+    claim(out, names, args.force, vessels=names == RUN_FILES, source=resolve(args.scenario))
     return out
 
 
@@ -95,9 +100,14 @@ def run(args: argparse.Namespace) -> int:
         except ValueError as exc:
             raise UsageError(f"--box/--heading-range: {exc}") from None
         return monte_carlo(
-            scenario, output_dir(args, scenario), box, args.seed, args.monte_carlo, args.jobs
+            scenario,
+            output_dir(args, scenario, MONTE_CARLO_FILES),
+            box,
+            args.seed,
+            args.monte_carlo,
+            args.jobs,
         )
-    out = output_dir(args, scenario)
+    out = output_dir(args, scenario, RUN_FILES)
     keep_with_run(args.scenario, out)
     doc = simulate_to(scenario, out).doc
     report(doc, out, args.plot)
@@ -128,7 +138,8 @@ class Simulated:
 
 def simulate_to(scenario: Scenario, out: Path, recording: bool = True) -> Simulated:
     """Simulate, writing trajectory.csv, recording.rrd and metrics.json as the steps come: a
-    block of steps at a time, so that what is kept is the fleet's track alone."""
+    block of steps at a time, so that what is kept is the fleet's track alone. Each is written
+    under a temporary name and renamed when whole, metrics.json last: killed, it leaves none."""
     from observer.rerun_log import close_recording, open_recording  # rerun: only where used
 
     times = Timings()
@@ -225,7 +236,7 @@ def monte_carlo(
             for ps, r in zip(poses, results, strict=True)
         ],
     }
-    (out / "monte_carlo.json").write_text(json.dumps(doc, indent=2) + "\n")
+    atomic_file.write_text(out / "monte_carlo.json", json.dumps(doc, indent=2) + "\n")
     print(
         f"{scenario.name}: {draws} random initial conditions (seed {seed}), "
         f"{len(settles)} converged ({rate:.0%}) in {wall:.1f} s"

@@ -16,9 +16,11 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from agents import atomic_file
 from common.config import Scenario, with_network
 from launch.errors import UsageError
 from launch.results import run_metrics, simulated_track
+from launch.run_dir import SWEEP_FILES, add_force_argument, claim
 from launch.scenario_file import load_scenario, resolve
 
 
@@ -77,6 +79,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--out", type=Path, default=None, help="output directory (default runs/NAME-sweep)"
     )
+    add_force_argument(p)
     p.set_defaults(handler=run)
 
 
@@ -168,7 +171,7 @@ def run(args: argparse.Namespace) -> int:
     if args.jobs < 1:
         raise UsageError(f"--jobs {args.jobs}: must be at least 1")
     out: Path = args.out or Path("runs") / f"{scenario.name}-sweep"
-    out.mkdir(parents=True, exist_ok=True)
+    claim(out, SWEEP_FILES, args.force)
     start = time.perf_counter()
     jobs = min(args.jobs, len(grid))
     if args.engine == "simulate":
@@ -183,7 +186,7 @@ def run(args: argparse.Namespace) -> int:
     print(table)
     print(f"{len(grid)} conditions in {wall:.1f} s ({args.engine}, {jobs} at a time)")
     _write(out, scenario, outcomes, args)
-    (out / "sweep.md").write_text(table + "\n")
+    atomic_file.write_text(out / "sweep.md", table + "\n")
     print(f"wrote {out / 'sweep.csv'}, {out / 'sweep.json'} and {out / 'sweep.md'}")
     return 0
 
@@ -214,7 +217,7 @@ def markdown_table(outcomes: list[Outcome]) -> str:
 def _write(
     out: Path, scenario: Scenario, outcomes: list[Outcome], args: argparse.Namespace
 ) -> None:
-    with (out / "sweep.csv").open("w", newline="") as f:
+    with atomic_file.writing(out / "sweep.csv") as partial, partial.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(
             [
@@ -242,7 +245,8 @@ def _write(
                     o.converged,
                 ]
             )
-    (out / "sweep.json").write_text(
+    atomic_file.write_text(
+        out / "sweep.json",
         json.dumps(
             {
                 "scenario": scenario.name,
@@ -258,5 +262,5 @@ def _write(
             },
             indent=2,
         )
-        + "\n"
+        + "\n",
     )

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents import transport
+from agents import atomic_file, transport
 from common import keys
 from common.config import Scenario
 from common.messages import MessageError, decode_batch
@@ -131,7 +131,7 @@ def observe(o: ObserverOptions) -> int:
             "cpu_s": round(usage.ru_utime + usage.ru_stime, 3),
             "max_rss_mb": round(usage.ru_maxrss / 1024, 1),
         }
-        (o.out / "observer.json").write_text(json.dumps(doc, indent=2) + "\n")
+        atomic_file.write_text(o.out / "observer.json", json.dumps(doc, indent=2) + "\n")
     print(
         f"observer: recorded {sum(logger.logged_by_vessel().values())} messages to "
         f"{o.out / RECORDING}",

@@ -47,6 +47,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 from rerun.chunk import Chunk
 
+from agents import atomic_file
 from common.config import Scenario
 from common.graph import LEADER
 from common.metrics import edge_errors
@@ -287,6 +288,7 @@ class FleetLogger:
     def __init__(self, scenario: Scenario, streams: Sequence[Stream]) -> None:
         self.scenario = sc = scenario
         self.streams = list(streams)
+        self.path: Path | None = None  # the file the first stream writes, if it writes one
         fm = sc.formation
         self.vessels = tuple(sorted(fm.vessels))
         nv = len(self.vessels)
@@ -719,12 +721,13 @@ def open_recording(
     live_series_chunk_s: float = LIVE_SERIES_CHUNK_S,
 ) -> FleetLogger:
     """A logger writing `path` and, given a viewer's gRPC address, streaming to it live, its
-    static entities logged. Close it with close_recording()."""
+    static entities logged. Close it with close_recording(), which renames the file, written
+    as PATH.partial, to PATH: a killed process leaves no recording.rrd that looks whole."""
     # one recording, whichever way it is seen: the file and the live view share its id
     recording_id = str(uuid.uuid4())
     bp = blueprint(scenario)
     file = rr.RecordingStream(APP_ID, recording_id=recording_id)
-    file.save(path, default_blueprint=bp)
+    file.save(atomic_file.partial_path(path), default_blueprint=bp)
     steps = _steps(scenario, file_chunk_s)
     streams = [Stream(file, steps, steps)]
     if viewer_url is not None:
@@ -734,6 +737,7 @@ def open_recording(
             Stream(live, _steps(scenario, live_chunk_s), _steps(scenario, live_series_chunk_s))
         )
     logger = FleetLogger(scenario, streams)
+    logger.path = path
     logger.static()
     return logger
 
@@ -750,6 +754,8 @@ def close_recording(logger: FleetLogger, live_timeout_s: float = LIVE_FLUSH_TIME
     file, *live = logger.streams
     file.rec.flush()
     file.rec.disconnect()
+    if logger.path is not None:
+        atomic_file.commit(logger.path)
     taken = True
     for stream in live:
         try:

@@ -1,0 +1,259 @@
+"""Nothing lost, nothing mixed: an earlier run's directory is replaced only with --force (and
+then only Flotilla's files), results appear whole or not at all, and a merge leaves a
+vessel's bad rows out instead of crashing."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import msgpack
+import pytest
+
+from common.messages import StateMessage, encode
+from common.simulation import simulate_steps
+from launch.results import read_record, run_metrics, simulated_track
+from launch.scenario_file import load_scenario
+from tests.cli_helpers import ROOT, flotilla, variant
+
+
+def _one_line_refusal(r: subprocess.CompletedProcess[str], out: Path) -> None:
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    assert str(out) in lines[0] and "--force" in lines[0]
+
+
+def test_simulate_refuses_an_earlier_run_then_force_replaces_only_its_files(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "run"
+    assert flotilla("simulate", "paper", "--out", str(out)).returncode == 0
+    before = (out / "metrics.json").read_bytes()
+    # a user's own files, and an earlier `flotilla run`'s leftovers that must not stay
+    (out / "notes.txt").write_text("mine")
+    (out / "vessels").mkdir()
+    (out / "vessels" / "other.txt").write_text("mine too")
+    (out / "vessels" / "1.msgs").write_bytes(b"an old vessel log")
+    (out / "observer.json").write_text("{}")
+
+    r = flotilla("simulate", "paper", "--out", str(out))
+    _one_line_refusal(r, out)
+    assert (out / "metrics.json").read_bytes() == before
+    assert (out / "vessels" / "1.msgs").exists()
+
+    r = flotilla("simulate", "paper", "--out", str(out), "--force")
+    assert r.returncode == 0, r.stderr
+    assert (out / "notes.txt").read_text() == "mine"
+    assert (out / "vessels" / "other.txt").read_text() == "mine too"
+    assert not (out / "vessels" / "1.msgs").exists()
+    assert not (out / "observer.json").exists()
+    assert json.loads((out / "metrics.json").read_text())["converged"] is True
+    assert not list(out.glob("*.partial"))
+
+
+def test_an_out_that_is_a_file_is_refused(tmp_path: Path) -> None:
+    f = tmp_path / "results"
+    f.write_text("not a directory")
+    r = flotilla("simulate", "paper", "--out", str(f))
+    assert r.returncode == 2
+    assert r.stderr.strip() == f"flotilla simulate: error: --out {f}: exists and is not a directory"
+
+
+def test_monte_carlo_and_sweep_refuse_their_own_earlier_results(tmp_path: Path) -> None:
+    out = tmp_path / "mc"
+    args = ("simulate", "paper", "--out", str(out), "--monte-carlo", "1", "--jobs", "1")
+    assert flotilla(*args).returncode == 0
+    _one_line_refusal(flotilla(*args), out)
+    assert flotilla(*args, "--force").returncode == 0
+    out = tmp_path / "sweep"
+    args = ("sweep", "paper", "--delay", "0", "--jobs", "1", "--out", str(out))
+    assert flotilla(*args).returncode == 0
+    _one_line_refusal(flotilla(*args), out)
+    assert flotilla(*args, "--force").returncode == 0
+
+
+def test_run_refuses_before_starting_a_process_and_force_keeps_foreign_files(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "run"
+    assert flotilla("simulate", "paper", "--out", str(out)).returncode == 0
+    r = flotilla("run", "paper", "--out", str(out), "--quiet")
+    _one_line_refusal(r, out)
+    assert not (out / "vessels").exists()  # no vessel was started: none wrote its stderr
+    assert not (out / "processes.json").exists()
+
+    (out / "notes.txt").write_text("mine")
+    (out / "vessels").mkdir()
+    (out / "vessels" / "other.txt").write_text("mine too")
+    # an earlier run's log of vessel 1: kept, the new run's vessel would append to it
+    (out / "vessels" / "1.msgs").write_bytes(b"\xc1 an old log")
+    r = flotilla("run", "paper", "--out", str(out), "--quiet", "--force", timeout=300)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["converged"] and doc["complete"] and doc["bad_rows"] == {}
+    assert (out / "notes.txt").read_text() == "mine"
+    assert (out / "vessels" / "other.txt").read_text() == "mine too"
+    assert "bad rows" not in r.stderr
+
+
+def test_a_killed_simulate_never_leaves_a_directory_that_looks_complete(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "run"
+    assert flotilla("simulate", "paper", "--out", str(out)).returncode == 0  # the old run
+    long = variant(tmp_path, "paper", duration=900.0)  # long enough to be caught writing
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "launch", "simulate", str(long), "--out", str(out), "--force"],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    partial = out / "trajectory.csv.partial"
+    try:
+        deadline = time.monotonic() + 120.0
+        while not (partial.exists() and partial.stat().st_size > 1_000_000):
+            assert proc.poll() is None, "simulate ended before it could be killed"
+            assert time.monotonic() < deadline, "simulate wrote nothing"
+            time.sleep(0.05)
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    # neither the old run's results nor a new, cut trajectory.csv under the final names
+    assert not (out / "metrics.json").exists()
+    assert not (out / "trajectory.csv").exists()
+    assert not (out / "recording.rrd").exists()
+    assert partial.exists()
+    assert flotilla("plot", str(out)).returncode == 2  # not a run directory
+    # the killed run's leftovers are Flotilla's: refused without --force, removed with it
+    _one_line_refusal(flotilla("simulate", "paper", "--out", str(out)), out)
+    assert flotilla("simulate", "paper", "--out", str(out), "--force").returncode == 0
+    assert not list(out.glob("*.partial"))
+
+
+# --- merge and bad rows -----------------------------------------------------------------------
+
+
+def _write_logs(out: Path, logs: dict[int, list[bytes]]) -> None:
+    (out / "vessels").mkdir(parents=True, exist_ok=True)
+    for v, items in logs.items():
+        (out / "vessels" / f"{v}.msgs").write_bytes(b"".join(items))
+
+
+def _packed(x: object) -> bytes:
+    return msgpack.packb(x, use_bin_type=True)
+
+
+def _good_logs() -> dict[int, list[bytes]]:
+    """The paper's fleet's logs as its vessels would have written them (from `simulate`)."""
+    logs: dict[int, list[bytes]] = {}
+    for step in simulate_steps(load_scenario("paper")):
+        for v, m in step.items():
+            logs.setdefault(v, []).append(_packed(encode(m)))
+    return logs
+
+
+def _msg(v: int, step: int) -> StateMessage:
+    """Vessel v's message of a step of the paper's fleet."""
+    for k, messages in enumerate(simulate_steps(load_scenario("paper"))):
+        if k == step:
+            return messages[v]
+    raise ValueError(step)
+
+
+def test_merge_leaves_bad_rows_out_counts_them_and_writes_what_is_good(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "hand"
+    logs = _good_logs()
+    good = _msg(2, 100)
+    # each bad row is a second message of a step the log already holds: kept, it would
+    # replace the good one; left out, the run is the reference
+    logs[2] += [
+        _packed(encode(good._replace(pose=(1e308, 0.0, 0.0)))),  # finite but absurd
+        _packed(encode(good._replace(pose=(float("nan"), 0.0, 0.0)))),  # refused by decode
+        _packed(encode(good._replace(step=2**63 - 1))),  # would be a step 2^63
+        _packed(encode(good._replace(t=99.0))),  # not its step's time
+        _packed(encode(good._replace(vessel=3))),  # another vessel's row in 2's log
+        _packed(42),  # msgpack, not a message
+        _packed(b"\x93garbage"),  # bytes, not a message
+    ]
+    logs[3].append(_packed(encode(_msg(3, 7)))[:20])  # cut short mid-record
+    _write_logs(out, logs)
+    (out / "vessels" / "1.json").write_text('{"clock": "realtime", "deadline_misses": "x"}')
+
+    r = flotilla("merge", "paper", str(out))
+    assert r.returncode == 0, r.stderr
+    assert "Traceback" not in r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.startswith("merge: vessel")]
+    assert lines == [
+        "merge: vessel 1: left out 1 bad rows (1 figures file unusable)",
+        "merge: vessel 2: left out 7 bad rows (1 a value beyond 1e+06, 1 step outside the run, "
+        "1 time not its step's, 1 another vessel's id, 3 not a message)",
+        "merge: vessel 3: left out 1 bad rows (1 cut short)",
+    ]
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["bad_rows"]["2"]["total"] == 7
+    assert doc["bad_rows"]["2"]["not a message"] == 3
+    assert doc["bad_rows"]["3"] == {"total": 1, "cut short": 1}
+    assert set(doc["bad_rows"]) == {"1", "2", "3"}
+    # what is good is the whole run: the metrics are the reference's
+    sc = load_scenario("paper")
+    ref = run_metrics(sc, simulated_track(sc))
+    assert doc["complete"] and doc["converged"]
+    assert doc["final_error_m"] == ref.final_error_m
+    assert doc["max_error_m"] == ref.max_error_m
+    assert doc["settle_time_s"] == ref.settle_time_s
+    record = read_record(out / "trajectory.csv", sc.dt, sc.formation.vessels)
+    assert record.present.sum() == (sc.steps + 1) * len(sc.formation.vessels)
+
+
+def test_merge_keeps_a_log_up_to_unreadable_bytes_and_says_the_run_is_incomplete(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "hand"
+    logs = _good_logs()
+    logs[4].insert(1000, b"\xc1")  # a byte msgpack never writes: the rest cannot be read
+    _write_logs(out, logs)
+    r = flotilla("merge", "paper", str(out))
+    assert r.returncode == 1, r.stderr  # not converged: vessel 4's last steps are missing
+    assert "merge: vessel 4: left out 1 bad rows (1 unreadable bytes)" in r.stderr
+    assert "incomplete" in r.stdout
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["rows_per_vessel"]["4"] == 1000
+    assert doc["rows_per_vessel"]["1"] == load_scenario("paper").steps + 1
+    assert not doc["complete"] and not doc["converged"]
+    assert doc["bad_rows"] == {"4": {"total": 1, "unreadable bytes": 1}}
+
+
+def test_merge_refuses_to_replace_its_results_without_force(tmp_path: Path) -> None:
+    out = tmp_path / "hand"
+    _write_logs(out, _good_logs())
+    assert flotilla("merge", "paper", str(out)).returncode == 0
+    (out / "notes.txt").write_text("mine")
+    before = (out / "metrics.json").read_bytes()
+    r = flotilla("merge", "paper", str(out))
+    _one_line_refusal(r, out)
+    assert (out / "metrics.json").read_bytes() == before
+    r = flotilla("merge", "paper", str(out), "--force")
+    assert r.returncode == 0, r.stderr
+    assert (out / "notes.txt").read_text() == "mine"
+    assert (out / "vessels" / "4.msgs").exists()  # what is merged is never removed
+
+
+@pytest.mark.parametrize("text", ["", "not json", "[1, 2]", '{"clock": 3}'])
+def test_a_vessels_unusable_figures_are_left_out(tmp_path: Path, text: str) -> None:
+    out = tmp_path / "hand"
+    _write_logs(out, _good_logs())
+    (out / "vessels" / "2.json").write_text(text)
+    r = flotilla("merge", "paper", str(out))
+    assert r.returncode == 0, r.stderr
+    assert "merge: vessel 2: left out 1 bad rows (1 figures file unusable)" in r.stderr
