@@ -18,6 +18,7 @@ from common.schedule import SCHEDULES, phase
 from common.simulation import make_follower
 from launch.errors import UsageError
 from launch.network_args import add_network_arguments, apply_network_arguments
+from launch.run_dir import add_force_argument, claim_vessel_log
 from launch.scenario_file import load_scenario
 from leader.virtual import VirtualLeader
 
@@ -58,6 +59,7 @@ def _common_arguments(p: argparse.ArgumentParser) -> None:
         help="realtime: carry on from this vessel's own log in DIR (after a crash); "
         "the plant drifted with no thrust while the process was down",
     )
+    add_force_argument(p)
     add_schedule_argument(p)
     transport.add_zenoh_arguments(p)
     add_network_arguments(p)
@@ -119,6 +121,9 @@ def _options(args: argparse.Namespace, scenario: Scenario, vessel: int) -> Proce
         fleet = keys.check_fleet(args.fleet or scenario.name)
     except ValueError as exc:
         raise UsageError(f"--fleet: {exc}") from None
+    out = args.out or Path("runs") / scenario.name
+    if not args.resume:
+        claim_vessel_log(out, vessel, args.force)
     return ProcessOptions(
         vessel=vessel,
         fleet=fleet,
@@ -127,7 +132,7 @@ def _options(args: argparse.Namespace, scenario: Scenario, vessel: int) -> Proce
         dt=scenario.dt,
         out_neighbours=scenario.formation.out_neighbours(vessel),
         zenoh=transport.options_from_args(args),
-        out=args.out or Path("runs") / scenario.name,
+        out=out,
         start_at=parse_start(args.start_at),
         exit_with_parent=args.exit_with_parent,
         resume=args.resume,

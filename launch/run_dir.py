@@ -99,3 +99,17 @@ def add_force_argument(p: Any) -> None:
         help="replace the results of an earlier run in DIR (only the files Flotilla writes; "
         "without it such a DIR is refused)",
     )
+
+
+def claim_vessel_log(out: Path, vessel: int, force: bool) -> None:
+    """For a vessel process started afresh (not --resume): its log appends, so an earlier
+    run's log of the same vessel in DIR would be mixed into the new one; refuse it with one
+    line unless `force`, which removes that vessel's log and figures only."""
+    mine = [p for p in vessel_files(out) if p.name.split(".")[0] == str(vessel)]
+    if any(p.suffix == ".msgs" and p.stat().st_size for p in mine) and not force:
+        raise UsageError(
+            f"{out / VESSELS}: holds an earlier run's log of vessel {vessel}; pass --force to "
+            "replace it, --resume to carry on from it, or choose another --out"
+        )
+    for p in mine:
+        p.unlink()

@@ -314,8 +314,15 @@ def test_view_of_a_directory_without_a_recording(tmp_path: Path) -> None:
 
 
 def test_the_observer_imports_only_common_and_the_transport() -> None:
+    """... and agents.atomic_file, which writes its results whole: a leaf of the standard
+    library alone (checked here), shared with the vessels and the launcher."""
     import ast
 
+    for node in ast.walk(ast.parse((ROOT / "agents" / "atomic_file.py").read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module:
+            assert node.module.split(".")[0] not in {"common", "agents", "launch"}, node.module
+        if isinstance(node, ast.Import):
+            assert all(a.name.split(".")[0] not in {"common", "agents"} for a in node.names)
     for path in (ROOT / "observer").glob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.Import):
@@ -327,7 +334,9 @@ def test_the_observer_imports_only_common_and_the_transport() -> None:
             for name in names:
                 top = name.split(".")[0]
                 assert top not in {"launch", "leader"}, (path.name, name)
-                assert top != "agents" or name.startswith("agents.transport"), (path.name, name)
+                assert top != "agents" or name.startswith(
+                    ("agents.transport", "agents.atomic_file")
+                ), (path.name, name)
 
 
 def test_the_command_line_does_not_import_rerun() -> None:

@@ -257,3 +257,30 @@ def test_a_vessels_unusable_figures_are_left_out(tmp_path: Path, text: str) -> N
     r = flotilla("merge", "paper", str(out))
     assert r.returncode == 0, r.stderr
     assert "merge: vessel 2: left out 1 bad rows (1 figures file unusable)" in r.stderr
+
+
+def test_a_vessel_started_by_hand_does_not_append_to_an_earlier_runs_log(
+    tmp_path: Path,
+) -> None:
+    from launch.errors import UsageError
+    from launch.run_dir import claim_vessel_log
+
+    vessels = tmp_path / "vessels"
+    vessels.mkdir()
+    old = b"".join(_good_logs()[1][:10])
+    (vessels / "1.msgs").write_bytes(old)
+    r = flotilla("vessel", "paper", "--id", "1", "--out", str(tmp_path))
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip() == (
+        f"flotilla vessel: error: {vessels}: holds an earlier run's log of vessel 1; pass "
+        "--force to replace it, --resume to carry on from it, or choose another --out"
+    )
+    assert (vessels / "1.msgs").read_bytes() == old
+    # --force removes that vessel's files only
+    (vessels / "1.json").write_text("{}")
+    (vessels / "2.msgs").write_bytes(old)
+    (vessels / "1.txt").write_text("mine")
+    claim_vessel_log(tmp_path, 1, force=True)
+    assert sorted(p.name for p in vessels.iterdir()) == ["1.txt", "2.msgs"]
+    with pytest.raises(UsageError):
+        claim_vessel_log(tmp_path, 2, force=False)
