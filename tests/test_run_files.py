@@ -284,3 +284,51 @@ def test_a_vessel_started_by_hand_does_not_append_to_an_earlier_runs_log(
     assert sorted(p.name for p in vessels.iterdir()) == ["1.txt", "2.msgs"]
     with pytest.raises(UsageError):
         claim_vessel_log(tmp_path, 2, force=False)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+def test_a_killed_run_leaves_no_results_that_look_complete(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    assert flotilla("simulate", "paper", "--out", str(out)).returncode == 0  # the old run
+    long = variant(tmp_path, "paper", duration=600.0)
+    launcher = subprocess.Popen(
+        [sys.executable, "-m", "launch", "run", str(long), "--out", str(out), "--force",
+         "--quiet", "--no-recording"],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    pids: list[int] = []
+    try:
+        log = out / "vessels" / "4.msgs"
+        deadline = time.monotonic() + 120.0
+        while not (log.exists() and log.stat().st_size > 0):
+            assert launcher.poll() is None, "the run ended before it could be killed"
+            assert time.monotonic() < deadline, "no vessel logged a step"
+            time.sleep(0.05)
+        pids = list(json.loads((out / "processes.json").read_text()).values())
+        os.kill(launcher.pid, signal.SIGKILL)
+        launcher.wait()
+        # the vessels leave on their own once their parent is gone
+        deadline = time.monotonic() + 60.0
+        while any(_alive(p) for p in pids if p != launcher.pid):
+            assert time.monotonic() < deadline, "vessels outlived the launcher"
+            time.sleep(0.1)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait()
+        for p in pids:
+            if p != launcher.pid and _alive(p):
+                os.kill(p, signal.SIGKILL)
+    assert not (out / "metrics.json").exists()
+    assert not (out / "trajectory.csv").exists()
+    assert not (out / "recording.rrd").exists()  # the old run's: removed at the start
+    assert (out / "vessels" / "4.msgs").stat().st_size > 0  # what the vessels did is kept
