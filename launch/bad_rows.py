@@ -52,12 +52,14 @@ def _why_bad(scenario: Scenario, vessel: int, m: StateMessage) -> str | None:
         return STEP_OUT_OF_RUN
     if not abs(m.t - m.step * scenario.dt) <= scenario.dt / 2:
         return WRONG_TIME
-    values = [*m.pose, *m.nu, *m.qd, *m.qdd, *m.qddd]
+    values: tuple[float, ...] = m.pose + m.nu + m.qd + m.qdd + m.qddd
     if m.diagnostics is not None:
-        values += m.diagnostics[:6]
-    if not all(math.isfinite(x) for x in values):
+        values += tuple(m.diagnostics[:6])
+    # one sum and a min and max per row (a merge screens every row of every vessel): a NaN or
+    # an infinity makes the sum non-finite, and so do only absurd finite values
+    if not math.isfinite(sum(values)) and not all(map(math.isfinite, values)):
         return NON_FINITE
-    if not all(abs(x) <= ABSURD for x in values) or not 0.0 <= m.sent_wall <= WALL_MAX:
+    if not -ABSURD <= min(values) <= max(values) <= ABSURD or not 0.0 <= m.sent_wall <= WALL_MAX:
         return ABSURD_VALUE
     return None
 
