@@ -13,9 +13,12 @@ import time
 from pathlib import Path
 
 import msgpack
+import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
-from common.messages import StateMessage, encode
+from common.messages import StateMessage, decode, encode
 from common.simulation import simulate_steps
 from launch.results import read_record, run_metrics, simulated_track
 from launch.scenario_file import load_scenario
@@ -332,3 +335,80 @@ def test_a_killed_run_leaves_no_results_that_look_complete(tmp_path: Path) -> No
     assert not (out / "trajectory.csv").exists()
     assert not (out / "recording.rrd").exists()  # the old run's: removed at the start
     assert (out / "vessels" / "4.msgs").stat().st_size > 0  # what the vessels did is kept
+
+
+# --- merge never crashes: property-based -------------------------------------------------------
+
+_floats_any = st.floats(allow_nan=True, allow_infinity=True)
+_ints_packable = st.integers(min_value=-(2**63), max_value=2**64 - 1)
+
+
+@st.composite
+def _bad_record(draw: st.DrawFn, good: StateMessage) -> bytes:
+    """A record a vessel's log might hold after a crash, an edit or an attack."""
+    kind = draw(st.sampled_from(["fields", "bytes", "item"]))
+    if kind == "bytes":
+        return draw(st.binary(max_size=40))
+    if kind == "item":
+        item = draw(st.one_of(_ints_packable, _floats_any, st.text(max_size=10),
+                              st.lists(_floats_any, max_size=12)))
+        return _packed(item)
+    vec = st.tuples(_floats_any, _floats_any, _floats_any)
+    m = good._replace(
+        vessel=draw(st.one_of(st.just(good.vessel), st.integers(0, 2**32))),
+        step=draw(st.one_of(st.just(good.step), st.integers(0, 2**63 - 1))),
+        t=draw(st.one_of(st.just(good.t), _floats_any)),
+        sent_wall=draw(st.one_of(st.just(good.sent_wall), _floats_any)),
+        pose=draw(st.one_of(st.just(good.pose), vec)),
+        nu=draw(st.one_of(st.just(good.nu), vec)),
+    )
+    return _packed(encode(m))
+
+
+_SHORT: dict[str, object] = {}
+
+
+def _short_logs(tmp: Path) -> tuple[Path, dict[int, list[bytes]]]:
+    """A 2-s variant of the paper's scenario and its fleet's logs (made once)."""
+    if not _SHORT:
+        path = variant(tmp, "paper", duration=2.0)
+        logs: dict[int, list[bytes]] = {}
+        for step in simulate_steps(load_scenario(str(path), check_reference=False)):
+            for v, m in step.items():
+                logs.setdefault(v, []).append(_packed(encode(m)))
+        _SHORT.update(path=path, logs=logs)
+    return _SHORT["path"], _SHORT["logs"]  # type: ignore[return-value]
+
+
+@settings(
+    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(data=st.data())
+def test_merge_never_crashes_on_any_bad_records(tmp_path_factory: pytest.TempPathFactory,
+                                                data: st.DataObject) -> None:
+    from launch.bad_rows import ABSURD
+    from launch.merge import merge_run
+
+    path, good = _short_logs(tmp_path_factory.mktemp("scenario"))
+    sc = load_scenario(str(path), check_reference=False)
+    out = tmp_path_factory.mktemp("merge")
+    logs = {v: list(items) for v, items in good.items()}
+    for _ in range(data.draw(st.integers(1, 5))):
+        v = data.draw(st.sampled_from(sorted(logs)))
+        at = data.draw(st.integers(0, len(logs[v])))
+        some = good[v][min(at, len(good[v]) - 1)]
+        logs[v].insert(at, data.draw(_bad_record(decode(msgpack.unpackb(some)))))
+    _write_logs(out, logs)
+    doc = merge_run(sc, out, None, {})  # never raises
+    if doc is None:
+        return
+    text = (out / "metrics.json").read_text()
+
+    def no_constant(name: str) -> None:
+        raise AssertionError(f"metrics.json holds {name}")
+
+    json.loads(text, parse_constant=no_constant)  # strict JSON: no NaN, no Infinity
+    record = read_record(out / "trajectory.csv", sc.dt, sc.formation.vessels)
+    pose = record.track.pose[record.track.present]
+    assert np.all(np.isfinite(pose)) and np.all(np.abs(pose) <= ABSURD)
+    assert record.present.sum() <= (sc.steps + 1) * len(sc.formation.vessels)
