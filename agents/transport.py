@@ -272,8 +272,10 @@ def free_tcp_port(host: str = "127.0.0.1") -> int:
     return free_tcp_ports(1, host)[0]
 
 
-def loopback_endpoint(port: int) -> str:
-    return f"tcp/127.0.0.1:{port}"
+def loopback_endpoint(port: int, tls: bool = False) -> str:
+    """A loopback endpoint: ``tls/`` for a secure run (its config names the certificates),
+    ``tcp/`` for an insecure one."""
+    return f"{'tls' if tls else 'tcp'}/127.0.0.1:{port}"
 
 
 def declare_state_publisher(

@@ -29,7 +29,7 @@ def telemetry_key(fleet: str, vessel: int | str) -> str:
     return f"{PREFIX}/{fleet}/{vessel}/telemetry"
 
 
-def progress_key(fleet: str, vessel: int) -> str:
+def progress_key(fleet: str, vessel: int | str) -> str:
     return f"{PREFIX}/{fleet}/{vessel}/progress"
 
 

@@ -21,10 +21,11 @@ from pathlib import Path
 from typing import Any
 
 from agents import transport
-from common import keys
+from common import access, keys
 from common.config import Scenario
 from common.graph import LEADER
 from common.messages import MessageError, decode_progress, encode_float
+from launch.credentials import Credentials, write_fleet
 from launch.errors import UsageError
 from launch.merge import MISSES_WARN, merge_run, report
 from launch.network_args import add_network_arguments, apply_network_arguments, network_argv
@@ -43,6 +44,7 @@ START_MARGIN_PER_VESSEL_S = 0.01
 UP_TIMEOUT_S = 60.0  # how long the vessels may take to come up, plus as much per vessel:
 UP_TIMEOUT_PER_VESSEL_S = 1.0  # a process's start-up is about 0.3 s of CPU
 STALL_TIMEOUT_S = 60.0  # no progress for this long: stop the run
+SECRETS = ".secrets"  # DIR/.secrets: the run's certificates, keys and Zenoh configs (0700)
 
 
 
@@ -100,6 +102,13 @@ def add_parser(sub: Any) -> None:
         "metrics.json come from the vessels' own logs either way)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument(
+        "--insecure",
+        action="store_true",
+        help="plain TCP, no authentication, no access control: any process on the host can "
+        "join the fleet, read it and steer it (for debugging only; default: mutual TLS with "
+        "per-run certificates and access control from the graph)",
+    )
     add_schedule_argument(p)
     add_network_arguments(p)
     p.set_defaults(handler=run)
@@ -156,6 +165,8 @@ class Launch:
     network_argv: list[str] = field(default_factory=list)
     schedule: str = "staggered"
     recording: bool = True
+    secure: bool = True
+    credentials: dict[str, Credentials] = field(default_factory=dict)
 
     @property
     def observed(self) -> bool:
@@ -232,6 +243,14 @@ class Launch:
             *self.network_argv,
         ]
 
+    def config_file(self, subject: str) -> Path | None:
+        """The Zenoh config file of a process (None in an insecure run)."""
+        return self.credentials[subject].config if self.secure else None
+
+    def config_argv(self, subject: str) -> list[str]:
+        path = self.config_file(subject)
+        return [] if path is None else ["--config", str(path)]
+
     # -- Zenoh observation -----------------------------------------------------------------
 
     def on_progress(self, key: str, payload: bytes) -> None:
@@ -268,6 +287,11 @@ def run(args: argparse.Namespace) -> int:
     if args.no_recording and (args.viewer not in (None, "none") or args.connect_viewer):
         raise UsageError("--no-recording runs no observer, so there is nothing to view: "
                          "leave out --viewer and --connect-viewer")
+    if args.zenoh == "router" and not args.insecure:
+        raise UsageError(
+            "--zenoh router has no access control yet (the router would relay any vessel's "
+            "messages): use the default peer mode, or add --insecure"
+        )
     out: Path = args.out or Path("runs") / scenario.name
     shutil.rmtree(out / "vessels", ignore_errors=True)  # logs append: start from none
     (out / "vessels").mkdir(parents=True, exist_ok=True)
@@ -281,6 +305,14 @@ def run(args: argparse.Namespace) -> int:
     launch.viewer_kind = "none" if args.connect_viewer else (args.viewer or default_viewer())
     launch.viewer_url = args.connect_viewer
     launch.plot = args.plot
+    launch.secure = not args.insecure
+    if args.insecure:
+        print(
+            "flotilla run: WARNING: --insecure: plain TCP, no authentication, no access "
+            "control; any process on this host can read and steer the fleet",
+            file=sys.stderr,
+            flush=True,
+        )
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
 
     def on_signal(sig: int, _frame: object) -> None:
@@ -288,10 +320,16 @@ def run(args: argparse.Namespace) -> int:
 
     for s in previous:
         signal.signal(s, on_signal)
+    secrets = out / SECRETS
     try:
+        if launch.secure:
+            shutil.rmtree(secrets, ignore_errors=True)  # a killed run's: its CA is worthless
+            launch.credentials = write_fleet(secrets, scenario.formation, fleet, launch.observed)
         return _run(launch)
     finally:
         launch.stop_all()
+        # the run's keys die with it: nothing can join a fleet that no longer exists
+        shutil.rmtree(secrets, ignore_errors=True)
         if launch.viewer is not None and launch.viewer.kind == "web":
             launch.viewer.stop()  # a native viewer is the user's window: it stays
         for s, h in previous.items():
@@ -312,26 +350,31 @@ def _run(launch: Launch) -> int:
         # The graph's links, plus one from every vessel to the launcher and to the observer:
         # a vessel dials them as it opens its session, so they are up before its first step.
         launcher_port, observer_port, *ports = transport.free_tcp_ports(len(vessels) + 2)
-        launcher_ep = transport.loopback_endpoint(launcher_port)
-        observer_ep = transport.loopback_endpoint(observer_port)
+        tls = launch.secure
+        launcher_ep = transport.loopback_endpoint(launcher_port, tls)
+        observer_ep = transport.loopback_endpoint(observer_port, tls)
         endpoints = {
-            v: transport.loopback_endpoint(p) for v, p in zip(vessels, ports, strict=True)
+            v: transport.loopback_endpoint(p, tls) for v, p in zip(vessels, ports, strict=True)
         }
         zenoh_args = {}
         for v in vessels:
-            argv = ["--listen", endpoints[v]]
+            argv = [*launch.config_argv(access.subject(v)), "--listen", endpoints[v]]
             for j in sc.formation.in_neighbours(v):
                 argv += ["--connect", endpoints[j]]
             if launch.observed:
                 argv += ["--connect", observer_ep]
             zenoh_args[v] = [*argv, "--connect", launcher_ep]
-        own = transport.ZenohOptions("peer", (launcher_ep,), ())
+        own = transport.ZenohOptions(
+            "peer", (launcher_ep,), (), launch.config_file(access.LAUNCHER)
+        )
         observer_argv = ["--listen", observer_ep, "--connect", launcher_ep]
+        if launch.observed:  # a run without an observer has no observer credentials
+            observer_argv = [*launch.config_argv(access.OBSERVER), *observer_argv]
 
     with transport.session_scope(own) as session:
         transport.subscribe(
             session,
-            keys.progress_key(launch.fleet, "*"),  # type: ignore[arg-type]
+            keys.progress_key(launch.fleet, "*"),
             launch.on_progress,
         )
         transport.watch_liveliness(session, keys.alive_key(launch.fleet, "*"), launch.on_alive)
@@ -586,7 +629,7 @@ class MissWatch:
 
 
 def _write_results(launch: Launch, partial: bool) -> int:
-    extra: dict[str, Any] = {"zenoh": launch.zenoh_mode}
+    extra: dict[str, Any] = {"zenoh": launch.zenoh_mode, "secure": launch.secure}
     if launch.scenario.faults:
         extra["faults"] = launch.fault_log
     # lockstep outruns any observer: its recording is written whole from the vessels' logs

@@ -1,0 +1,158 @@
+"""Who may publish and subscribe to what in a fleet: Zenoh access control from the graph (pure).
+
+Every process of a secure run is identified by the common name of its TLS certificate
+(:func:`subject`). Its rights follow from what it does, so that nothing else is allowed:
+
+* vessel i puts only its own state, telemetry and progress, and declares only its own alive
+  token; it subscribes to its in-neighbours' state (the inputs of its law), its out-neighbours'
+  progress (lockstep flow control), the start key, and the fleet's alive tokens (to tell a lost
+  neighbour from a late one: who is up is no secret inside the fleet);
+* the observer only subscribes (every telemetry, every alive token) and declares its own token;
+* the launcher alone puts the start time; it subscribes to every progress and alive token.
+
+The result is the ``access_control`` section of a Zenoh config, default deny, enforced by the
+process that *receives* a message (ingress) and by the one that sends it (egress): a peer holding
+vessel 3's certificate that puts on vessel 1's state key is dropped by every honest receiver,
+whatever its own config says.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from common import keys
+from common.graph import LEADER, Formation
+
+LAUNCHER = "launcher"
+OBSERVER = "observer"
+
+
+def subject(vessel: int) -> str:
+    """The certificate common name of a vessel's process (the leader is vessel 0)."""
+    return "leader" if vessel == LEADER else f"vessel-{vessel}"
+
+
+@dataclass(frozen=True)
+class Grant:
+    """What one subject may do; every field is a tuple of Zenoh key expressions."""
+
+    subject: str
+    put: tuple[str, ...] = ()
+    token: tuple[str, ...] = ()
+    subscribe: tuple[str, ...] = ()
+    watch: tuple[str, ...] = ()  # liveliness subscriptions (and their history queries)
+
+
+def grants(formation: Formation, fleet: str, observed: bool = True) -> list[Grant]:
+    """One grant per process of the fleet: its vessels, the launcher and (if any) the observer."""
+    every_alive = keys.alive_key(fleet, "*")
+    out = []
+    for v in formation.order:
+        out.append(
+            Grant(
+                subject(v),
+                put=(
+                    keys.state_key(fleet, v),
+                    keys.telemetry_key(fleet, v),
+                    keys.progress_key(fleet, v),
+                ),
+                token=(keys.alive_key(fleet, v),),
+                subscribe=(
+                    *(keys.state_key(fleet, j) for j in formation.in_neighbours(v)),
+                    *(keys.progress_key(fleet, j) for j in formation.out_neighbours(v)),
+                    keys.start_key(fleet),
+                ),
+                watch=(every_alive,),
+            )
+        )
+    out.append(
+        Grant(
+            LAUNCHER,
+            put=(keys.start_key(fleet),),
+            subscribe=(keys.progress_key(fleet, "*"),),
+            watch=(every_alive, keys.observer_key(fleet)),
+        )
+    )
+    if observed:
+        out.append(
+            Grant(
+                OBSERVER,
+                token=(keys.observer_key(fleet),),
+                subscribe=(keys.telemetry_key(fleet, "*"),),
+                watch=(every_alive,),
+            )
+        )
+    return out
+
+
+# Zenoh message kinds, grouped by what they mean for a subject S on the link to S.
+_SENDS = ("put",)  # S sends data
+_TOKENS = ("liveliness_token",)
+_ASKS = ("declare_subscriber",)  # S asks to be sent data
+_WATCHES = ("declare_liveliness_subscriber", "liveliness_query")
+
+
+def _rule(
+    rid: str, messages: tuple[str, ...], flow: str, key_exprs: tuple[str, ...]
+) -> dict[str, Any]:
+    return {
+        "id": rid,
+        "messages": list(messages),
+        "flows": [flow],
+        "permission": "allow",
+        "key_exprs": list(key_exprs),
+    }
+
+
+def intersects(a: str, b: str) -> bool:
+    """Whether two key expressions of the fleet's layout (``*`` for a whole chunk, no ``**``)
+    match a common key."""
+    ca, cb = a.split("/"), b.split("/")
+    return len(ca) == len(cb) and all(x == y or "*" in (x, y) for x, y in zip(ca, cb, strict=True))
+
+
+def _asked(exprs: tuple[str, ...], offered: tuple[str, ...]) -> tuple[str, ...]:
+    """The expressions in ``exprs`` that match something in ``offered``."""
+    return tuple(dict.fromkeys(e for e in exprs if any(intersects(e, o) for o in offered)))
+
+
+def access_control(fleet_grants: list[Grant]) -> dict[str, Any]:
+    """The ``access_control`` config section for these grants, the same in every process.
+
+    On the link to subject S, a process accepts (ingress) S's puts and tokens only on what S may
+    publish and S's subscriptions only on what S may receive; it sends (egress) S data only on
+    what S may receive and asks S only for what S may publish. Anything else is denied.
+    """
+    rules: list[dict[str, Any]] = []
+    subjects: list[dict[str, Any]] = []
+    policies: list[dict[str, Any]] = []
+    # Zenoh allows a message when a rule's key expression *includes* the message's; a wildcard
+    # subscription (the launcher's flotilla/<fleet>/*/progress) is not included in vessel 3's
+    # flotilla/<fleet>/3/progress, so asking S for data is allowed on every subscription of the
+    # fleet that can match something S publishes.
+    every_sub = tuple(e for g in fleet_grants for e in g.subscribe)
+    every_watch = tuple(e for g in fleet_grants for e in g.watch)
+    for g in fleet_grants:
+        s = g.subject
+        candidates = [
+            (f"{s}/in-put", _SENDS, "ingress", g.put),
+            (f"{s}/in-token", _TOKENS, "ingress", g.token),
+            (f"{s}/in-sub", _ASKS, "ingress", g.subscribe),
+            (f"{s}/in-watch", _WATCHES, "ingress", g.watch),
+            (f"{s}/out-put", _SENDS, "egress", g.subscribe),
+            (f"{s}/out-token", _TOKENS, "egress", g.watch),
+            (f"{s}/out-sub", _ASKS, "egress", _asked(every_sub, g.put)),
+            (f"{s}/out-watch", _WATCHES, "egress", _asked(every_watch, g.token)),
+        ]
+        mine = [_rule(*c) for c in candidates if c[3]]  # Zenoh rejects an empty key_exprs
+        rules += mine
+        subjects.append({"id": s, "cert_common_names": [s]})
+        policies.append({"id": s, "rules": [r["id"] for r in mine], "subjects": [s]})
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }
