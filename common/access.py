@@ -8,7 +8,8 @@ Every process of a secure run is identified by the common name of its TLS certif
   progress (lockstep flow control), the start key, and the fleet's alive tokens (to tell a lost
   neighbour from a late one: who is up is no secret inside the fleet);
 * the observer only subscribes (every telemetry, every alive token) and declares its own token;
-* the launcher alone puts the start time; it subscribes to every progress and alive token.
+* the launcher alone puts the start time; it subscribes to every progress and alive token;
+* a router (``--zenoh router``) relays what the others may send and receive.
 
 The result is the ``access_control`` section of a Zenoh config, default deny, enforced by the
 process that *receives* a message (ingress) and by the one that sends it (egress): a peer holding
@@ -18,6 +19,7 @@ whatever its own config says.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -26,6 +28,7 @@ from common.graph import LEADER, Formation
 
 LAUNCHER = "launcher"
 OBSERVER = "observer"
+ROUTER = "router"
 
 
 def subject(vessel: int) -> str:
@@ -44,8 +47,11 @@ class Grant:
     watch: tuple[str, ...] = ()  # liveliness subscriptions (and their history queries)
 
 
-def grants(formation: Formation, fleet: str, observed: bool = True) -> list[Grant]:
-    """One grant per process of the fleet: its vessels, the launcher and (if any) the observer."""
+def grants(
+    formation: Formation, fleet: str, observed: bool = True, router: bool = False
+) -> list[Grant]:
+    """One grant per process of the fleet: its vessels, the launcher, the observer (if
+    ``observed``) and the router (if ``router``: vessels as its clients)."""
     every_alive = keys.alive_key(fleet, "*")
     out = []
     for v in formation.order:
@@ -83,7 +89,24 @@ def grants(formation: Formation, fleet: str, observed: bool = True) -> list[Gran
                 watch=(every_alive,),
             )
         )
+    if router:
+        # A router relays: on the link to it, everything the fleet sends in either direction.
+        # Its own ingress rules (the grants above, per client) are what hold each vessel to
+        # its keys; a vessel cannot tell who, behind the router, sent a sample.
+        out.append(
+            Grant(
+                ROUTER,
+                put=_union(g.put for g in out),
+                token=_union(g.token for g in out),
+                subscribe=_union(g.subscribe for g in out),
+                watch=_union(g.watch for g in out),
+            )
+        )
     return out
+
+
+def _union(groups: Iterable[tuple[str, ...]]) -> tuple[str, ...]:
+    return tuple(dict.fromkeys(e for g in groups for e in g))
 
 
 # Zenoh message kinds, grouped by what they mean for a subject S on the link to S.

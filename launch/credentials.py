@@ -156,16 +156,17 @@ def write_fleet(
     formation: Formation,
     fleet: str,
     observed: bool = True,
+    router: bool = False,
     hosts: dict[str, str] | None = None,
 ) -> dict[str, Credentials]:
     """Make ``directory`` (0700, must not exist) with the CA and every process's files.
 
-    ``hosts`` maps a subject (``access.subject(v)``, ``"launcher"``, ``"observer"``) to the
+    ``hosts`` maps a subject (``access.subject(v)``, ``"launcher"``, ``"observer"``, ...) to the
     address its peers dial; absent ones are on loopback. Returns the credentials by subject.
     """
     directory.mkdir(mode=0o700, parents=False, exist_ok=False)
     os.chmod(directory, 0o700)  # whatever the umask
-    fleet_grants = access.grants(formation, fleet, observed)
+    fleet_grants = access.grants(formation, fleet, observed, router)
     acl = access.access_control(fleet_grants)
     ca = Authority()
     (directory / CA_FILE).write_bytes(_cert_pem(ca.cert))

@@ -287,11 +287,6 @@ def run(args: argparse.Namespace) -> int:
     if args.no_recording and (args.viewer not in (None, "none") or args.connect_viewer):
         raise UsageError("--no-recording runs no observer, so there is nothing to view: "
                          "leave out --viewer and --connect-viewer")
-    if args.zenoh == "router" and not args.insecure:
-        raise UsageError(
-            "--zenoh router has no access control yet (the router would relay any vessel's "
-            "messages): use the default peer mode, or add --insecure"
-        )
     out: Path = args.out or Path("runs") / scenario.name
     shutil.rmtree(out / "vessels", ignore_errors=True)  # logs append: start from none
     (out / "vessels").mkdir(parents=True, exist_ok=True)
@@ -324,7 +319,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         if launch.secure:
             shutil.rmtree(secrets, ignore_errors=True)  # a killed run's: its CA is worthless
-            launch.credentials = write_fleet(secrets, scenario.formation, fleet, launch.observed)
+            launch.credentials = write_fleet(
+                secrets, scenario.formation, fleet, launch.observed, args.zenoh == "router"
+            )
         return _run(launch)
     finally:
         launch.stop_all()
@@ -340,12 +337,19 @@ def _run(launch: Launch) -> int:
     sc = launch.scenario
     vessels = list(sc.formation.order)
     if launch.zenoh_mode == "router":
-        router_ep = transport.loopback_endpoint(transport.free_tcp_port())
-        launch.spawn("router", None, ["router", "--listen", router_ep])
+        router_ep = transport.loopback_endpoint(transport.free_tcp_port(), launch.secure)
+        launch.spawn(
+            "router", None, ["router", *launch.config_argv(access.ROUTER), "--listen", router_ep]
+        )
         _wait_listening(launch, router_ep)
-        zenoh_args = {v: ["--mode", "client", "--connect", router_ep] for v in vessels}
-        own = transport.ZenohOptions("client", (), (router_ep,))
-        observer_argv = ["--mode", "client", "--connect", router_ep]
+        client = ["--mode", "client", "--connect", router_ep]
+        zenoh_args = {v: [*launch.config_argv(access.subject(v)), *client] for v in vessels}
+        own = transport.ZenohOptions(
+            "client", (), (router_ep,), launch.config_file(access.LAUNCHER)
+        )
+        observer_argv = client
+        if launch.observed:
+            observer_argv = [*launch.config_argv(access.OBSERVER), *client]
     else:
         # The graph's links, plus one from every vessel to the launcher and to the observer:
         # a vessel dials them as it opens its session, so they are up before its first step.
