@@ -125,6 +125,17 @@ def options_from_args(ns: argparse.Namespace) -> ZenohOptions:
     )
 
 
+def insecure_warning(opts: ZenohOptions) -> str | None:
+    """The warning a process started without a config file prints: its links are whatever its
+    endpoints say (plain tcp/ unless told otherwise), with no authentication or access control."""
+    if opts.config_file is not None:
+        return None
+    return (
+        "warning: no --config: no authentication, no access control, no encryption (make "
+        "credentials with `flotilla keys`)"
+    )
+
+
 def _clean(error: BaseException) -> str:
     return _RUST_LOCATION.sub("", str(error)).strip()
 

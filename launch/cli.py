@@ -23,6 +23,7 @@ COMMANDS = {
     "vessel": "launch.process_cmds",
     "leader": "launch.process_cmds",
     "router": "launch.process_cmds",
+    "keys": "launch.keys_cmd",
     "observe": "launch.observe_cmd",
     "view": "launch.view_cmd",
     "plot": "launch.view_cmd",

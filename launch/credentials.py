@@ -124,9 +124,10 @@ class Authority:
 
 
 def zenoh_config(directory: Path, cn: str, acl: dict[str, object]) -> dict[str, object]:
-    """The Zenoh config of process ``cn`` whose files are in ``directory``: TLS links only,
-    mutual authentication against the fleet's CA, and the fleet's access control."""
-    cert, key, ca = (str((directory / f).resolve()) for f in (f"{cn}.pem", f"{cn}.key", CA_FILE))
+    """The Zenoh config of process ``cn`` whose files are in ``directory`` (on its host; Zenoh
+    reads them relative to its working directory, so the path is made absolute): TLS links
+    only, mutual authentication against the fleet's CA, and the fleet's access control."""
+    cert, key, ca = (str(directory / f) for f in (f"{cn}.pem", f"{cn}.key", CA_FILE))
     return {
         # none by default (Zenoh's would be every interface): the command line names them
         "listen": {"endpoints": []},
@@ -158,12 +159,16 @@ def write_fleet(
     observed: bool = True,
     router: bool = False,
     hosts: dict[str, str] | None = None,
+    files_at: Path | None = None,
 ) -> dict[str, Credentials]:
     """Make ``directory`` (0700, must not exist) with the CA and every process's files.
 
     ``hosts`` maps a subject (``access.subject(v)``, ``"launcher"``, ``"observer"``, ...) to the
-    address its peers dial; absent ones are on loopback. Returns the credentials by subject.
+    address its peers dial; absent ones are on loopback. ``files_at`` is where the configs say
+    the files are (default ``directory``): where they will be installed on the hosts.
+    Returns the credentials by subject.
     """
+    at = (files_at or directory).absolute()
     directory.mkdir(mode=0o700, parents=False, exist_ok=False)
     os.chmod(directory, 0o700)  # whatever the umask
     fleet_grants = access.grants(formation, fleet, observed, router)
@@ -177,7 +182,7 @@ def write_fleet(
         (directory / f"{g.subject}.pem").write_bytes(cert)
         _write_private(directory / f"{g.subject}.key", key)
         config = directory / f"{g.subject}.json5"
-        config.write_text(json.dumps(zenoh_config(directory, g.subject, acl), indent=1) + "\n")
+        config.write_text(json.dumps(zenoh_config(at, g.subject, acl), indent=1) + "\n")
         os.chmod(config, 0o600)
         out[g.subject] = Credentials(g.subject, config)
     return out

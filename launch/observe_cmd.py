@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -39,13 +40,17 @@ def run(args: argparse.Namespace) -> int:
     # processes must not pay for rerun (about 0.8 s and 90 MB)
     from observer.process import ObserverOptions, observe
 
+    zenoh = transport.options_from_args(args)
+    warning = transport.insecure_warning(zenoh)
+    if warning:
+        print(f"flotilla observe: {warning}", file=sys.stderr, flush=True)
     try:
         return observe(
             ObserverOptions(
                 scenario,
                 args.fleet or scenario.name,
                 args.out or Path("runs") / scenario.name,
-                transport.options_from_args(args),
+                zenoh,
                 args.connect_viewer,
                 args.exit_with_parent,
             )

@@ -137,7 +137,14 @@ def _options(args: argparse.Namespace, scenario: Scenario, vessel: int) -> Proce
     )
 
 
+def _warn_if_insecure(opts: transport.ZenohOptions, command: str) -> None:
+    warning = transport.insecure_warning(opts)
+    if warning:
+        print(f"flotilla {command}: {warning}", file=sys.stderr, flush=True)
+
+
 def _run(opts: ProcessOptions, stepper: Stepper) -> int:
+    _warn_if_insecure(opts.zenoh, "leader" if opts.vessel == LEADER else "vessel")
     try:
         return run_process(opts, stepper)
     except transport.TransportError as exc:
@@ -166,6 +173,7 @@ def run_leader(args: argparse.Namespace) -> int:
 def run_router(args: argparse.Namespace) -> int:
     opts = transport.options_from_args(args)
     opts = transport.ZenohOptions("router", opts.listen, opts.connect, opts.config_file)
+    _warn_if_insecure(opts, "router")
     import signal
     import threading
 

@@ -333,3 +333,70 @@ def test_a_realtime_fleet_ignores_a_spoofed_leader_and_a_fake_start(tmp_path: Pa
         stats = read_stats(out, v)
         assert stats is not None and stats["bad_messages"] == 0, (v, stats)
     assert not (out / ".secrets").exists()  # the run's keys went with it
+
+
+@pytest.mark.slow
+def test_a_fleet_started_by_hand_with_flotilla_keys(tmp_path: Path) -> None:
+    """`flotilla keys`, then a leader and a follower started by hand on TLS endpoints with
+    their configs: they run as `simulate` does, and neither warns that it is insecure."""
+    import subprocess
+    import sys
+
+    from agents.vessel_log import read_log
+    from common.config import parse_scenario
+    from common.simulation import simulate
+    from tests.cli_helpers import ROOT, flotilla, to_toml
+    from tests.conftest import scenario_data
+
+    data = scenario_data("paper") | {"duration": 2.0}
+    data["follower"] = [data["follower"][0]]
+    path = tmp_path / "pair.toml"
+    path.write_text(to_toml(data))
+    secrets = tmp_path / "keys"
+    r = flotilla("keys", str(path), "--out", str(secrets), "--fleet", "byhand", "--no-observer")
+    assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in secrets.glob("*.json5")) == [
+        "launcher.json5", "leader.json5", "vessel-1.json5"
+    ]
+    lp, fp = transport.free_tcp_ports(2)
+    common = [str(path), "--out", str(tmp_path), "--fleet", "byhand"]
+
+    def start(*argv: str) -> subprocess.Popen[str]:
+        return subprocess.Popen([sys.executable, "-m", "launch", *argv, *common], cwd=ROOT,
+                                stderr=subprocess.PIPE, text=True)
+
+    procs = [
+        start("vessel", "--id", "1", "--config", str(secrets / "vessel-1.json5"),
+              "--listen", f"tls/127.0.0.1:{fp}", "--connect", f"tls/127.0.0.1:{lp}"),
+        start("leader", "--config", str(secrets / "leader.json5"),
+              "--listen", f"tls/127.0.0.1:{lp}"),
+    ]
+    try:
+        errs = [p.communicate(timeout=60)[1] for p in procs]
+    finally:
+        for p in procs:
+            p.kill()
+    for p, err in zip(procs, errs, strict=True):
+        assert p.returncode == 0, err
+        assert "no --config" not in err
+    got = sorted(read_log(tmp_path, 0) + read_log(tmp_path, 1), key=lambda m: (m.step, m.vessel))
+    ref = simulate(parse_scenario(data, "pair"))
+    assert [(m.step, m.vessel, m.pose, m.nu) for m in got] == [
+        (m.step, m.vessel, m.pose, m.nu) for m in ref
+    ]
+
+
+def test_keys_refuses_bad_input_in_one_line(tmp_path: Path) -> None:
+    from tests.cli_helpers import flotilla
+
+    (tmp_path / "exists").mkdir()
+    for argv, message in (
+        (["--out", str(tmp_path / "exists")], "exists (credentials are never written over)"),
+        (["--out", str(tmp_path / "k"), "--host", "vessel-9=10.0.0.9"], "no process 'vessel-9'"),
+        (["--out", str(tmp_path / "k"), "--host", "leader"], "expected NAME=ADDR"),
+        (["--out", str(tmp_path / "k"), "--fleet", "a/b"], "fleet name 'a/b'"),
+    ):
+        r = flotilla("keys", "paper", *argv)
+        assert r.returncode == 2 and message in r.stderr, r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "k").exists()
