@@ -8,6 +8,9 @@ hop is half the round trip, measured on one clock:
   settings, a batch of one); the echo receives it as a realtime vessel does (a polled
   subscription, decode_batch, the follower's NeighbourView), but is woken by the message
   (a blocking recv) instead of its next step, and answers with its own encoded state.
+Each both insecure (plain TCP, as `flotilla run --insecure`) and secure (mutual TLS and the
+paper fleet's access control, as `flotilla run` by default: the ping is vessel 2's progress,
+which vessel 1 may hear, the pong vessel 1's state, which vessel 2 may hear).
 Prints figures; asserts nothing.
 """
 
@@ -17,15 +20,19 @@ import json
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 from agents import transport
+from common import keys
 from common.messages import Diagnostics, StateMessage, decode_batch, encode, encode_batch
 
 ROOT = Path(__file__).resolve().parents[1]
 ROUNDS = 2000
 WARMUP = 200
+FLEET = "bench"
+PING, PONG = keys.progress_key(FLEET, 2), keys.state_key(FLEET, 1)
 
 
 def sample_message(vessel: int, step: int) -> StateMessage:
@@ -34,20 +41,20 @@ def sample_message(vessel: int, step: int) -> StateMessage:
                         Diagnostics(0.5, -0.1, 0.01, 0.02, 0.0, 0.03, "sliding"))
 
 
-def echo(mode: str, endpoint: str) -> None:
+def echo(mode: str, endpoint: str, config: Path | None) -> None:
     """The far end: answer every ping (runs in its own process)."""
     from common.graph import Edge
     from common.neighbours import NeighbourView
 
-    opts = transport.ZenohOptions(listen=(endpoint,))
+    opts = transport.ZenohOptions(listen=(endpoint,), config_file=config)
     with transport.session_scope(opts) as session:
-        pub = transport.declare_state_publisher(session, "bench/pong")
+        pub = transport.declare_state_publisher(session, PONG)
         if mode == "bare":
-            transport.subscribe(session, "bench/ping", lambda _k, data: pub.put(data))
+            transport.subscribe(session, PING, lambda _k, data: pub.put(data))
             time.sleep(3600)  # until killed
             return
         view = NeighbourView((Edge(1, 0, 1.0, (0.0, 0.0, 0.0)),))
-        sub = transport.subscribe_latest(session, "bench/ping", 8)
+        sub = transport.subscribe_latest(session, PING, 8)
         while True:  # until killed
             sample = sub.recv()  # woken by the message
             for m in decode_batch(sample.payload.to_bytes()):
@@ -57,17 +64,29 @@ def echo(mode: str, endpoint: str) -> None:
             pub.put(encode_batch([encode(sample_message(1, newest.step))]))
 
 
-def measure(mode: str) -> dict[str, float]:
-    endpoint = transport.loopback_endpoint(transport.free_tcp_port())
+def measure(mode: str, secure: bool) -> dict[str, float]:
+    with tempfile.TemporaryDirectory() as tmp:
+        return _measure(mode, secure, Path(tmp))
+
+
+def _measure(mode: str, secure: bool, tmp: Path) -> dict[str, float]:
+    from launch.credentials import write_fleet
+    from launch.scenario_file import load_scenario
+
+    endpoint = transport.loopback_endpoint(transport.free_tcp_port(), secure)
+    near_config = far_config = None
+    if secure:
+        creds = write_fleet(tmp / "secrets", load_scenario("paper").formation, FLEET)
+        near_config, far_config = creds["vessel-2"].config, creds["vessel-1"].config
     far = subprocess.Popen(
-        [sys.executable, __file__, "--echo", mode, endpoint], cwd=ROOT,
+        [sys.executable, __file__, "--echo", mode, endpoint, str(far_config or "")], cwd=ROOT,
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )
     try:
-        opts = transport.ZenohOptions(connect=(endpoint,))
+        opts = transport.ZenohOptions(connect=(endpoint,), config_file=near_config)
         with transport.session_scope(opts) as session:
-            pub = transport.declare_state_publisher(session, "bench/ping")
-            pong = transport.subscribe_latest(session, "bench/pong", 8)
+            pub = transport.declare_state_publisher(session, PING)
+            pong = transport.subscribe_latest(session, PONG, 8)
             deadline = time.monotonic() + 20
             while not transport.has_subscribers(pub):
                 if time.monotonic() > deadline:
@@ -101,16 +120,19 @@ def measure(mode: str) -> dict[str, float]:
 
 
 def main() -> dict[str, dict[str, float]]:
-    out = {mode: measure(mode) for mode in ("bare", "flotilla")}
-    for mode, r in out.items():
-        name = "bare Zenoh ping-pong" if mode == "bare" else "Flotilla state message"
-        print(f"{name:24s} {r['payload_bytes']:4.0f} B  hop median {r['median_us']:6.1f} us"
-              f"  p99 {r['p99_us']:6.1f} us")
+    out = {}
+    for secure in (False, True):
+        for mode in ("bare", "flotilla"):
+            out[f"{mode}{'_tls' if secure else ''}"] = r = measure(mode, secure)
+            name = "bare Zenoh ping-pong" if mode == "bare" else "Flotilla state message"
+            link = "TLS+ACL" if secure else "TCP"
+            print(f"{name:24s} {link:7s} {r['payload_bytes']:4.0f} B  hop median "
+                  f"{r['median_us']:6.1f} us  p99 {r['p99_us']:6.1f} us")
     return out
 
 
 if __name__ == "__main__":
-    if len(sys.argv) == 4 and sys.argv[1] == "--echo":
-        echo(sys.argv[2], sys.argv[3])
+    if len(sys.argv) == 5 and sys.argv[1] == "--echo":
+        echo(sys.argv[2], sys.argv[3], Path(sys.argv[4]) if sys.argv[4] else None)
     else:
         print(json.dumps(main()))

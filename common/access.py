@@ -105,6 +105,22 @@ def grants(
     return out
 
 
+def linked(formation: Formation, fleet_grants: list[Grant], who: str) -> list[Grant]:
+    """The grants of the processes that ``who`` links to: for a vessel, its in- and
+    out-neighbours and the launcher, observer and router; for those three, everyone.
+
+    A vessel's access control names only them, so any other certificate of the fleet (vessel 3's
+    at vessel 1's endpoint) gets the default: nothing at all. It also keeps each config as small
+    as the vessel's degree, not the fleet's size.
+    """
+    vessels = {subject(v): v for v in formation.order}
+    if who not in vessels:
+        return list(fleet_grants)
+    v = vessels[who]
+    near = {subject(j) for j in (*formation.in_neighbours(v), *formation.out_neighbours(v))}
+    return [g for g in fleet_grants if g.subject in near or g.subject not in vessels]
+
+
 def _union(groups: Iterable[tuple[str, ...]]) -> tuple[str, ...]:
     return tuple(dict.fromkeys(e for g in groups for e in g))
 
@@ -140,8 +156,11 @@ def _asked(exprs: tuple[str, ...], offered: tuple[str, ...]) -> tuple[str, ...]:
     return tuple(dict.fromkeys(e for e in exprs if any(intersects(e, o) for o in offered)))
 
 
-def access_control(fleet_grants: list[Grant]) -> dict[str, Any]:
-    """The ``access_control`` config section for these grants, the same in every process.
+def access_control(
+    fleet_grants: list[Grant], linked_grants: list[Grant] | None = None
+) -> dict[str, Any]:
+    """The ``access_control`` config section of a process linked to the subjects of
+    ``linked_grants`` (default: all of ``fleet_grants``).
 
     On the link to subject S, a process accepts (ingress) S's puts and tokens only on what S may
     publish and S's subscriptions only on what S may receive; it sends (egress) S data only on
@@ -156,7 +175,7 @@ def access_control(fleet_grants: list[Grant]) -> dict[str, Any]:
     # fleet that can match something S publishes.
     every_sub = tuple(e for g in fleet_grants for e in g.subscribe)
     every_watch = tuple(e for g in fleet_grants for e in g.watch)
-    for g in fleet_grants:
+    for g in fleet_grants if linked_grants is None else linked_grants:
         s = g.subject
         candidates = [
             (f"{s}/in-put", _SENDS, "ingress", g.put),

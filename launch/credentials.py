@@ -172,7 +172,6 @@ def write_fleet(
     directory.mkdir(mode=0o700, parents=False, exist_ok=False)
     os.chmod(directory, 0o700)  # whatever the umask
     fleet_grants = access.grants(formation, fleet, observed, router)
-    acl = access.access_control(fleet_grants)
     ca = Authority()
     (directory / CA_FILE).write_bytes(_cert_pem(ca.cert))
     out = {}
@@ -182,6 +181,9 @@ def write_fleet(
         (directory / f"{g.subject}.pem").write_bytes(cert)
         _write_private(directory / f"{g.subject}.key", key)
         config = directory / f"{g.subject}.json5"
+        acl = access.access_control(
+            fleet_grants, access.linked(formation, fleet_grants, g.subject)
+        )
         config.write_text(json.dumps(zenoh_config(at, g.subject, acl), indent=1) + "\n")
         os.chmod(config, 0o600)
         out[g.subject] = Credentials(g.subject, config)

@@ -74,6 +74,18 @@ def test_the_access_control_denies_by_default_and_every_rule_names_a_subject(
     assert keys.telemetry_key(FLEET, "*") in rules["vessel-3/out-sub"]["key_exprs"]
 
 
+def test_a_vessel_s_access_control_names_only_the_processes_it_links_to(
+    paper: Scenario,
+) -> None:
+    fleet_grants = access.grants(paper.formation, FLEET)
+    names = {g.subject for g in access.linked(paper.formation, fleet_grants, "vessel-1")}
+    assert names == {"leader", "vessel-2", "launcher", "observer"}  # Ω1 = {0}, 2 hears 1
+    acl = access.access_control(fleet_grants, access.linked(paper.formation, fleet_grants,
+                                                            "vessel-1"))
+    assert "vessel-3" not in {s["id"] for s in acl["subjects"]}  # vessel 3 gets the default
+    assert len(access.linked(paper.formation, fleet_grants, "observer")) == len(fleet_grants)
+
+
 def test_intersects() -> None:
     assert access.intersects("a/*/state", "a/3/state")
     assert access.intersects("a/3/state", "a/3/state")
@@ -233,8 +245,10 @@ def test_stolen_vessel_3_credentials_cannot_speak_for_vessel_1_the_leader_or_the
 def test_the_victim_drops_a_thief_s_puts_even_when_it_tells_the_thief_what_it_wants(
     tmp_path: Path, paper: Scenario, sessions: Sessions
 ) -> None:
-    """Ingress alone: the victim's egress rules are opened so that the thief learns the
-    victim's subscriptions (its publishers match and it sends); the victim drops them all."""
+    """A compromised neighbour, and ingress alone: vessel 2 (which vessel 1 links to, as its
+    out-neighbour) puts on the leader's key. The victim's egress rules are opened so that the
+    thief learns the victim's subscriptions (its publisher matches and it sends); the victim's
+    ingress rules drop every sample."""
     creds = write_fleet(tmp_path / "secrets", paper.formation, FLEET)
 
     def open_egress(doc: dict[str, Any]) -> None:
@@ -249,7 +263,7 @@ def test_the_victim_drops_a_thief_s_puts_even_when_it_tells_the_thief_what_it_wa
                   listen=(endpoint,))
     got: list[tuple[str, bytes]] = []
     transport.subscribe(v1, keys.state_key(FLEET, 0), lambda k, p: got.append((k, p)))
-    thief = sessions(_edited(creds["vessel-3"].config, tmp_path / "thief.json5",
+    thief = sessions(_edited(creds["vessel-2"].config, tmp_path / "thief.json5",
                              lambda d: d.pop("access_control")), connect=(endpoint,))
     pub = transport.declare_state_publisher(thief, keys.state_key(FLEET, 0))
     assert _wait_for(lambda: transport.has_subscribers(pub))  # it knows, and it sends
