@@ -53,7 +53,8 @@ def add_parser(sub: Any) -> None:
         "run",
         help="run the fleet as one OS process per vessel over Zenoh",
         description="Start the leader and one process per follower, exchanging state over "
-        "Zenoh on loopback, wait for the end, and write DIR/trajectory.csv and "
+        "Zenoh on loopback (mutual TLS with per-run certificates, access control from the "
+        "graph; see --insecure), wait for the end, and write DIR/trajectory.csv and "
         "DIR/metrics.json. Exit code 0 converged, 1 not converged, 2 bad input, "
         "3 a vessel process failed.",
     )
@@ -319,9 +320,14 @@ def run(args: argparse.Namespace) -> int:
     try:
         if launch.secure:
             shutil.rmtree(secrets, ignore_errors=True)  # a killed run's: its CA is worthless
-            launch.credentials = write_fleet(
-                secrets, scenario.formation, fleet, launch.observed, args.zenoh == "router"
-            )
+            try:
+                launch.credentials = write_fleet(
+                    secrets, scenario.formation, fleet, launch.observed, args.zenoh == "router"
+                )
+            except OSError as exc:  # e.g. a DIR/.secrets left that is not ours to remove
+                raise UsageError(
+                    f"cannot write the run's credentials in {secrets}: {exc}"
+                ) from None
         return _run(launch)
     finally:
         launch.stop_all()
