@@ -286,7 +286,8 @@ def _cmdline(pid: int) -> list[str]:
 def test_a_realtime_fleet_ignores_a_spoofed_leader_and_a_fake_start(tmp_path: Path) -> None:
     """The attack of issue 10, with vessel 3's credentials stolen from the run directory: the
     thief reads the endpoints off the processes' command lines, sends a start time of 1e300 to
-    every vessel, and republishes the leader's messages 20 m off with a larger step to vessel 1.
+    every vessel, and republishes the leader's messages 20 m off with a larger step, as the
+    leader's to vessel 1 and as vessel 1's to vessel 2.
     The fleet converges as if nothing happened, and no such message reached a vessel."""
     import subprocess
     import sys
@@ -318,6 +319,7 @@ def test_a_realtime_fleet_ignores_a_spoofed_leader_and_a_fake_start(tmp_path: Pa
         )
         start = thief.declare_publisher(keys.start_key("attacked"))
         spoof = thief.declare_publisher(keys.state_key("attacked", 0))
+        spoof_1 = thief.declare_publisher(keys.state_key("attacked", 1))  # to vessel 2
 
         # vessel 3 may hear the leader: the thief's honest subscription feeds its lies
         heard = transport.subscribe_latest(thief, keys.state_key("attacked", 0), 64)
@@ -329,6 +331,7 @@ def test_a_realtime_fleet_ignores_a_spoofed_leader_and_a_fake_start(tmp_path: Pa
                     x, y, psi = m.pose
                     fake = m._replace(step=m.step + 1000, pose=(x + 20.0, y, psi))
                     spoof.put(encode_batch([encode(fake)]))
+                    spoof_1.put(encode_batch([encode(fake._replace(vessel=1))]))
                     sent["spoof"] += 1
             time.sleep(0.01)
         stdout, stderr = run.communicate()
@@ -343,6 +346,7 @@ def test_a_realtime_fleet_ignores_a_spoofed_leader_and_a_fake_start(tmp_path: Pa
     doc = json.loads((out / "metrics.json").read_text())
     assert doc["secure"] and doc["converged"] and doc["final_error_m"] < 0.05
     assert doc["edges"]["1<-0"]["final_error_m"] < 0.05
+    assert doc["edges"]["2<-1"]["final_error_m"] < 0.05
     for v in (1, 2, 3, 4):
         stats = read_stats(out, v)
         assert stats is not None and stats["bad_messages"] == 0, (v, stats)
