@@ -418,3 +418,20 @@ def test_keys_refuses_bad_input_in_one_line(tmp_path: Path) -> None:
         assert r.returncode == 2 and message in r.stderr, r.stderr
         assert len(r.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "k").exists()
+
+
+@pytest.mark.slow
+def test_insecure_says_so_and_the_default_is_secure(tmp_path: Path) -> None:
+    from tests.cli_helpers import flotilla
+
+    r = flotilla("run", "paper", "--insecure", "--quiet", "--no-recording", "--out",
+                 str(tmp_path / "insecure"))
+    assert r.returncode == 0, r.stderr
+    assert r.stderr.startswith("flotilla run: WARNING: --insecure: plain TCP")
+    assert json.loads((tmp_path / "insecure" / "metrics.json").read_text())["secure"] is False
+    r = flotilla("run", "paper", "--quiet", "--no-recording", "--out", str(tmp_path / "secure"))
+    assert r.returncode == 0, r.stderr
+    assert "WARNING" not in r.stderr and "no --config" not in r.stderr
+    assert json.loads((tmp_path / "secure" / "metrics.json").read_text())["secure"] is True
+    # the keys went with the run
+    assert not (tmp_path / "secure" / ".secrets").exists()
