@@ -43,6 +43,11 @@ PROGRESS_EVERY = 100  # steps between progress reports (a batch's worth)
 READY_REPEAT_S = 0.1  # how often a waiting consumer repeats where it is
 RESEND_AFTER_S = 0.05  # a producer held this long re-sends what its consumers lack
 LINGER_S = 10.0  # at the end, how long a producer waits for its consumers to finish
+# Payloads waiting to be taken, at most: a fleet in lockstep queues a few batches per key (flow
+# control bounds what is in flight), a flooding publisher would grow the queue without end. The
+# excess is dropped on arrival and counted (reason "inbox_full"); a real batch dropped so is
+# sent again (the producer re-sends what its consumers have not reported).
+INBOX_MAX = 10_000
 
 
 class Lockstep:
@@ -71,7 +76,12 @@ class Lockstep:
 
     def _into(self, kind: str) -> Callable[[str, bytes], None]:
         def on_sample(key: str, payload: bytes) -> None:
-            self.inbox.put((kind, keys.vessel_of(key), payload))
+            vessel = keys.vessel_of(key)
+            if self.inbox.qsize() >= INBOX_MAX:
+                if kind == "state":
+                    self.sh.reject(vessel, "inbox_full")
+                return
+            self.inbox.put((kind, vessel, payload))
 
         return on_sample
 
@@ -83,7 +93,10 @@ class Lockstep:
             if kind == "state":
                 batch = decode_batch(payload)
                 if any(m.vessel != vessel for m in batch):
-                    raise MessageError(f"a message of another vessel on vessel {vessel}'s key")
+                    sh.dropped("state", MessageError(
+                        f"a message of another vessel on vessel {vessel}'s key"), vessel,
+                        "wrong_vessel")
+                    return
                 sh.received_from[vessel] = sh.received_from.get(vessel, 0) + len(batch)
                 pending, first = self.pending, self.next_step
                 for m in batch:
@@ -95,7 +108,7 @@ class Lockstep:
                 if len(self.progress) == len(sh.o.out_neighbours):
                     self.allowed = min(self.progress.values()) + WINDOW
         except MessageError as exc:
-            sh.dropped(kind, exc)
+            sh.dropped(kind, exc, vessel if kind == "state" else None)
 
     def _drain(self, timeout: float) -> None:
         """Take everything queued, waiting up to `timeout` for the first item."""
@@ -206,8 +219,8 @@ class Lockstep:
                     self._flush()  # about to wait: what we have is what they wait for
                     self._wait(k)
             now = k * o.dt
-            for m in self.pending.pop(k, {}).values():
-                sh.s.receive(m, now)
+            for j, m in self.pending.pop(k, {}).items():
+                sh.receive(j, m, now)
             msg = sh.s.step(k, now, time.time())
             self.next_step = k + 1
             data = sh.record(msg)

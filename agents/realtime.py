@@ -37,6 +37,12 @@ from common.neighbours import LOST
 TELEMETRY_EVERY = 10  # steps per telemetry batch: the observer gets 10 Hz, not 100 Hz, of puts
 LIVELINESS_EVERY = 5  # steps between looks at the neighbours' liveliness tokens
 INBOX_PER_NEIGHBOUR = 64  # newest messages kept per in-neighbour between two steps
+# The rate limit per in-neighbour key, a token bucket in payloads: a vessel publishes one per
+# step, a little more after a delay burst lets several arrive at once. Whatever a flooding
+# publisher sends, a step decodes at most RATE_BURST payloads per key (the newest); the excess
+# is dropped and counted (reason "rate"). Zenoh's ring keeps the newest INBOX_PER_NEIGHBOUR.
+RATE_PER_STEP = 2
+RATE_BURST = 8
 
 
 class Realtime:
@@ -52,6 +58,7 @@ class Realtime:
             if shell.s.in_neighbours else None
         )
         shell.subs += [*self.inputs.values(), self.liveliness]
+        self.tokens = {j: float(RATE_BURST) for j in shell.s.in_neighbours}
         self.alive: set[int] = set()
         self.statuses: dict[int, str] = {}
         self.telemetry: list[bytes] = []
@@ -63,17 +70,26 @@ class Realtime:
         """Everything that arrived since the last step, as of the step at `now`."""
         sh = self.sh
         for j, sub in self.inputs.items():
-            for payload in transport.take_payloads(sub):
+            payloads = transport.take_payloads(sub)
+            tokens = min(float(RATE_BURST), self.tokens[j] + RATE_PER_STEP)
+            allowed = int(tokens)
+            if len(payloads) > allowed:
+                sh.reject(j, "rate", len(payloads) - allowed)
+                payloads = payloads[len(payloads) - allowed:] if allowed else []
+            self.tokens[j] = tokens - len(payloads)
+            for payload in payloads:
                 try:
                     batch = decode_batch(payload)
-                    if any(m.vessel != j for m in batch):
-                        raise MessageError(f"a message of another vessel on vessel {j}'s key")
                 except MessageError as exc:
-                    sh.dropped("state", exc)
+                    sh.dropped("state", exc, j)
+                    continue
+                if any(m.vessel != j for m in batch):
+                    sh.dropped("state", MessageError(
+                        f"a message of another vessel on vessel {j}'s key"), j, "wrong_vessel")
                     continue
                 sh.received_from[j] = sh.received_from.get(j, 0) + len(batch)
                 for m in batch:
-                    sh.s.receive(m, now)
+                    sh.receive(j, m, now)
         if self.liveliness is not None and step % LIVELINESS_EVERY == 0:
             for key, up in transport.take_liveliness(self.liveliness):
                 (self.alive.add if up else self.alive.discard)(keys.vessel_of(key))

@@ -56,8 +56,9 @@ class Stepper(Protocol):
     @property
     def in_neighbours(self) -> tuple[int, ...]: ...
 
-    def receive(self, msg: StateMessage, now: float) -> None:
-        """An in-neighbour's message reached the vessel at `now`."""
+    def receive(self, msg: StateMessage, now: float) -> str | None:
+        """An in-neighbour's message reached the vessel at `now`; why it was rejected, or
+        None."""
         ...
 
     def step(self, step: int, now: float, wall: float = 0.0,
@@ -181,6 +182,10 @@ class Shell:
         self.progress_pub = session.declare_publisher(keys.progress_key(opts.fleet, opts.vessel))
         self.subs: list[Any] = []
         self.bad = 0
+        # per in-neighbour, the payloads dropped before the view saw them, by reason
+        # (malformed, wrong_vessel, rate); the view counts its own (common.plausibility)
+        self.rejected: dict[int, dict[str, int]] = {j: {} for j in stepper.in_neighbours}
+        self.fault_said = False
         self.received_from: dict[int, int] = {}
         self.ages = {j: Histogram() for j in stepper.in_neighbours}
         self.deadline_misses = 0
@@ -217,16 +222,38 @@ class Shell:
             time.sleep(0.005)
         return self.start_wall
 
-    def dropped(self, kind: str, exc: MessageError) -> None:
+    def dropped(self, kind: str, exc: MessageError, link: int | None = None,
+                reason: str = "malformed") -> None:
         self.bad += 1
+        if link is not None:
+            self.reject(link, reason)
         if self.bad <= 3:
             print(f"vessel {self.o.vessel}: dropped a bad {kind} message: {exc}", file=sys.stderr)
+
+    def reject(self, link: int, reason: str, n: int = 1) -> None:
+        counts = self.rejected.setdefault(link, {})
+        counts[reason] = counts.get(reason, 0) + n
+
+    def receive(self, link: int, m: StateMessage, now: float) -> None:
+        """Hand an in-neighbour's message to the stepper; a message the view rejects as
+        implausible is a bad message too (the view counts it on its link, by reason)."""
+        reason = self.s.receive(m, now)
+        if reason is not None:
+            self.bad += 1
+            if self.bad <= 3:
+                print(f"vessel {self.o.vessel}: dropped an implausible state message of vessel "
+                      f"{link} ({reason}): step {m.step}, pose {m.pose}", file=sys.stderr)
 
     def record(self, msg: StateMessage) -> bytes:
         """Encode a step's message and append it to the vessel's own log."""
         if self.first_step_wall is None:
             self.first_step_wall = time.time()
             self.first_step_cpu = time.process_time()
+        fault = getattr(self.s, "fault", None)
+        if fault is not None and not self.fault_said:
+            self.fault_said = True
+            print(f"vessel {self.o.vessel}: stopped: {fault}", file=sys.stderr)
+            self.events.append({"fault": fault, "t": round(msg.t, 4)})
         data = encode(msg)
         self.log.append(data)
         return data
@@ -252,10 +279,11 @@ class Shell:
             "down_steps": self.down_steps,
             "worst_overrun_ms": round(self.worst_overrun * 1000.0, 3),
             "neighbour_events": self.events,
-            "links": {
-                f"{self.o.vessel}<-{j}": vars(c)
-                for j, c in (view.counters.items() if view is not None else ())
-            },
+            "fault": getattr(self.s, "fault", None),
+            "links": self._links(view),
+            "rejected": sum(
+                n for c in self._links(view).values() for n in c["rejected"].values()
+            ),
             "rerun_imported": "rerun" in sys.modules,
             "cpu_s": round(usage.ru_utime + usage.ru_stime, 3),
             "first_step_cpu_s": round(self.first_step_cpu, 3),
@@ -265,6 +293,18 @@ class Shell:
             "zenoh_peers": len(self.peers),
             "link_age": {f"{self.o.vessel}<-{j}": h.summary_ms() for j, h in self.ages.items()},
         }
+
+    def _links(self, view: Any) -> dict[str, dict[str, Any]]:
+        """Each in-link's counters, the view's and the runtime's rejections together."""
+        out: dict[str, dict[str, Any]] = {}
+        for j in self.s.in_neighbours:
+            c = dict(vars(view.counters[j])) if view is not None else {}
+            rejected = dict(c.get("rejected", {}))
+            for reason, n in self.rejected.get(j, {}).items():
+                rejected[reason] = rejected.get(reason, 0) + n
+            c["rejected"] = rejected
+            out[f"{self.o.vessel}<-{j}"] = c
+        return out
 
     def close(self) -> None:
         self.log.close()

@@ -25,6 +25,7 @@ from common.graph import Edge
 from common.impairments import LinkChannel
 from common.messages import StateMessage
 from common.model import Vec3
+from common.plausibility import Bounds, check
 
 FRESH, STALE, LOST = "fresh", "stale", "lost"
 
@@ -66,6 +67,12 @@ class LinkCounters:
     lost: int = 0
     duplicated: int = 0
     out_of_order: int = 0  # arrived after a newer message of the same neighbour: dropped
+    # messages dropped unread, by reason: common.plausibility.REASONS, and the runtime's own
+    # (malformed, wrong_vessel, rate)
+    rejected: dict[str, int] = field(default_factory=dict)
+
+    def reject(self, reason: str, n: int = 1) -> None:
+        self.rejected[reason] = self.rejected.get(reason, 0) + n
 
 
 class NeighbourView:
@@ -77,9 +84,13 @@ class NeighbourView:
         channels: Mapping[int, LinkChannel] | None = None,
         policy: LinkPolicy | None = None,
         quantum: float = 0.0,
+        bounds: Bounds | None = None,
     ) -> None:
-        """quantum: in lockstep, dt; delays are then rounded to whole steps (0: realtime)."""
+        """quantum: in lockstep, dt; delays are then rounded to whole steps (0: realtime).
+        bounds: what a message may say (common.plausibility); None takes any parsed message."""
         self.edges = edges
+        self.bounds = bounds
+        self.strangers = 0  # messages of a vessel that is not an in-neighbour: dropped
         self.quantum = quantum
         self.policy = policy or LinkPolicy()
         channels = channels or {}
@@ -90,14 +101,24 @@ class NeighbourView:
         # Only an impaired link queues deliveries; with none, release has nothing to do.
         self._queues = any(link.channel is not None for link in self.links.values())
 
-    def receive(self, m: StateMessage, now: float) -> None:
-        """A message of in-neighbour m.vessel reached this vessel's network stack at `now`."""
-        link = self.links[m.vessel]
+    def receive(self, m: StateMessage, now: float) -> str | None:
+        """A message of in-neighbour m.vessel reached this vessel's network stack at `now`.
+        Returns why it was rejected (counted on its link; nothing else changes), or None."""
+        link = self.links.get(m.vessel)
+        if link is None:
+            self.strangers += 1
+            return "stranger"
         c = self.counters[m.vessel]
+        bounds = self.bounds
+        if bounds is not None:
+            reason = check(bounds, m, int(now / bounds.dt + 0.5))
+            if reason is not None:
+                c.reject(reason)
+                return reason
         c.received += 1
         if link.channel is None:  # a nominal link: delivered as it arrives (the common case)
             self._deliver(m.vessel, link, m, now)
-            return
+            return None
         delays = link.channel.deliveries(m.t)
         if not delays:
             c.lost += 1
@@ -107,6 +128,7 @@ class NeighbourView:
                 d = round(d / self.quantum) * self.quantum
             self._seq += 1
             heapq.heappush(link.queue, (now + d, self._seq, m))
+        return None
 
     def release(self, now: float) -> None:
         """Hand over every delivery due by `now`, in the order it arrives."""

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from common.config import Scenario
 from common.messages import StateMessage
 from common.neighbours import NeighbourView
+from common.plausibility import Bounds, bounds_of
 from common.reference import advance_heading, leader_sample
 from common.vessel import Follower, FollowerSetup, leader_message, start_memory
 
@@ -48,11 +49,15 @@ class LeaderStepper:
         return advance_heading(sc.model, sc.leader.path, theta, step * sc.dt, sc.dt)
 
 
-def make_follower(scenario: Scenario, vessel: int, lockstep: bool = True) -> Follower:
+def make_follower(
+    scenario: Scenario, vessel: int, lockstep: bool = True, bounds: Bounds | None = None
+) -> Follower:
     """Follower `vessel` at its initial state, with the scenario's links into it (in lockstep,
-    delays count in whole steps; in realtime, in seconds on the wall clock)."""
+    delays count in whole steps; in realtime, in seconds on the wall clock), checking every
+    message against `bounds` (by default the scenario's, common.plausibility)."""
     view = NeighbourView(scenario.formation.in_edges[vessel], scenario.channels(vessel),
-                         scenario.network.policy, quantum=scenario.dt if lockstep else 0.0)
+                         scenario.network.policy, quantum=scenario.dt if lockstep else 0.0,
+                         bounds=bounds or bounds_of(scenario))
     return Follower(follower_setup(scenario, vessel),
                     start_memory(scenario.followers[vessel].initial), view)
 
@@ -74,7 +79,8 @@ def simulate_steps(scenario: Scenario) -> Iterator[Mapping[int, StateMessage]]:
     impairments and cuts apply.
     """
     leader = LeaderStepper(scenario)
-    followers = {v: make_follower(scenario, v) for v in scenario.formation.followers}
+    bounds = bounds_of(scenario)  # once: it samples the leader's path
+    followers = {v: make_follower(scenario, v, bounds=bounds) for v in scenario.formation.followers}
     theta = scenario.leader.theta0
     steps, dt = scenario.steps, scenario.dt
     for k in range(steps + 1):

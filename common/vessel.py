@@ -7,8 +7,9 @@ inputs, publish; then integrate the plant over [t_k, t_k + dt] with the inputs h
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Set
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from typing import NamedTuple
 
@@ -183,6 +184,9 @@ class Follower:
     setup: FollowerSetup
     mem: FollowerMemory
     view: NeighbourView
+    # why the follower stopped (its own state went bad), or None; once set, it holds for good
+    fault: str | None = field(default=None, init=False)
+    _good: FollowerMemory | None = field(default=None, init=False, repr=False)
 
     @property
     def vessel(self) -> int:
@@ -192,13 +196,19 @@ class Follower:
     def in_neighbours(self) -> tuple[int, ...]:
         return tuple(e.neighbour for e in self.setup.edges)
 
-    def receive(self, msg: StateMessage, now: float) -> None:
-        self.view.receive(msg, now)
+    def receive(self, msg: StateMessage, now: float) -> str | None:
+        """Why the view rejected `msg` (common.plausibility), or None."""
+        return self.view.receive(msg, now)
 
     def step(
         self, step: int, now: float, wall: float = 0.0, alive: Set[int] | None = None
     ) -> StateMessage:
         """The follower's message of `step`; `now` is its own time on the clock it runs by."""
+        if self.fault is None:
+            self._check_own_state(step)
+        if self.fault is not None:
+            msg, _ = follower_hold(self.setup, self.mem, step, wall)
+            return msg
         self.view.release(now)
         edges, inbox, _ = self.view.inputs(now, alive)
         if inbox:
@@ -207,7 +217,35 @@ class Follower:
             msg, self.mem = follower_hold(self.setup, self.mem, step, wall)
         return msg
 
+    def _check_own_state(self, step: int) -> None:
+        """Stop for good if the vessel's own state is no longer a state it could be in: it
+        would steer by it and publish it to its followers. The memory stays at the last good
+        state (the one before the integration that went bad, or the faulty one if even that
+        is finite but absurd), and every later step holds it, no thrust (law "hold")."""
+        s = self.mem.state
+        bounds = self.view.bounds
+        problem: str | None
+        if not all(math.isfinite(v) for v in s):
+            problem = "not finite"
+        elif bounds is not None:
+            problem = bounds.state_problem(s.pose, (s.vx, s.vy, s.omega))
+        else:
+            return
+        if problem is None:
+            self._good = self.mem
+            return
+        self.fault = (f"own state {problem} at step {step} "
+                      f"({', '.join(f'{v:.6g}' for v in s)}): holding, no thrust")
+        if self._good is not None:
+            self.mem = self._good
+        elif not all(math.isfinite(v) for v in s):
+            # never a good state (the scenario's initial state is checked: only a hand-made
+            # memory gets here): at rest at the origin is at least finite
+            self.mem = start_memory(VesselState(0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+
     def advance(self, msg: StateMessage) -> None:
+        if self.fault is not None:
+            return  # stopped: the plant's model is no longer trusted, nothing is integrated
         self.mem = follower_advance(self.setup, self.mem, msg)
 
     def hold_over(self, last: StateMessage, step: int) -> list[StateMessage]:
