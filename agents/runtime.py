@@ -31,6 +31,7 @@ from common.messages import (
     encode,
     encode_progress,
 )
+from common.plausibility import start_problem
 from common.stats import Histogram
 
 Clock = Literal["lockstep", "realtime"]
@@ -215,7 +216,11 @@ class Shell:
                 raise Stopped(f"no start time received in {START_WAIT_S:.0f} s")
             for payload in transport.take_payloads(self.start_sub):
                 try:
-                    self.start_wall = decode_float(payload)
+                    start = decode_float(payload)
+                    problem = start_problem(start, time.time())
+                    if problem is not None:
+                        raise MessageError(problem)
+                    self.start_wall = start
                 except MessageError as exc:
                     self.dropped("start", exc)
             self.stop.check()

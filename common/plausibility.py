@@ -46,6 +46,12 @@ STEP_TOLERANCE = 1e-6  # of a step: how far t may be from step * dt
 AHEAD_STEPS = 5  # how far a message's step may be beyond the receiver's own
 PATH_SAMPLES = 500  # points of the leader's path sampled for its extent and rates
 
+# The start time a launcher sends: a little ahead of its now (a margin per vessel), repeated
+# until shortly after. Far off either way it is a forgery or a broken clock: a start of 1e300
+# overflowed every vessel's step arithmetic.
+START_AHEAD_S = 600.0
+START_BEHIND_S = 10.0
+
 REASONS = ("position", "velocity", "acceleration", "jerk", "time", "step", "future")
 
 
@@ -107,6 +113,14 @@ def check(bounds: Bounds, m: StateMessage, own_step: int) -> str | None:
     if reason is None and m.step > own_step + AHEAD_STEPS:
         return "future"
     return reason
+
+
+def start_problem(start: float, now: float) -> str | None:
+    """Why a start time received at wall-clock `now` is not plausible, or None."""
+    if not now - START_BEHIND_S <= start <= now + START_AHEAD_S:
+        return (f"start {start!r} is not within {START_BEHIND_S:.0f} s before and "
+                f"{START_AHEAD_S:.0f} s after this vessel's clock ({now:.3f})")
+    return None
 
 
 def _limit(value: float, denominator: float) -> float:

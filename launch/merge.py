@@ -88,6 +88,7 @@ def merge_run(
                 "events": s.get("neighbour_events", []),
                 "links": s.get("links", {}),
                 "down_steps": s.get("down_steps", 0),
+                "fault": s.get("fault"),
             }
             for v, s in stats.items()
             if v != LEADER
@@ -95,7 +96,7 @@ def merge_run(
     }
     if clock == "realtime":
         doc_extra["links"] = {e: a for s in stats.values() for e, a in s["link_age"].items()}
-        fields = ("deadline_misses", "late_steps", "worst_overrun_ms", "bad_messages")
+        fields = ("deadline_misses", "late_steps", "worst_overrun_ms", "bad_messages", "rejected")
         doc_extra["vessels"] = {
             str(v): {k: s.get(k, 0) for k in fields} for v, s in stats.items()
         }
@@ -119,6 +120,20 @@ def merge_run(
         logger.log(record)
         close_recording(logger)
     return doc
+
+
+def rejection_lines(doc: dict[str, Any]) -> list[str]:
+    """One line per link that rejected messages (by reason), and per follower that stopped."""
+    out = []
+    for v, n in doc.get("neighbours", {}).items():
+        for name, c in n.get("links", {}).items():
+            rejected = c.get("rejected") or {}
+            if rejected:
+                reasons = ", ".join(f"{r} {k}" for r, k in sorted(rejected.items()))
+                out.append(f"link {name}: {sum(rejected.values())} messages rejected ({reasons})")
+        if n.get("fault"):
+            out.append(f"vessel {v} stopped: {n['fault']}")
+    return out
 
 
 def report(doc: dict[str, Any], out: Path, plot: bool, f: TextIO | None = None) -> None:
@@ -146,6 +161,8 @@ def report(doc: dict[str, Any], out: Path, plot: bool, f: TextIO | None = None) 
                 "keep up (late vessels held their commands, see law 'late' in trajectory.csv)",
                 file=f,
             )
+    for line in rejection_lines(doc):
+        print(line, file=f)
     written = ["trajectory.csv", "metrics.json"]
     if (out / RECORDING).exists():
         written.append(RECORDING)

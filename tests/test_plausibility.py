@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from common.config import Scenario
 from common.messages import MessageError, StateMessage, decode_batch, encode, encode_batch
 from common.model import VesselState
-from common.plausibility import AHEAD_STEPS, REASONS
+from common.plausibility import AHEAD_STEPS, REASONS, start_problem
 from common.simulation import LeaderStepper, make_follower
 from common.vessel import Follower, start_memory
 
@@ -129,6 +129,14 @@ def test_a_follower_whose_own_state_goes_bad_holds_and_says_why(paper: Scenario)
     assert f.step(2, 2 * paper.dt).diagnostics.law == "hold"  # type: ignore[union-attr]
 
 
+def test_start_times_far_from_the_clock_are_implausible() -> None:
+    now = 1.8e9
+    assert start_problem(now + 3.0, now) is None
+    assert start_problem(now - 1.0, now) is None
+    for forged in (1e300, math.nan, math.inf, -math.inf, now + 1e6, now - 3600.0, 0.0):
+        assert start_problem(forged, now) is not None
+
+
 # -- fuzzing ---------------------------------------------------------------------------------
 
 floats = st.one_of(
@@ -216,3 +224,16 @@ def test_the_receive_path_takes_only_plausible_messages(
     d = out.diagnostics
     assert d is not None and all(math.isfinite(x) for x in d[:6])
     assert f.fault is None
+
+
+def test_the_summary_names_each_link_s_rejections_and_a_stopped_vessel() -> None:
+    from launch.merge import rejection_lines
+
+    doc = {"neighbours": {
+        "1": {"links": {"1<-0": {"rejected": {"rate": 7, "position": 2}}}, "fault": None},
+        "2": {"links": {"2<-1": {"rejected": {}}}, "fault": "own state position at step 4"},
+    }}
+    assert rejection_lines(doc) == [
+        "link 1<-0: 9 messages rejected (position 2, rate 7)",
+        "vessel 2 stopped: own state position at step 4",
+    ]

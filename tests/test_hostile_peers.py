@@ -1,0 +1,119 @@
+"""Hostile peers on loopback: a publisher flooding a neighbour's key (the follower's rate
+limit drops the excess and counts it), a forged start time (dropped, the real one is taken)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from agents import transport
+from agents.vessel_log import read_log, read_stats
+from common import keys
+from common.messages import encode_float
+from tests.cli_helpers import ROOT, to_toml
+from tests.conftest import scenario_data
+
+FLOODER = """
+import sys, zenoh
+from agents import transport
+s = transport.open_session(transport.ZenohOptions(connect=(sys.argv[1],)))
+pub = s.declare_publisher(sys.argv[2])
+payload = b"\\x93not a state message"
+while True:
+    pub.put(payload)
+"""
+
+
+def run_pair(tmp: Path, flood: bool, duration: float = 4.0) -> dict[str, Any]:
+    """Leader and follower 1 of paper.toml in realtime, started by hand; with `flood`, a
+    process floods the leader's state key at the follower. The follower's stats."""
+    data = scenario_data("paper") | {"duration": duration}
+    data["follower"] = [data["follower"][0]]
+    path = tmp / "pair.toml"
+    path.write_text(to_toml(data))
+    lp, fp = transport.free_tcp_port(), transport.free_tcp_port()
+    start = f"{time.time() + 4.0:.3f}"
+    common = [str(path), "--out", str(tmp), "--fleet", "flood", "--clock", "realtime",
+              "--start-at", start]
+    cmd = [sys.executable, "-m", "launch"]
+    procs = [
+        subprocess.Popen([*cmd, "vessel", "--id", "1", *common, "--listen",
+                          f"tcp/127.0.0.1:{fp}", "--connect", f"tcp/127.0.0.1:{lp}"],
+                         cwd=ROOT, stderr=subprocess.PIPE, text=True),
+        subprocess.Popen([*cmd, "leader", *common, "--listen", f"tcp/127.0.0.1:{lp}"],
+                         cwd=ROOT, stderr=subprocess.PIPE, text=True),
+    ]
+    flooder = None
+    if flood:
+        flooder = subprocess.Popen(
+            [sys.executable, "-c", FLOODER, f"tcp/127.0.0.1:{fp}", keys.state_key("flood", 0)],
+            cwd=ROOT, stderr=subprocess.DEVNULL,
+        )
+    try:
+        for p in procs:
+            _, err = p.communicate(timeout=90)
+            assert p.returncode == 0, err
+    finally:
+        for p in [*procs, *([flooder] if flooder else [])]:
+            p.kill()  # by PID: the processes this test started
+            p.wait()
+    stats = read_stats(tmp, 1)
+    assert stats is not None
+    assert len(read_log(tmp, 1)) == round(duration / 0.01) + 1  # every step, none skipped
+    return stats
+
+
+def test_a_flood_on_a_neighbour_key_is_rate_limited_and_counted(tmp_path: Path) -> None:
+    stats = run_pair(tmp_path, flood=True)
+    rejected = stats["links"]["1<-0"]["rejected"]
+    # the flood was seen and most of it dropped unread: more than the ring holds in one step
+    assert rejected.get("rate", 0) > 400
+    assert stats["rejected"] == sum(rejected.values())
+    assert stats["fault"] is None
+
+
+def test_a_forged_start_time_is_dropped_and_the_real_one_taken(tmp_path: Path) -> None:
+    data = scenario_data("paper") | {"duration": 1.0}
+    data["follower"] = [data["follower"][0]]
+    path = tmp_path / "pair.toml"
+    path.write_text(to_toml(data))
+    lp = transport.free_tcp_port()
+    leader = subprocess.Popen(
+        [sys.executable, "-m", "launch", "leader", str(path), "--out", str(tmp_path), "--fleet",
+         "forged", "--clock", "realtime", "--listen", f"tcp/127.0.0.1:{lp}"],
+        cwd=ROOT, stderr=subprocess.PIPE, text=True,
+    )
+    rogue = transport.open_session(transport.ZenohOptions(connect=(f"tcp/127.0.0.1:{lp}",)))
+    try:
+        pub = rogue.declare_publisher(keys.start_key("forged"))
+        deadline = time.monotonic() + 20
+        while not transport.has_subscribers(pub) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        for forged in (1e300, time.time() + 1e6, time.time() - 3600.0):
+            pub.put(encode_float(forged))
+            time.sleep(0.2)  # the start subscription keeps only the newest: one at a time
+        pub.put(encode_float(time.time() + 0.5))
+        _, err = leader.communicate(timeout=60)
+    finally:
+        rogue.close()
+        leader.kill()
+        leader.wait()
+    assert leader.returncode == 0, err
+    assert "dropped a bad start message: start 1e+300 is not within" in err
+    stats = read_stats(tmp_path, 0)
+    assert stats is not None and stats["bad_messages"] == 3
+    assert len(read_log(tmp_path, 0)) == 101
+
+
+if __name__ == "__main__":  # the figures for the README: misses with and without a flood
+    import tempfile
+
+    for flood in (False, True):
+        with tempfile.TemporaryDirectory() as d:
+            s = run_pair(Path(d), flood, duration=10.0)
+            print(f"flood={flood}: deadline misses {s['deadline_misses']}, worst overrun "
+                  f"{s['worst_overrun_ms']} ms, rejected {s['links']['1<-0']['rejected']}, "
+                  f"received {s['received_from']}, cpu {s['cpu_s']} s, threads {s['thread_cpu_s']}")
