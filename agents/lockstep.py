@@ -48,6 +48,9 @@ LINGER_S = 10.0  # at the end, how long a producer waits for its consumers to fi
 # excess is dropped on arrival and counted (reason "inbox_full"); a real batch dropped so is
 # sent again (the producer re-sends what its consumers have not reported).
 INBOX_MAX = 10_000
+# How far a producer's step can be ahead of the step its consumer computes: the window, plus
+# the steps between two progress reports, plus a batch in flight
+AHEAD_LIMIT = WINDOW + PROGRESS_EVERY + BATCH_MAX
 
 
 class Lockstep:
@@ -100,8 +103,16 @@ class Lockstep:
                 sh.received_from[vessel] = sh.received_from.get(vessel, 0) + len(batch)
                 pending, first = self.pending, self.next_step
                 for m in batch:
-                    if m.step >= first:
-                        pending.setdefault(m.step, {})[vessel] = m
+                    if m.step < first:
+                        continue  # a duplicate (a re-send) of a step already taken
+                    reason = self._implausible(m, first)
+                    if reason is not None:
+                        sh.bad += 1
+                        sh.reject(vessel, reason)
+                        continue
+                    # the first plausible copy of a step stays: re-sends are the same message,
+                    # and a forged one arriving later does not replace it
+                    pending.setdefault(m.step, {}).setdefault(vessel, m)
             else:
                 p = decode_progress(payload)
                 self.progress[vessel] = max(self.progress.get(vessel, -2), p.step)
@@ -109,6 +120,16 @@ class Lockstep:
                     self.allowed = min(self.progress.values()) + WINDOW
         except MessageError as exc:
             sh.dropped(kind, exc, vessel if kind == "state" else None)
+
+    def _implausible(self, m: StateMessage, first: int) -> str | None:
+        """Why a message must not wait in `pending` (common.plausibility), or None. Checked
+        here, not only in the view: a message kept for a later step would otherwise hold its
+        slot (or, of a step far ahead, memory) until then."""
+        if m.step > first + AHEAD_LIMIT:
+            return "future"  # flow control keeps every producer closer than that
+        view = getattr(self.sh.s, "view", None)
+        bounds = view.bounds if view is not None else None
+        return bounds.problem(m) if bounds is not None else None
 
     def _drain(self, timeout: float) -> None:
         """Take everything queued, waiting up to `timeout` for the first item."""

@@ -12,7 +12,9 @@ from typing import Any
 from agents import transport
 from agents.vessel_log import read_log, read_stats
 from common import keys
-from common.messages import encode_float
+from common.config import parse_scenario
+from common.messages import encode, encode_batch, encode_float
+from common.simulation import LeaderStepper, simulate
 from tests.cli_helpers import ROOT, to_toml
 from tests.conftest import scenario_data
 
@@ -73,6 +75,54 @@ def test_a_flood_on_a_neighbour_key_is_rate_limited_and_counted(tmp_path: Path) 
     assert rejected.get("rate", 0) > 400
     assert stats["rejected"] == sum(rejected.values())
     assert stats["fault"] is None
+
+
+def test_forged_messages_are_rejected_by_reason_and_the_run_equals_the_reference(
+    tmp_path: Path,
+) -> None:
+    """The issue's forgeries, well-formed, on the leader's key at follower 1 (lockstep, by
+    hand): a pose of 1e308, a step of 2**63, a time that is not its step's. Each is rejected
+    and counted by reason; the run is the reference's, step for step."""
+    data = scenario_data("paper") | {"duration": 2.0}
+    data["follower"] = [data["follower"][0]]
+    path = tmp_path / "pair.toml"
+    path.write_text(to_toml(data))
+    sc = parse_scenario(data, "pair")
+    real = LeaderStepper(sc).message(0, sc.leader.theta0)
+    forged = [real._replace(pose=(1e308, 0.0, 0.0)), real._replace(step=2**63),
+              real._replace(step=3, t=7.0)]
+    lp, fp = transport.free_tcp_port(), transport.free_tcp_port()
+    common = [str(path), "--out", str(tmp_path), "--fleet", "forged"]
+    cmd = [sys.executable, "-m", "launch"]
+    procs = [subprocess.Popen([*cmd, "vessel", "--id", "1", *common, "--listen",
+                               f"tcp/127.0.0.1:{fp}", "--connect", f"tcp/127.0.0.1:{lp}"],
+                              cwd=ROOT, stderr=subprocess.PIPE, text=True)]
+    rogue = transport.open_session(transport.ZenohOptions(connect=(f"tcp/127.0.0.1:{fp}",)))
+    try:
+        pub = rogue.declare_publisher(keys.state_key("forged", 0))
+        deadline = time.monotonic() + 20
+        while not transport.has_subscribers(pub) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        for m in forged:
+            pub.put(encode_batch([encode(m)]))
+        time.sleep(0.3)
+        procs.append(subprocess.Popen([*cmd, "leader", *common, "--listen",
+                                       f"tcp/127.0.0.1:{lp}"],
+                                      cwd=ROOT, stderr=subprocess.PIPE, text=True))
+        for p in procs:
+            _, err = p.communicate(timeout=60)
+            assert p.returncode == 0, err
+    finally:
+        rogue.close()
+        for p in procs:
+            p.kill()
+            p.wait()
+    stats = read_stats(tmp_path, 1)
+    assert stats is not None
+    assert stats["links"]["1<-0"]["rejected"] == {"position": 1, "future": 1, "time": 1}
+    assert stats["bad_messages"] == 3 and stats["rejected"] == 3
+    got = [(m.step, m.pose, m.nu) for m in read_log(tmp_path, 1)]
+    assert got == [(m.step, m.pose, m.nu) for m in simulate(sc) if m.vessel == 1]
 
 
 def test_a_forged_start_time_is_dropped_and_the_real_one_taken(tmp_path: Path) -> None:
