@@ -33,6 +33,7 @@ from common.messages import (
     encode_batch,
 )
 from common.neighbours import LOST
+from common.plausibility import clock_problem
 
 TELEMETRY_EVERY = 10  # steps per telemetry batch: the observer gets 10 Hz, not 100 Hz, of puts
 LIVELINESS_EVERY = 5  # steps between looks at the neighbours' liveliness tokens
@@ -63,10 +64,11 @@ class Realtime:
         self.statuses: dict[int, str] = {}
         self.telemetry: list[bytes] = []
         self.last: StateMessage | None = None
+        self.start = 0.0  # the run's start on the wall clock, once known
 
     # -- receiving -------------------------------------------------------------------------
 
-    def _take(self, step: int, now: float) -> None:
+    def _take(self, step: int, now: float, wall: float) -> None:
         """Everything that arrived since the last step, as of the step at `now`."""
         sh = self.sh
         for j, sub in self.inputs.items():
@@ -89,6 +91,10 @@ class Realtime:
                     continue
                 sh.received_from[j] = sh.received_from.get(j, 0) + len(batch)
                 for m in batch:
+                    if clock_problem(m, self.start, sh.o.dt, wall) is not None:
+                        sh.bad += 1
+                        sh.reject(j, "clock")
+                        continue
                     sh.receive(j, m, now)
         if self.liveliness is not None and step % LIVELINESS_EVERY == 0:
             for key, up in transport.take_liveliness(self.liveliness):
@@ -169,7 +175,7 @@ class Realtime:
 
     def run(self) -> None:
         sh, o = self.sh, self.sh.o
-        start = sh.wait_start()
+        start = self.start = sh.wait_start()
         base = start + o.phase
         k = self._resume(start) if o.resume else 0
         previous = time.time()  # when the previous step began: a SIGCONT since, a stop since
@@ -192,7 +198,7 @@ class Realtime:
                 due = base + k * o.dt
             previous = wall
             now = k * o.dt
-            self._take(k, now)
+            self._take(k, now, wall)
             msg = sh.s.step(k, now, wall, self.alive)
             self._note_statuses(now)
             msg = StateMessage(*msg[:10], RuntimeInfo(sh.deadline_misses, self._ages(wall)))

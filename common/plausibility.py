@@ -16,6 +16,8 @@ reject a real message, only ones no vessel of the scenario could send):
   floors of their own (the leader's heading is not actuator-limited); the heading (unwrapped)
   within what that turn rate allows over the run;
 - time: t == step * dt (within STEP_TOLERANCE of a step), the step within the run's [0, steps];
+- realtime, the sender's wall clock: a message sent when its step was due on the run's schedule
+  and not after the receiver's now, within CLOCK_SKEW_S (clock_problem);
 - steps against the receiver's clock: a message's step at most AHEAD_STEPS beyond the
   receiver's own step (the realtime schedule staggers vessels within one period, and lockstep
   hands a vessel only the step it computes), so that no single message, however large its step,
@@ -52,7 +54,10 @@ PATH_SAMPLES = 500  # points of the leader's path sampled for its extent and rat
 START_AHEAD_S = 600.0
 START_BEHIND_S = 10.0
 
-REASONS = ("position", "velocity", "acceleration", "jerk", "time", "step", "future")
+# realtime: how far two vessels' clocks may disagree (NTP keeps hosts within milliseconds)
+CLOCK_SKEW_S = 0.5
+
+REASONS = ("position", "velocity", "acceleration", "jerk", "time", "step", "future", "clock")
 
 
 @dataclass(frozen=True, slots=True)
@@ -113,6 +118,19 @@ def check(bounds: Bounds, m: StateMessage, own_step: int) -> str | None:
     if reason is None and m.step > own_step + AHEAD_STEPS:
         return "future"
     return reason
+
+
+def clock_problem(m: StateMessage, start: float, dt: float, wall: float) -> str | None:
+    """Realtime: "clock" if `m` was not sent when its step was due on the run's schedule, or
+    was sent after `wall` (the receiver's now), each within CLOCK_SKEW_S; else None. A step k is
+    due at start + phase + k dt with the phase within one period, and a vessel more than a
+    period late skips to the step due (agents.realtime), so it is sent within
+    [start + k dt, start + (k + 2) dt]."""
+    due = start + m.step * dt
+    if not (due - CLOCK_SKEW_S <= m.sent_wall <= due + 2.0 * dt + CLOCK_SKEW_S
+            and m.sent_wall <= wall + CLOCK_SKEW_S):
+        return "clock"
+    return None
 
 
 def start_problem(start: float, now: float) -> str | None:

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from common.config import Scenario
 from common.messages import MessageError, StateMessage, decode_batch, encode, encode_batch
 from common.model import VesselState
-from common.plausibility import AHEAD_STEPS, REASONS, start_problem
+from common.plausibility import AHEAD_STEPS, CLOCK_SKEW_S, REASONS, clock_problem, start_problem
 from common.simulation import LeaderStepper, make_follower
 from common.vessel import Follower, start_memory
 
@@ -135,6 +135,22 @@ def test_start_times_far_from_the_clock_are_implausible() -> None:
     assert start_problem(now - 1.0, now) is None
     for forged in (1e300, math.nan, math.inf, -math.inf, now + 1e6, now - 3600.0, 0.0):
         assert start_problem(forged, now) is not None
+
+
+def test_realtime_messages_must_be_sent_when_their_step_was_due(paper: Scenario) -> None:
+    start, dt = 1.8e9, paper.dt
+    m = real_leader(paper, 100)
+    due = start + 100 * dt
+    ok = [due + 0.3 * dt, due + 1.9 * dt, due - CLOCK_SKEW_S / 2]
+    for sent in ok:
+        assert clock_problem(m._replace(sent_wall=sent), start, dt, due + 2 * dt) is None
+    bad = [due - 2 * CLOCK_SKEW_S, due + 2 * dt + 2 * CLOCK_SKEW_S, 0.0, 1e300]
+    for sent in bad:
+        assert clock_problem(m._replace(sent_wall=sent), start, dt, due + 10.0) == "clock"
+    # sent after the receiver's now: from the future
+    late_now = due + 0.5 * dt
+    assert clock_problem(m._replace(sent_wall=late_now + 2 * CLOCK_SKEW_S), start, dt,
+                         late_now) == "clock"
 
 
 # -- fuzzing ---------------------------------------------------------------------------------
