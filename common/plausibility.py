@@ -5,7 +5,7 @@ A message that parses (common.messages) is finite, but finite is not plausible: 
 is finite, and a step of 2**63 is a non-negative integer. Bounds (all generous: they must never
 reject a real message, only ones no vessel of the scenario could send):
 
-- positions: within a box around the scenario's reach, the leader's path (sampled over the run)
+- positions: within a box around the scenario's reach, the leader's path (over the run)
   plus the largest slot distance (formation changes included) plus the farthest initial pose,
   grown by REACH_MARGIN_M on every side;
 - linear speeds, accelerations and jerks: POSE_MARGIN times the largest of the leader path's
@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from common.messages import StateMessage
+from common.reference import Path, WaypointPath
 
 if TYPE_CHECKING:  # common.config imports this module's users: no import at run time
     from common.config import Scenario
@@ -146,17 +147,33 @@ def _limit(value: float, denominator: float) -> float:
     return value / denominator if math.isfinite(value) else 0.0
 
 
-def bounds_of(scenario: Scenario) -> Bounds:
-    """The bounds of every message of a run of `scenario` (see the module docstring)."""
-    sc, model, gains = scenario, scenario.model, scenario.gains
-    path = sc.leader.path
+def _path_reach(path: Path, duration: float) -> tuple[list[float], list[float], float, float]:
+    """Points the leader's path reaches over the run (enough to bound its extent), and its
+    largest speed and acceleration. A waypoint path is bounded from its geometry, not sampled:
+    evaluating it builds its polynomials, which imports scipy (0.75 s at every follower's
+    start); its turns reach at most 1.6 times its speed and a curvature of 2.2 / R
+    (common.reference.WaypointPath), and after its last waypoint it goes straight on."""
+    if isinstance(path, WaypointPath):
+        r = path.radius if math.isfinite(path.radius) and path.radius > 0.0 else 0.0
+        grow = r + path.speed * max(0.0, duration - path.end_time)
+        xs = [x + d for x, _ in path.waypoints for d in (-grow, grow)]
+        ys = [y + d for _, y in path.waypoints for d in (-grow, grow)]
+        speed = 2.0 * path.speed
+        return xs, ys, speed, (2.2 * speed * speed / r if r > 0.0 else 0.0)  # no turn: none
     xs, ys, v_path, a_path = [], [], 0.0, 0.0
     for n in range(PATH_SAMPLES + 1):
-        d = path.at(sc.duration * n / PATH_SAMPLES)
+        d = path.at(duration * n / PATH_SAMPLES)
         xs.append(d.p[0])
         ys.append(d.p[1])
         v_path = max(v_path, math.hypot(*d.v))
         a_path = max(a_path, math.hypot(*d.a))
+    return xs, ys, v_path, a_path
+
+
+def bounds_of(scenario: Scenario) -> Bounds:
+    """The bounds of every message of a run of `scenario` (see the module docstring)."""
+    sc, model, gains = scenario, scenario.model, scenario.gains
+    xs, ys, v_path, a_path = _path_reach(sc.leader.path, sc.duration)
     slots = [math.hypot(*s) for s in sc.formation.slots.values()]
     slots += [math.hypot(*s) for c in sc.formation_changes for s in c.slots.values()]
     starts = [f.initial for f in sc.followers.values()]
