@@ -77,39 +77,42 @@ class Bounds:
     jerk: float  # m/s^3
     turn_jerk: float  # rad/s^3
 
-    def state_problem(self, pose: tuple[float, float, float],
-                      nu: tuple[float, float, float]) -> str | None:
-        """Why a vessel's own pose and body velocity are not plausible, or None."""
-        x, y, th = pose
+    def state_problem(self, s: tuple[float, float, float, float, float, float]) -> str | None:
+        """Why a vessel state [x, y, theta, vx, vy, omega] is not plausible, or None."""
+        x, y, th, vx, vy, w = s
         # written as `not (inside)`, so that NaN, which fails every comparison, is outside too
         if not (self.x[0] <= x <= self.x[1] and self.y[0] <= y <= self.y[1]
                 and -self.heading <= th <= self.heading):
             return "position"
-        if not (abs(nu[0]) <= self.speed and abs(nu[1]) <= self.speed
-                and abs(nu[2]) <= self.turn_rate):
+        v = self.speed
+        if not (-v <= vx <= v and -v <= vy <= v and -self.turn_rate <= w <= self.turn_rate):
             return "velocity"
         return None
 
     def problem(self, m: StateMessage) -> str | None:
-        """The first reason (one of REASONS but "future") why `m` is implausible, or None."""
+        """The first reason (one of REASONS but "future" and "clock") why `m` is implausible,
+        or None. Every message received goes through this: comparisons inline, no calls."""
         if not 0 <= m.step <= self.steps:
             return "step"
         if not abs(m.t - m.step * self.dt) <= STEP_TOLERANCE * self.dt:
             return "time"
-        own = self.state_problem(m.pose, m.nu)
-        if own is not None:
-            return own
-        if not _within(m.qd, self.speed, self.turn_rate):
+        (x, y, th), (vx, vy, w) = m.pose, m.nu
+        if not (self.x[0] <= x <= self.x[1] and self.y[0] <= y <= self.y[1]
+                and -self.heading <= th <= self.heading):
+            return "position"
+        v, r = self.speed, self.turn_rate
+        (a, b, c), (d, e, f) = m.qd, m.qdd
+        if not (-v <= vx <= v and -v <= vy <= v and -r <= w <= r
+                and -v <= a <= v and -v <= b <= v and -r <= c <= r):
             return "velocity"
-        if not _within(m.qdd, self.accel, self.turn_accel):
+        v, r = self.accel, self.turn_accel
+        if not (-v <= d <= v and -v <= e <= v and -r <= f <= r):
             return "acceleration"
-        if not _within(m.qddd, self.jerk, self.turn_jerk):
+        v, r = self.jerk, self.turn_jerk
+        a, b, c = m.qddd
+        if not (-v <= a <= v and -v <= b <= v and -r <= c <= r):
             return "jerk"
         return None
-
-
-def _within(v: tuple[float, float, float], linear: float, angular: float) -> bool:
-    return abs(v[0]) <= linear and abs(v[1]) <= linear and abs(v[2]) <= angular
 
 
 def check(bounds: Bounds, m: StateMessage, own_step: int) -> str | None:

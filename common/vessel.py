@@ -225,10 +225,10 @@ class Follower:
         s = self.mem.state
         bounds = self.view.bounds
         problem: str | None
-        if not all(math.isfinite(v) for v in s):
+        if bounds is not None:  # its comparisons are false for NaN, and inf is out of bounds
+            problem = bounds.state_problem(s)
+        elif not math.isfinite(sum(s)):  # a sum of finite values is finite unless it overflows
             problem = "not finite"
-        elif bounds is not None:
-            problem = bounds.state_problem(s.pose, (s.vx, s.vy, s.omega))
         else:
             return
         if problem is None:
