@@ -125,6 +125,17 @@ def options_from_args(ns: argparse.Namespace) -> ZenohOptions:
     )
 
 
+def insecure_warning(opts: ZenohOptions) -> str | None:
+    """The warning a process started without a config file prints: its links are whatever its
+    endpoints say (plain tcp/ unless told otherwise), with no authentication or access control."""
+    if opts.config_file is not None:
+        return None
+    return (
+        "warning: no --config: no authentication, no access control, no encryption (make "
+        "credentials with `flotilla keys`)"
+    )
+
+
 def _clean(error: BaseException) -> str:
     return _RUST_LOCATION.sub("", str(error)).strip()
 
@@ -272,8 +283,10 @@ def free_tcp_port(host: str = "127.0.0.1") -> int:
     return free_tcp_ports(1, host)[0]
 
 
-def loopback_endpoint(port: int) -> str:
-    return f"tcp/127.0.0.1:{port}"
+def loopback_endpoint(port: int, tls: bool = False) -> str:
+    """A loopback endpoint: ``tls/`` for a secure run (its config names the certificates),
+    ``tcp/`` for an insecure one."""
+    return f"{'tls' if tls else 'tcp'}/127.0.0.1:{port}"
 
 
 def declare_state_publisher(

@@ -26,6 +26,7 @@ from matplotlib.patches import Circle, FancyArrowPatch, Patch
 from matplotlib.path import Path as MplPath
 from matplotlib.transforms import Affine2D
 
+from agents import atomic_file
 from common.config import Scenario, ScenarioError
 from common.graph import LEADER, Formation
 from common.metrics import EdgeSeries, edge_series
@@ -126,12 +127,21 @@ def _new_figure() -> Figure:
 def _save(fig: Figure, path: Path) -> None:
     # No bbox_inches="tight": it would change the pixel size; constrained layout already keeps
     # every label inside the fixed canvas.
-    fig.savefig(path, dpi=DPI, format="png", facecolor="white")
+    # as PATH.partial, renamed when whole: a killed `plot` leaves no cut png
+    with atomic_file.writing(path) as partial:
+        fig.savefig(partial, dpi=DPI, format="png", facecolor="white")
 
 
 def _run_label(scenario: Scenario, doc: Mapping[str, Any]) -> str:
     mode = doc.get("mode")
     return f"{scenario.name} ({mode})" if mode else scenario.name
+
+
+def _titled(title: str, verdict: str) -> str:
+    """The title and its verdict, on two lines where one would run into the outside legend."""
+    if not verdict:
+        return title
+    return f"{title}: {verdict}" if len(title) + len(verdict) < 80 else f"{title}:\n{verdict}"
 
 
 def _verdict(doc: Mapping[str, Any]) -> str:
@@ -279,7 +289,7 @@ def _errors_figure(
     # Over the axes, not fig.suptitle: a figure-wide title would run into the outside legend.
     title = f"Formation errors, {_run_label(scenario, doc)}"
     verdict = _verdict(doc)
-    ax_pos.set_title(f"{title}: {verdict}" if verdict else title)
+    ax_pos.set_title(_titled(title, verdict))
     handles, labels = ax_pos.get_legend_handles_labels()
     fig.legend(
         handles,
@@ -459,7 +469,7 @@ def _paths_figure(
 
     title = f"Paths of the vessels, {_run_label(scenario, doc)}, t = 0 to {t_final:g} s"
     verdict = _verdict(doc)
-    ax.set_title(f"{title}: {verdict}" if verdict else title)
+    ax.set_title(_titled(title, verdict))
 
     handles, labels = ax.get_legend_handles_labels()
     grey = "0.3"

@@ -16,7 +16,6 @@ from collections.abc import Callable
 from pathlib import Path
 
 from common.bounds import FIELDS, Bound
-from launch.errors import UsageError
 
 # --start-at: a realtime run's wall-clock start. A restarted vessel is handed the run's own
 # start, which may lie as far back as the longest run (common.bounds.TIME_S); a start further
@@ -107,24 +106,6 @@ def _unwritable(path: Path, shown: Path) -> str | None:
     if not os.access(here, os.W_OK | os.X_OK):
         return f"{shown}: cannot write in {here} (permission denied)"
     return None
-
-
-def check_out_dir(path: Path, flag: str = "--out") -> Path:
-    """For a default output directory (runs/NAME), which argparse never sees."""
-    problem = dir_problem(path)
-    if problem is not None:
-        raise UsageError(f"{flag} {problem}")
-    return path
-
-
-def make_out_dir(path: Path, flag: str = "--out") -> Path:
-    """Make the output directory; what the checks above cannot foresee (a read-only or
-    special file system: root passes every permission check) is bad input too."""
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UsageError(f"{flag} {path}: cannot make it: {exc.strerror}") from None
-    return path
 
 
 def _path_type(problem_of: Callable[[Path], str | None]) -> Callable[[str], Path]:

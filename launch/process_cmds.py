@@ -19,6 +19,7 @@ from common.simulation import make_follower
 from launch.errors import UsageError
 from launch.flag_checks import MAX_PID, count, out_dir, start_time
 from launch.network_args import add_network_arguments, apply_network_arguments
+from launch.run_dir import add_force_argument, claim_vessel_log
 from launch.scenario_file import load_scenario
 from leader.virtual import VirtualLeader
 
@@ -61,6 +62,7 @@ def _common_arguments(p: argparse.ArgumentParser) -> None:
         help="realtime: carry on from this vessel's own log in DIR (after a crash); "
         "the plant drifted with no thrust while the process was down",
     )
+    add_force_argument(p)
     add_schedule_argument(p)
     transport.add_zenoh_arguments(p)
     add_network_arguments(p)
@@ -113,6 +115,9 @@ def _options(args: argparse.Namespace, scenario: Scenario, vessel: int) -> Proce
         fleet = keys.check_fleet(args.fleet or scenario.name)
     except ValueError as exc:
         raise UsageError(f"--fleet: {exc}") from None
+    out = args.out or Path("runs") / scenario.name
+    if not args.resume:
+        claim_vessel_log(out, vessel, args.force)
     return ProcessOptions(
         vessel=vessel,
         fleet=fleet,
@@ -121,7 +126,7 @@ def _options(args: argparse.Namespace, scenario: Scenario, vessel: int) -> Proce
         dt=scenario.dt,
         out_neighbours=scenario.formation.out_neighbours(vessel),
         zenoh=transport.options_from_args(args),
-        out=args.out or Path("runs") / scenario.name,
+        out=out,
         start_at=args.start_at,  # flag_checks.start_time: Unix time
         exit_with_parent=args.exit_with_parent,
         resume=args.resume,
@@ -131,7 +136,14 @@ def _options(args: argparse.Namespace, scenario: Scenario, vessel: int) -> Proce
     )
 
 
+def _warn_if_insecure(opts: transport.ZenohOptions, command: str) -> None:
+    warning = transport.insecure_warning(opts)
+    if warning:
+        print(f"flotilla {command}: {warning}", file=sys.stderr, flush=True)
+
+
 def _run(opts: ProcessOptions, stepper: Stepper) -> int:
+    _warn_if_insecure(opts.zenoh, "leader" if opts.vessel == LEADER else "vessel")
     try:
         return run_process(opts, stepper)
     except transport.TransportError as exc:
@@ -160,6 +172,7 @@ def run_leader(args: argparse.Namespace) -> int:
 def run_router(args: argparse.Namespace) -> int:
     opts = transport.options_from_args(args)
     opts = transport.ZenohOptions("router", opts.listen, opts.connect, opts.config_file)
+    _warn_if_insecure(opts, "router")
     import signal
     import threading
 

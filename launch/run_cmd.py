@@ -20,19 +20,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agents import transport
-from common import keys
+from agents import atomic_file, transport
+from common import access, keys
 from common.config import Scenario
 from common.graph import LEADER
 from common.messages import MessageError, decode_progress, encode_float
+from launch.credentials import Credentials, write_fleet
 from launch.errors import UsageError
-from launch.flag_checks import check_out_dir, make_out_dir, out_dir
 from launch.merge import MISSES_WARN, merge_run, report
 from launch.network_args import add_network_arguments, apply_network_arguments, network_argv
 from launch.process_cmds import add_schedule_argument
-from launch.results import (
-    write_metrics,
-)
+from launch.run_dir import RUN_FILES, add_force_argument, claim
 from launch.scenario_file import keep_with_run, load_scenario, resolve
 from launch.viewer import VIEWERS, Viewer, default_viewer, start_viewer
 
@@ -44,6 +42,7 @@ START_MARGIN_PER_VESSEL_S = 0.01
 UP_TIMEOUT_S = 60.0  # how long the vessels may take to come up, plus as much per vessel:
 UP_TIMEOUT_PER_VESSEL_S = 1.0  # a process's start-up is about 0.3 s of CPU
 STALL_TIMEOUT_S = 60.0  # no progress for this long: stop the run
+SECRETS = ".secrets"  # DIR/.secrets: the run's certificates, keys and Zenoh configs (0700)
 
 
 
@@ -52,7 +51,8 @@ def add_parser(sub: Any) -> None:
         "run",
         help="run the fleet as one OS process per vessel over Zenoh",
         description="Start the leader and one process per follower, exchanging state over "
-        "Zenoh on loopback, wait for the end, and write DIR/trajectory.csv and "
+        "Zenoh on loopback (mutual TLS with per-run certificates, access control from the "
+        "graph; see --insecure), wait for the end, and write DIR/trajectory.csv and "
         "DIR/metrics.json. Exit code 0 converged, 1 not converged, 2 bad input, "
         "3 a vessel process failed.",
     )
@@ -64,7 +64,7 @@ def add_parser(sub: Any) -> None:
         help="lockstep (deterministic, as fast as possible, equals `simulate`) or "
         "realtime (every vessel on the wall clock at dt)",
     )
-    p.add_argument("--out", type=out_dir, default=None, help="output directory (default runs/NAME)")
+    p.add_argument("--out", type=Path, default=None, help="output directory (default runs/NAME)")
     p.add_argument(
         "--fleet",
         default=None,
@@ -101,6 +101,14 @@ def add_parser(sub: Any) -> None:
         "metrics.json come from the vessels' own logs either way)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    add_force_argument(p)
+    p.add_argument(
+        "--insecure",
+        action="store_true",
+        help="plain TCP, no authentication, no access control: any process on the host can "
+        "join the fleet, read it and steer it (for debugging only; default: mutual TLS with "
+        "per-run certificates and access control from the graph)",
+    )
     add_schedule_argument(p)
     add_network_arguments(p)
     p.set_defaults(handler=run)
@@ -157,6 +165,8 @@ class Launch:
     network_argv: list[str] = field(default_factory=list)
     schedule: str = "staggered"
     recording: bool = True
+    secure: bool = True
+    credentials: dict[str, Credentials] = field(default_factory=dict)
 
     @property
     def observed(self) -> bool:
@@ -233,6 +243,14 @@ class Launch:
             *self.network_argv,
         ]
 
+    def config_file(self, subject: str) -> Path | None:
+        """The Zenoh config file of a process (None in an insecure run)."""
+        return self.credentials[subject].config if self.secure else None
+
+    def config_argv(self, subject: str) -> list[str]:
+        path = self.config_file(subject)
+        return [] if path is None else ["--config", str(path)]
+
     # -- Zenoh observation -----------------------------------------------------------------
 
     def on_progress(self, key: str, payload: bytes) -> None:
@@ -269,9 +287,10 @@ def run(args: argparse.Namespace) -> int:
     if args.no_recording and (args.viewer not in (None, "none") or args.connect_viewer):
         raise UsageError("--no-recording runs no observer, so there is nothing to view: "
                          "leave out --viewer and --connect-viewer")
-    out: Path = args.out or check_out_dir(Path("runs") / scenario.name)
-    shutil.rmtree(out / "vessels", ignore_errors=True)  # logs append: start from none
-    make_out_dir(out / "vessels")
+    out: Path = args.out or Path("runs") / scenario.name
+    # the vessels' logs append: an earlier run's are removed (with --force), never mixed in
+    claim(out, RUN_FILES, args.force, vessels=True, source=resolve(args.scenario))
+    (out / "vessels").mkdir(exist_ok=True)
     keep_with_run(args.scenario, out)
     launch = Launch(
         scenario, resolve(args.scenario).resolve(), args.clock, out, fleet, args.zenoh, args.quiet
@@ -282,6 +301,14 @@ def run(args: argparse.Namespace) -> int:
     launch.viewer_kind = "none" if args.connect_viewer else (args.viewer or default_viewer())
     launch.viewer_url = args.connect_viewer
     launch.plot = args.plot
+    launch.secure = not args.insecure
+    if args.insecure:
+        print(
+            "flotilla run: WARNING: --insecure: plain TCP, no authentication, no access "
+            "control; any process on this host can read and steer the fleet",
+            file=sys.stderr,
+            flush=True,
+        )
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
 
     def on_signal(sig: int, _frame: object) -> None:
@@ -289,10 +316,23 @@ def run(args: argparse.Namespace) -> int:
 
     for s in previous:
         signal.signal(s, on_signal)
+    secrets = out / SECRETS
     try:
+        if launch.secure:
+            shutil.rmtree(secrets, ignore_errors=True)  # a killed run's: its CA is worthless
+            try:
+                launch.credentials = write_fleet(
+                    secrets, scenario.formation, fleet, launch.observed, args.zenoh == "router"
+                )
+            except OSError as exc:  # e.g. a DIR/.secrets left that is not ours to remove
+                raise UsageError(
+                    f"cannot write the run's credentials in {secrets}: {exc}"
+                ) from None
         return _run(launch)
     finally:
         launch.stop_all()
+        # the run's keys die with it: nothing can join a fleet that no longer exists
+        shutil.rmtree(secrets, ignore_errors=True)
         if launch.viewer is not None and launch.viewer.kind == "web":
             launch.viewer.stop()  # a native viewer is the user's window: it stays
         for s, h in previous.items():
@@ -303,36 +343,48 @@ def _run(launch: Launch) -> int:
     sc = launch.scenario
     vessels = list(sc.formation.order)
     if launch.zenoh_mode == "router":
-        router_ep = transport.loopback_endpoint(transport.free_tcp_port())
-        launch.spawn("router", None, ["router", "--listen", router_ep])
+        router_ep = transport.loopback_endpoint(transport.free_tcp_port(), launch.secure)
+        launch.spawn(
+            "router", None, ["router", *launch.config_argv(access.ROUTER), "--listen", router_ep]
+        )
         _wait_listening(launch, router_ep)
-        zenoh_args = {v: ["--mode", "client", "--connect", router_ep] for v in vessels}
-        own = transport.ZenohOptions("client", (), (router_ep,))
-        observer_argv = ["--mode", "client", "--connect", router_ep]
+        client = ["--mode", "client", "--connect", router_ep]
+        zenoh_args = {v: [*launch.config_argv(access.subject(v)), *client] for v in vessels}
+        own = transport.ZenohOptions(
+            "client", (), (router_ep,), launch.config_file(access.LAUNCHER)
+        )
+        observer_argv = client
+        if launch.observed:
+            observer_argv = [*launch.config_argv(access.OBSERVER), *client]
     else:
         # The graph's links, plus one from every vessel to the launcher and to the observer:
         # a vessel dials them as it opens its session, so they are up before its first step.
         launcher_port, observer_port, *ports = transport.free_tcp_ports(len(vessels) + 2)
-        launcher_ep = transport.loopback_endpoint(launcher_port)
-        observer_ep = transport.loopback_endpoint(observer_port)
+        tls = launch.secure
+        launcher_ep = transport.loopback_endpoint(launcher_port, tls)
+        observer_ep = transport.loopback_endpoint(observer_port, tls)
         endpoints = {
-            v: transport.loopback_endpoint(p) for v, p in zip(vessels, ports, strict=True)
+            v: transport.loopback_endpoint(p, tls) for v, p in zip(vessels, ports, strict=True)
         }
         zenoh_args = {}
         for v in vessels:
-            argv = ["--listen", endpoints[v]]
+            argv = [*launch.config_argv(access.subject(v)), "--listen", endpoints[v]]
             for j in sc.formation.in_neighbours(v):
                 argv += ["--connect", endpoints[j]]
             if launch.observed:
                 argv += ["--connect", observer_ep]
             zenoh_args[v] = [*argv, "--connect", launcher_ep]
-        own = transport.ZenohOptions("peer", (launcher_ep,), ())
+        own = transport.ZenohOptions(
+            "peer", (launcher_ep,), (), launch.config_file(access.LAUNCHER)
+        )
         observer_argv = ["--listen", observer_ep, "--connect", launcher_ep]
+        if launch.observed:  # a run without an observer has no observer credentials
+            observer_argv = [*launch.config_argv(access.OBSERVER), *observer_argv]
 
     with transport.session_scope(own) as session:
         transport.subscribe(
             session,
-            keys.progress_key(launch.fleet, "*"),  # type: ignore[arg-type]
+            keys.progress_key(launch.fleet, "*"),
             launch.on_progress,
         )
         transport.watch_liveliness(session, keys.alive_key(launch.fleet, "*"), launch.on_alive)
@@ -462,9 +514,8 @@ def _write_pids(launch: Launch) -> None:
     import json
 
     pids = {c.name: c.proc.pid for c in launch.children}
-    (launch.out / "processes.json").write_text(
-        json.dumps({"launcher": os.getpid(), **pids}, indent=2) + "\n"
-    )
+    doc = json.dumps({"launcher": os.getpid(), **pids}, indent=2) + "\n"
+    atomic_file.write_text(launch.out / "processes.json", doc)
 
 
 def _wait_listening(launch: Launch, endpoint: str, timeout: float = 20.0) -> None:
@@ -587,19 +638,22 @@ class MissWatch:
 
 
 def _write_results(launch: Launch, partial: bool) -> int:
-    extra: dict[str, Any] = {"zenoh": launch.zenoh_mode}
+    extra: dict[str, Any] = {"zenoh": launch.zenoh_mode, "secure": launch.secure}
     if launch.scenario.faults:
         extra["faults"] = launch.fault_log
     # lockstep outruns any observer: its recording is written whole from the vessels' logs
     from_logs = launch.recording and launch.clock == "lockstep"
     doc = merge_run(
-        launch.scenario, launch.out, launch.clock, extra, launch.started, recording=from_logs
+        launch.scenario,
+        launch.out,
+        launch.clock,
+        extra,
+        launch.started,
+        recording=from_logs,
+        partial=partial,
     )
     if doc is None:
         return 3
-    if partial:
-        doc["converged"] = False
-        write_metrics(launch.out / "metrics.json", doc)
     report(doc, launch.out, launch.plot and not partial)
     if partial:
         return 3

@@ -14,13 +14,14 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
+from agents import atomic_file
 from common.bounds import HEADING_RAD, POSITION_M, SEED, Bound
 from common.config import Scenario, with_initial_poses
 from common.montecarlo import PoseBox, draw_initial_poses
 from common.record import merge_tracks, record_blocks
 from common.simulation import simulate_steps
 from launch.errors import UsageError
-from launch.flag_checks import bounded, check_out_dir, count, make_out_dir, out_dir
+from launch.flag_checks import bounded, count
 from launch.merge import report
 from launch.network_args import add_network_arguments, apply_network_arguments
 from launch.results import (
@@ -31,7 +32,8 @@ from launch.results import (
     simulated_track,
     write_metrics,
 )
-from launch.scenario_file import keep_with_run, load_scenario
+from launch.run_dir import MONTE_CARLO_FILES, RUN_FILES, add_force_argument, claim
+from launch.scenario_file import keep_with_run, load_scenario, resolve
 
 MAX_DRAWS = 100_000  # --monte-carlo
 MAX_JOBS = 256  # --jobs: processes at once
@@ -45,8 +47,9 @@ def add_parser(sub: Any) -> None:
         "topological order. Writes DIR/trajectory.csv, DIR/metrics.json and DIR/recording.rrd.",
     )
     p.add_argument("scenario", help="scenario file, or the name of a bundled one (paper, ...)")
-    p.add_argument("--out", type=out_dir, default=None, help="output directory (default runs/NAME)")
+    p.add_argument("--out", type=Path, default=None, help="output directory (default runs/NAME)")
     p.add_argument("--plot", action="store_true", help="write DIR/errors.png and DIR/paths.png")
+    add_force_argument(p)
     add_network_arguments(p)
     mc = p.add_argument_group("Monte Carlo")
     mc.add_argument(
@@ -82,9 +85,12 @@ def add_parser(sub: Any) -> None:
     p.set_defaults(handler=run)
 
 
-def output_dir(args: argparse.Namespace, scenario: Scenario) -> Path:
-    out: Path = args.out or check_out_dir(Path("runs") / scenario.name)
-    return make_out_dir(out)
+def output_dir(args: argparse.Namespace, scenario: Scenario, names: tuple[str, ...]) -> Path:
+    """The run directory, claimed for files `names` (a run's own, or Monte Carlo's)."""
+    out: Path = args.out or Path("runs") / scenario.name
+    # a simulation replaces a `flotilla run`'s vessel logs too: none may be left beside it
+    claim(out, names, args.force, vessels=names == RUN_FILES, source=resolve(args.scenario))
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -99,9 +105,14 @@ def run(args: argparse.Namespace) -> int:
         except ValueError as exc:
             raise UsageError(f"--box/--heading-range: {exc}") from None
         return monte_carlo(
-            scenario, output_dir(args, scenario), box, args.seed, args.monte_carlo, args.jobs
+            scenario,
+            output_dir(args, scenario, MONTE_CARLO_FILES),
+            box,
+            args.seed,
+            args.monte_carlo,
+            args.jobs,
         )
-    out = output_dir(args, scenario)
+    out = output_dir(args, scenario, RUN_FILES)
     keep_with_run(args.scenario, out)
     doc = simulate_to(scenario, out).doc
     report(doc, out, args.plot)
@@ -132,7 +143,8 @@ class Simulated:
 
 def simulate_to(scenario: Scenario, out: Path, recording: bool = True) -> Simulated:
     """Simulate, writing trajectory.csv, recording.rrd and metrics.json as the steps come: a
-    block of steps at a time, so that what is kept is the fleet's track alone."""
+    block of steps at a time, so that what is kept is the fleet's track alone. Each is written
+    under a temporary name and renamed when whole, metrics.json last: killed, it leaves none."""
     from observer.rerun_log import close_recording, open_recording  # rerun: only where used
 
     times = Timings()
@@ -229,7 +241,7 @@ def monte_carlo(
             for ps, r in zip(poses, results, strict=True)
         ],
     }
-    (out / "monte_carlo.json").write_text(json.dumps(doc, indent=2) + "\n")
+    atomic_file.write_text(out / "monte_carlo.json", json.dumps(doc, indent=2) + "\n")
     print(
         f"{scenario.name}: {draws} random initial conditions (seed {seed}), "
         f"{len(settles)} converged ({rate:.0%}) in {wall:.1f} s"

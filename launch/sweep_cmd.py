@@ -16,11 +16,13 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from agents import atomic_file
 from common.bounds import FIELDS, SEED
 from common.config import Scenario, with_network
 from launch.errors import UsageError
-from launch.flag_checks import check_out_dir, count, make_out_dir, out_dir
+from launch.flag_checks import count
 from launch.results import run_metrics, simulated_track
+from launch.run_dir import SWEEP_FILES, add_force_argument, claim
 from launch.scenario_file import load_scenario, resolve
 from launch.simulate_cmd import MAX_JOBS
 
@@ -80,8 +82,9 @@ def add_parser(sub: Any) -> None:
         "fleet of processes per condition (default simulate)",
     )
     p.add_argument(
-        "--out", type=out_dir, default=None, help="output directory (default runs/NAME-sweep)"
+        "--out", type=Path, default=None, help="output directory (default runs/NAME-sweep)"
     )
+    add_force_argument(p)
     p.set_defaults(handler=run)
 
 
@@ -170,8 +173,8 @@ def run(args: argparse.Namespace) -> int:
     ]
     if args.jobs < 1:
         raise UsageError(f"--jobs {args.jobs}: must be at least 1")
-    out: Path = args.out or check_out_dir(Path("runs") / f"{scenario.name}-sweep")
-    make_out_dir(out)
+    out: Path = args.out or Path("runs") / f"{scenario.name}-sweep"
+    claim(out, SWEEP_FILES, args.force)
     start = time.perf_counter()
     jobs = min(args.jobs, len(grid))
     if args.engine == "simulate":
@@ -186,7 +189,7 @@ def run(args: argparse.Namespace) -> int:
     print(table)
     print(f"{len(grid)} conditions in {wall:.1f} s ({args.engine}, {jobs} at a time)")
     _write(out, scenario, outcomes, args)
-    (out / "sweep.md").write_text(table + "\n")
+    atomic_file.write_text(out / "sweep.md", table + "\n")
     print(f"wrote {out / 'sweep.csv'}, {out / 'sweep.json'} and {out / 'sweep.md'}")
     return 0
 
@@ -217,7 +220,7 @@ def markdown_table(outcomes: list[Outcome]) -> str:
 def _write(
     out: Path, scenario: Scenario, outcomes: list[Outcome], args: argparse.Namespace
 ) -> None:
-    with (out / "sweep.csv").open("w", newline="") as f:
+    with atomic_file.writing(out / "sweep.csv") as partial, partial.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(
             [
@@ -245,7 +248,8 @@ def _write(
                     o.converged,
                 ]
             )
-    (out / "sweep.json").write_text(
+    atomic_file.write_text(
+        out / "sweep.json",
         json.dumps(
             {
                 "scenario": scenario.name,
@@ -261,5 +265,5 @@ def _write(
             },
             indent=2,
         )
-        + "\n"
+        + "\n",
     )

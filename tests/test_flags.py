@@ -45,11 +45,11 @@ def test_a_bad_number_is_one_line_and_exit_2(tmp_path: Path, argv: list[str], me
 def test_out_an_existing_file_or_under_one(tmp_path: Path, command: str) -> None:
     file = tmp_path / "file"
     file.write_text("mine\n")
-    for out, message in ((file, "is a file, not a directory"),
-                         (file / "sub", f"{file} is a file, not a directory")):
+    for out, message in ((file, "exists and is not a directory"),
+                         (file / "sub", "cannot create it: Not a directory")):
         r = flotilla(command, "paper", "--out", str(out), timeout=60)
         assert r.returncode == 2 and len(r.stderr.splitlines()) == 1, r.stderr
-        assert f"argument --out: {out}: {message}" in r.stderr, r.stderr
+        assert f"--out {out}: {message}" in r.stderr, r.stderr
     assert file.read_text() == "mine\n"
 
 
@@ -89,4 +89,14 @@ def test_out_where_no_directory_can_be_made(command: str) -> None:
     directory; the mkdir's own error is the line, before any process starts."""
     r = flotilla(command, "paper", "--out", "/proc/flotilla-run", timeout=60)
     assert r.returncode == 2 and len(r.stderr.splitlines()) == 1, r.stderr
-    assert "--out /proc/flotilla-run" in r.stderr and "cannot make it" in r.stderr
+    assert "--out /proc/flotilla-run" in r.stderr and "cannot create it" in r.stderr
+
+
+def test_a_process_started_by_hand_refuses_an_out_that_is_a_file(tmp_path: Path) -> None:
+    """observe, vessel and leader check --out while parsing (they claim no run directory)."""
+    file = tmp_path / "file"
+    file.write_text("mine\n")
+    for argv in (["observe", "paper"], ["leader", "paper"], ["vessel", "paper", "--id", "1"]):
+        r = flotilla(*argv, "--out", str(file), timeout=60)
+        assert r.returncode == 2 and len(r.stderr.splitlines()) == 1, r.stderr
+        assert f"argument --out: {file}: is a file, not a directory" in r.stderr, r.stderr
