@@ -195,11 +195,11 @@ def test_safety_defaults(paper: Scenario) -> None:
 @pytest.mark.parametrize(
     ("table", "message"),
     [
-        ({"hull_radius_m": -0.1}, r"safety\.hull_radius_m: must not be negative"),
+        ({"hull_radius_m": -0.1}, r"safety\.hull_radius_m: -0.1 is out of range: .* \[0, 100\] m"),
         ({"hull_radius_m": "big"}, r"safety\.hull_radius_m: expected a number"),
-        ({"safety_distance_m": -1.0}, r"safety\.safety_distance_m: must not be negative"),
-        ({"safety_distance_m": math.nan}, r"safety\.safety_distance_m: nan is not a finite"),
-        ({"safety_distance_m": math.inf}, r"safety\.safety_distance_m: inf is not a finite"),
+        ({"safety_distance_m": -1.0}, r"safety\.safety_distance_m: -1 is out of range"),
+        ({"safety_distance_m": math.nan}, r"safety\.safety_distance_m: nan is not a number"),
+        ({"safety_distance_m": math.inf}, r"safety\.safety_distance_m: inf is out of range"),
         ({"safety_distance_m": True}, r"safety\.safety_distance_m: expected a number"),
         ({"safety_distance_m": 0.3}, r"safety\.safety_distance_m: 0.3 m is below two hull radii"),
         ({"margin_m": 0.1}, r"safety\.margin_m: unknown key"),
