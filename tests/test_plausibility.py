@@ -192,6 +192,11 @@ def finite(m: StateMessage) -> bool:
 @FUZZ
 @given(st.binary(max_size=300))
 def test_decoding_any_bytes_raises_only_message_error(data: bytes) -> None:
+    decoded_or_rejected(data)
+
+
+def decoded_or_rejected(data: bytes) -> None:
+    """decode_batch either raises MessageError or gives finite state messages."""
     try:
         batch = decode_batch(data)
     except MessageError:
@@ -202,12 +207,7 @@ def test_decoding_any_bytes_raises_only_message_error(data: bytes) -> None:
 @FUZZ
 @given(st.lists(msgpack_values, min_size=1, max_size=3))
 def test_decoding_any_msgpack_raises_only_message_error(values: list[object]) -> None:
-    data = msgpack.packb(values, use_bin_type=True)
-    try:
-        batch = decode_batch(data)
-    except MessageError:
-        return
-    assert all(isinstance(m, StateMessage) and finite(m) for m in batch)
+    decoded_or_rejected(msgpack.packb(values, use_bin_type=True))
 
 
 @FUZZ
