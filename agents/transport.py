@@ -82,6 +82,7 @@ class ZenohOptions:
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ()
     config_file: Path | None = None
+    lease_ms: int | None = None  # Zenoh's default (10 s) when None
 
 
 def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
@@ -112,6 +113,30 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--config", "-c", dest="config", metavar="FILE", type=str, help="A configuration file."
     )
+    parser.add_argument(
+        "--lease-ms",
+        dest="lease_ms",
+        type=lease_ms,
+        default=None,
+        metavar="MS",
+        help="Zenoh session lease: a link silent for this long is closed (and redialled); "
+        "default 10000",
+    )
+
+
+def lease_ms(text: str) -> int:
+    """A lease in ms, within common.placement's bounds (argparse type)."""
+    from common.placement import MAX_LEASE_MS, MIN_LEASE_MS
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected whole milliseconds, got {text!r}") from None
+    if not MIN_LEASE_MS <= value <= MAX_LEASE_MS:
+        raise argparse.ArgumentTypeError(
+            f"{value} is outside [{MIN_LEASE_MS}, {MAX_LEASE_MS}] ms"
+        )
+    return value
 
 
 def options_from_args(ns: argparse.Namespace) -> ZenohOptions:
@@ -122,6 +147,7 @@ def options_from_args(ns: argparse.Namespace) -> ZenohOptions:
         listen=tuple(ns.listen or ()),
         connect=tuple(ns.connect or ()),
         config_file=Path(ns.config) if ns.config else None,
+        lease_ms=getattr(ns, "lease_ms", None),
     )
 
 
@@ -199,6 +225,9 @@ def build_config(opts: ZenohOptions) -> zenoh.Config:
         _insert(config, "connect/timeout_ms", -1)
         _insert(config, "connect/exit_on_failure", False)
     _insert(config, "connect/retry", CONNECT_RETRY)
+    if opts.lease_ms is not None:
+        # keep-alives go out lease/keep_alive apart (Zenoh's default 4 of them per lease)
+        _insert(config, "transport/link/tx/lease", opts.lease_ms)
     return config
 
 

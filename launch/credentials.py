@@ -21,11 +21,16 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import NameOID
 
-from common import access
+from common import access, keys
 from common.graph import Formation
+from common.placement import Placement
 
 CA_FILE = "ca.pem"
 VALID_DAYS = 30  # a run's credentials; a multi-host fleet re-runs `flotilla keys` to renew
+
+
+class CredentialsError(ValueError):
+    """Credentials that cannot be used; the message names the file and what is wrong."""
 
 
 @dataclass(frozen=True)
@@ -160,31 +165,86 @@ def write_fleet(
     router: bool = False,
     hosts: dict[str, str] | None = None,
     files_at: Path | None = None,
+    placement: Placement | None = None,
 ) -> dict[str, Credentials]:
     """Make ``directory`` (0700, must not exist) with the CA and every process's files.
 
     ``hosts`` maps a subject (``access.subject(v)``, ``"launcher"``, ``"observer"``, ...) to the
     address its peers dial; absent ones are on loopback. ``files_at`` is where the configs say
-    the files are (default ``directory``): where they will be installed on the hosts.
+    the files are (default ``directory``): where they will be installed on the hosts. With a
+    ``placement`` (a fleet file), every host gets a directory of its own, ``directory/<host>``,
+    holding the CA's certificate and only its own processes' keys, so that each host is given
+    its own secrets and no other's; ``files_at`` is then where each host installs its directory.
     Returns the credentials by subject.
     """
-    at = (files_at or directory).absolute()
     directory.mkdir(mode=0o700, parents=False, exist_ok=False)
     os.chmod(directory, 0o700)  # whatever the umask
     fleet_grants = access.grants(formation, fleet, observed, router)
+    addresses = placement.addresses() if placement is not None else (hosts or {})
     ca = Authority()
-    (directory / CA_FILE).write_bytes(_cert_pem(ca.cert))
+    homes: dict[str, tuple[Path, Path]] = {}  # subject: (its directory here, there)
+    if placement is None:
+        homes = dict.fromkeys(
+            (g.subject for g in fleet_grants), (directory, (files_at or directory).absolute())
+        )
+    else:
+        for host in placement.hosts:
+            here = directory / host
+            here.mkdir(mode=0o700)
+            there = (files_at or here).absolute()
+            homes |= dict.fromkeys(placement.subjects_on(host), (here, there))
+    for here in {h for h, _ in homes.values()}:
+        (here / CA_FILE).write_bytes(_cert_pem(ca.cert))
     out = {}
     for g in fleet_grants:
-        host = (hosts or {}).get(g.subject, "127.0.0.1")
+        if g.subject not in homes:
+            continue  # not placed on any host: e.g. an observer the fleet file leaves out
+        here, there = homes[g.subject]
+        host = addresses.get(g.subject, "127.0.0.1")
         cert, key = ca.issue(g.subject, [host, "127.0.0.1", "localhost"])
-        (directory / f"{g.subject}.pem").write_bytes(cert)
-        _write_private(directory / f"{g.subject}.key", key)
-        config = directory / f"{g.subject}.json5"
+        (here / f"{g.subject}.pem").write_bytes(cert)
+        _write_private(here / f"{g.subject}.key", key)
+        config = here / f"{g.subject}.json5"
         acl = access.access_control(
             fleet_grants, access.linked(formation, fleet_grants, g.subject)
         )
-        config.write_text(json.dumps(zenoh_config(at, g.subject, acl), indent=1) + "\n")
+        config.write_text(json.dumps(zenoh_config(there, g.subject, acl), indent=1) + "\n")
         os.chmod(config, 0o600)
         out[g.subject] = Credentials(g.subject, config)
+    return out
+
+
+def host_credentials(
+    directory: Path, placement: Placement, host: str, fleet: str
+) -> dict[str, Credentials]:
+    """The credentials of the processes that ``host`` runs, from a directory that
+    ``flotilla keys --hosts`` wrote (``DIR/<host>``, copied to that host). Every config must be
+    there, name key files that are there, and be the given fleet's."""
+    if not directory.is_dir():
+        raise CredentialsError(f"--keys {directory}: no such directory")
+    out = {}
+    for who in placement.subjects_on(host):
+        config = directory / f"{who}.json5"
+        try:
+            doc = json.loads(config.read_text())
+        except FileNotFoundError:
+            raise CredentialsError(
+                f"--keys {directory}: no {config.name}: these are not host {host!r}'s "
+                f"credentials (it runs {', '.join(placement.subjects_on(host))})"
+            ) from None
+        except (OSError, ValueError) as exc:
+            raise CredentialsError(f"--keys {config}: cannot read it: {exc}") from None
+        tls = doc.get("transport", {}).get("link", {}).get("tls", {})
+        for name in ("root_ca_certificate", "listen_certificate", "listen_private_key"):
+            if not Path(tls.get(name, "")).is_file():
+                raise CredentialsError(
+                    f"--keys {config}: names {tls.get(name)!r}, which is not on this host "
+                    "(install the files where `flotilla keys --install-dir` said)"
+                )
+        if keys.start_key(fleet) not in config.read_text():
+            raise CredentialsError(
+                f"--keys {config}: made for another fleet than {fleet!r} (--fleet, or the "
+                "fleet file's fleet, must be the one `flotilla keys` was given)"
+            )
+        out[who] = Credentials(who, config)
     return out

@@ -13,8 +13,10 @@ from pathlib import Path
 from typing import Any
 
 from common import access, keys
+from common.placement import Placement
 from launch.credentials import CA_FILE, write_fleet
 from launch.errors import UsageError
+from launch.hosts_file import load_placement
 from launch.scenario_file import load_scenario
 
 
@@ -49,6 +51,14 @@ def add_parser(sub: Any) -> None:
         help="where the files will be on every host (the configs name their key files by "
         "absolute path; default: DIR)",
     )
+    p.add_argument(
+        "--hosts",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="fleet file (see `flotilla run --hosts`): addresses, router and observer from it, "
+        "and a directory per host, DIR/<host>, with only that host's keys",
+    )
     p.add_argument("--no-observer", action="store_true", help="no observer in this fleet")
     p.add_argument(
         "--router", action="store_true", help="vessels are clients of a router (flotilla router)"
@@ -71,11 +81,20 @@ def _hosts(pairs: list[str], known: set[str]) -> dict[str, str]:
 
 def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario, check_reference=False)
+    placement = None
+    if args.hosts is not None:
+        for flag, given in (("--host", args.host), ("--router", args.router),
+                            ("--no-observer", args.no_observer)):
+            if given:
+                raise UsageError(f"{flag}: with --hosts, the fleet file says it")
+        placement = load_placement(args.hosts, scenario.formation)
     try:
-        fleet = keys.check_fleet(args.fleet or scenario.name)
+        fleet = keys.check_fleet(args.fleet or (placement and placement.fleet) or scenario.name)
     except ValueError as exc:
         raise UsageError(f"--fleet: {exc}") from None
-    grants = access.grants(scenario.formation, fleet, not args.no_observer, args.router)
+    observed = placement.observer if placement else not args.no_observer
+    router = placement.zenoh == "router" if placement else args.router
+    grants = access.grants(scenario.formation, fleet, observed, router)
     known = {g.subject for g in grants}
     hosts = _hosts(args.host, known)
     if args.out.exists():
@@ -83,9 +102,12 @@ def run(args: argparse.Namespace) -> int:
     if not args.out.parent.is_dir():
         raise UsageError(f"--out {args.out}: no directory {args.out.parent}")
     creds = write_fleet(
-        args.out, scenario.formation, fleet, not args.no_observer, args.router, hosts,
-        args.install_dir,
+        args.out, scenario.formation, fleet, observed, router, hosts, args.install_dir,
+        placement,
     )
+    if placement is not None:
+        _print_hosts(args, placement, fleet)
+        return 0
     where = (args.install_dir or args.out).absolute()
     print(f"wrote {args.out}/: {CA_FILE} and, for each of {', '.join(sorted(creds))}:")
     print("  NAME.json5 (its Zenoh config), NAME.pem (certificate), NAME.key (private key, 0600)")
@@ -97,3 +119,18 @@ def run(args: argparse.Namespace) -> int:
         "--connect tls/<each in-neighbour's address>:<port>"
     )
     return 0
+
+
+def _print_hosts(args: argparse.Namespace, placement: Placement, fleet: str) -> None:
+    print(f"wrote {args.out}/: a directory per host, each with {CA_FILE} and its processes' "
+          "NAME.json5, NAME.pem, NAME.key (0600):")
+    for name in placement.hosts:
+        there = (args.install_dir or args.out / name).absolute()
+        listens = ", ".join(
+            f"{who} {placement.endpoint(who, True)}" for who in placement.subjects_on(name)
+        )
+        print(f"  {args.out / name}/ -> {there}/ on host {name}: {listens}")
+        print(
+            f"    then on {name}: flotilla run {args.scenario} --hosts {args.hosts} "
+            f"--host {name} --keys {there} --fleet {fleet} --clock realtime"
+        )

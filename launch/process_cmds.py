@@ -4,6 +4,7 @@ on any machine; `flotilla run` only starts them for you."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 from typing import Any
@@ -170,8 +171,7 @@ def run_leader(args: argparse.Namespace) -> int:
 
 
 def run_router(args: argparse.Namespace) -> int:
-    opts = transport.options_from_args(args)
-    opts = transport.ZenohOptions("router", opts.listen, opts.connect, opts.config_file)
+    opts = dataclasses.replace(transport.options_from_args(args), mode="router")
     _warn_if_insecure(opts, "router")
     import signal
     import threading

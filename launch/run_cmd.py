@@ -8,6 +8,7 @@ metrics.json as `flotilla simulate`. It never steps a vessel itself.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import shutil
@@ -16,17 +17,26 @@ import subprocess
 import sys
 import threading
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from agents import atomic_file, transport
+from agents.vessel_log import log_path
 from common import access, keys
 from common.config import Scenario
 from common.graph import LEADER
 from common.messages import MessageError, decode_progress, encode_float
-from launch.credentials import Credentials, write_fleet
+from common.placement import ZENOH_MODES, Placement, one_host, peer_links
+from launch.credentials import (
+    Credentials,
+    CredentialsError,
+    host_credentials,
+    write_fleet,
+)
 from launch.errors import UsageError
+from launch.hosts_file import check_host, load_placement
 from launch.merge import MISSES_WARN, merge_run, report
 from launch.network_args import add_network_arguments, apply_network_arguments, network_argv
 from launch.process_cmds import add_schedule_argument
@@ -41,6 +51,7 @@ START_MARGIN_S = 0.5
 START_MARGIN_PER_VESSEL_S = 0.01
 UP_TIMEOUT_S = 60.0  # how long the vessels may take to come up, plus as much per vessel:
 UP_TIMEOUT_PER_VESSEL_S = 1.0  # a process's start-up is about 0.3 s of CPU
+HOSTS_UP_TIMEOUT_S = 300.0  # across hosts: the other hosts' launchers are started by hand
 STALL_TIMEOUT_S = 60.0  # no progress for this long: stop the run
 SECRETS = ".secrets"  # DIR/.secrets: the run's certificates, keys and Zenoh configs (0700)
 
@@ -72,11 +83,29 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument(
         "--zenoh",
-        choices=("peer", "router"),
-        default="peer",
+        choices=ZENOH_MODES,
+        default=None,
         help="peer: every vessel listens on its own endpoint and connects to its "
         "in-neighbours (the links are the graph); router: a router process, vessels "
-        "as clients (default peer)",
+        "as clients (default peer; with --hosts, the fleet file says)",
+    )
+    g = p.add_argument_group("one fleet across several hosts (README: Several machines)")
+    g.add_argument(
+        "--hosts",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="fleet file placing the vessels on hosts, with each host's address; start "
+        "only this host's processes (--host)",
+    )
+    g.add_argument("--host", default=None, metavar="NAME", help="which host of FILE this is")
+    g.add_argument(
+        "--keys",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="with --hosts: this host's credentials, from `flotilla keys --hosts FILE` "
+        "(required unless --insecure)",
     )
     p.add_argument(
         "--viewer",
@@ -167,13 +196,28 @@ class Launch:
     recording: bool = True
     secure: bool = True
     credentials: dict[str, Credentials] = field(default_factory=dict)
+    placement: Placement | None = None  # None until _run: one host, ports drawn free
+    host: str = "local"  # which host of the placement this launcher runs
+
+    @property
+    def coordinator(self) -> bool:
+        """Whether this launcher starts the fleet (and runs the observer): on one host, always;
+        across hosts, only on the fleet file's coordinator."""
+        return self.placement is None or self.placement.coordinator == self.host
+
+    @property
+    def local_vessels(self) -> list[int]:
+        if self.placement is None:
+            return list(self.scenario.formation.order)
+        return list(self.placement.hosts[self.host].vessels)
 
     @property
     def observed(self) -> bool:
         """Whether an observer process runs: in realtime, to record; in lockstep, only to feed a
         live viewer (the recording is made from the logs at the end)."""
         wants_view = self.viewer_kind != "none" or self.viewer_url is not None
-        return self.recording and (self.clock == "realtime" or wants_view)
+        placed_here = self.coordinator and (self.placement is None or self.placement.observer)
+        return placed_here and self.recording and (self.clock == "realtime" or wants_view)
     lock: threading.Lock = field(default_factory=threading.Lock)
     started: float = field(default_factory=time.time)
     stop_signal: int | None = None
@@ -273,7 +317,11 @@ class Launch:
 
 def run(args: argparse.Namespace) -> int:
     scenario = apply_network_arguments(load_scenario(args.scenario), args)
-    fleet = args.fleet or f"{scenario.name}-{os.getpid()}"
+    placement, host = _placement_from_args(args, scenario)
+    fleet = args.fleet or (placement.fleet if placement else None)
+    # one host: a fleet name of its own, so that two runs on one machine never mix; across
+    # hosts, every host must say the same name
+    fleet = fleet or (scenario.name if placement else f"{scenario.name}-{os.getpid()}")
     try:
         keys.check_fleet(fleet)
     except ValueError as exc:
@@ -284,6 +332,11 @@ def run(args: argparse.Namespace) -> int:
             f"fault kinds {', '.join(process_faults)} act on processes on the wall "
             "clock: run them with --clock realtime (cuts work in both clocks)"
         )
+    if process_faults and placement is not None:
+        raise UsageError(
+            f"fault kinds {', '.join(process_faults)} are played by one launcher on its own "
+            "processes: across hosts, kill or stop the vessel's process on its host by hand"
+        )
     if args.no_recording and (args.viewer not in (None, "none") or args.connect_viewer):
         raise UsageError("--no-recording runs no observer, so there is nothing to view: "
                          "leave out --viewer and --connect-viewer")
@@ -292,8 +345,9 @@ def run(args: argparse.Namespace) -> int:
     claim(out, RUN_FILES, args.force, vessels=True, source=resolve(args.scenario))
     (out / "vessels").mkdir(exist_ok=True)
     keep_with_run(args.scenario, out)
+    zenoh_mode = placement.zenoh if placement else (args.zenoh or "peer")
     launch = Launch(
-        scenario, resolve(args.scenario).resolve(), args.clock, out, fleet, args.zenoh, args.quiet
+        scenario, resolve(args.scenario).resolve(), args.clock, out, fleet, zenoh_mode, args.quiet
     )
     launch.network_argv = network_argv(args)
     launch.schedule = args.schedule
@@ -302,6 +356,8 @@ def run(args: argparse.Namespace) -> int:
     launch.viewer_url = args.connect_viewer
     launch.plot = args.plot
     launch.secure = not args.insecure
+    launch.host = host
+    launch.placement = placement
     if args.insecure:
         print(
             "flotilla run: WARNING: --insecure: plain TCP, no authentication, no access "
@@ -317,12 +373,27 @@ def run(args: argparse.Namespace) -> int:
     for s in previous:
         signal.signal(s, on_signal)
     secrets = out / SECRETS
+    made_secrets = False
     try:
-        if launch.secure:
+        if launch.placement is None:
+            vessels = scenario.formation.order
+            launch.placement = one_host(
+                scenario.formation,
+                transport.free_tcp_ports(len(vessels) + 3),
+                zenoh_mode,
+                launch.observed,
+            )
+        if launch.secure and placement is not None:
+            try:
+                launch.credentials = host_credentials(args.keys, placement, host, fleet)
+            except CredentialsError as exc:
+                raise UsageError(str(exc)) from None
+        elif launch.secure:
             shutil.rmtree(secrets, ignore_errors=True)  # a killed run's: its CA is worthless
+            made_secrets = True
             try:
                 launch.credentials = write_fleet(
-                    secrets, scenario.formation, fleet, launch.observed, args.zenoh == "router"
+                    secrets, scenario.formation, fleet, launch.observed, zenoh_mode == "router"
                 )
             except OSError as exc:  # e.g. a DIR/.secrets left that is not ours to remove
                 raise UsageError(
@@ -331,73 +402,123 @@ def run(args: argparse.Namespace) -> int:
         return _run(launch)
     finally:
         launch.stop_all()
-        # the run's keys die with it: nothing can join a fleet that no longer exists
-        shutil.rmtree(secrets, ignore_errors=True)
+        if made_secrets:
+            # the run's keys die with it: nothing can join a fleet that no longer exists
+            shutil.rmtree(secrets, ignore_errors=True)
         if launch.viewer is not None and launch.viewer.kind == "web":
             launch.viewer.stop()  # a native viewer is the user's window: it stays
         for s, h in previous.items():
             signal.signal(s, h)
 
 
+def _placement_from_args(
+    args: argparse.Namespace, scenario: Scenario
+) -> tuple[Placement | None, str]:
+    """The fleet file's placement and this host's name; (None, "local") on one host."""
+    if args.hosts is None:
+        for flag, value in (("--host", args.host), ("--keys", args.keys)):
+            if value is not None:
+                raise UsageError(f"{flag} places this host in a fleet file: give --hosts FILE")
+        return None, "local"
+    placement = load_placement(args.hosts, scenario.formation)
+    host = check_host(placement, args.host, args.hosts)
+    if args.zenoh is not None and args.zenoh != placement.zenoh:
+        raise UsageError(
+            f"--zenoh {args.zenoh}: {args.hosts} says zenoh = {placement.zenoh!r}, and every "
+            "host must agree: set it in the file"
+        )
+    if args.insecure and args.keys is not None:
+        raise UsageError("--insecure runs without credentials: leave out --keys")
+    if not args.insecure and args.keys is None:
+        raise UsageError(
+            f"--hosts: a fleet across hosts needs this host's credentials: make them once with "
+            f"`flotilla keys SCENARIO --hosts {args.hosts} --out DIR`, copy DIR/{host} here "
+            "and pass --keys DIR/" + host + " (or --insecure on a closed network)"
+        )
+    return placement, host
+
+
 def _run(launch: Launch) -> int:
     sc = launch.scenario
-    vessels = list(sc.formation.order)
+    placement = launch.placement
+    assert placement is not None  # set by run()
+    tls = launch.secure
+    local = launch.local_vessels
+    coordinator = launch.coordinator
     if launch.zenoh_mode == "router":
-        router_ep = transport.loopback_endpoint(transport.free_tcp_port(), launch.secure)
-        launch.spawn(
-            "router", None, ["router", *launch.config_argv(access.ROUTER), "--listen", router_ep]
-        )
-        _wait_listening(launch, router_ep)
+        router_ep = placement.endpoint(access.ROUTER, tls)
+        if coordinator:
+            launch.spawn(
+                "router",
+                None,
+                ["router", *launch.config_argv(access.ROUTER), "--listen", router_ep],
+            )
+        # a client cannot wait for its router in the background: it is up before them
+        _wait_listening(launch, router_ep, launch.children[-1] if coordinator else None)
         client = ["--mode", "client", "--connect", router_ep]
-        zenoh_args = {v: [*launch.config_argv(access.subject(v)), *client] for v in vessels}
-        own = transport.ZenohOptions(
-            "client", (), (router_ep,), launch.config_file(access.LAUNCHER)
-        )
+        zenoh_args = {v: [*launch.config_argv(access.subject(v)), *client] for v in local}
+        own = transport.ZenohOptions("client", (), (router_ep,))
         observer_argv = client
         if launch.observed:
             observer_argv = [*launch.config_argv(access.OBSERVER), *client]
     else:
         # The graph's links, plus one from every vessel to the launcher and to the observer:
         # a vessel dials them as it opens its session, so they are up before its first step.
-        launcher_port, observer_port, *ports = transport.free_tcp_ports(len(vessels) + 2)
-        tls = launch.secure
-        launcher_ep = transport.loopback_endpoint(launcher_port, tls)
-        observer_ep = transport.loopback_endpoint(observer_port, tls)
-        endpoints = {
-            v: transport.loopback_endpoint(p, tls) for v, p in zip(vessels, ports, strict=True)
-        }
+        launcher_ep = placement.endpoint(access.LAUNCHER, tls)
         zenoh_args = {}
-        for v in vessels:
-            argv = [*launch.config_argv(access.subject(v)), "--listen", endpoints[v]]
-            for j in sc.formation.in_neighbours(v):
-                argv += ["--connect", endpoints[j]]
-            if launch.observed:
-                argv += ["--connect", observer_ep]
-            zenoh_args[v] = [*argv, "--connect", launcher_ep]
-        own = transport.ZenohOptions(
-            "peer", (launcher_ep,), (), launch.config_file(access.LAUNCHER)
-        )
-        observer_argv = ["--listen", observer_ep, "--connect", launcher_ep]
+        for v in local:
+            argv = [
+                *launch.config_argv(access.subject(v)),
+                "--listen",
+                placement.endpoint(access.subject(v), tls),
+            ]
+            for ep in peer_links(placement, sc.formation, v, tls):
+                argv += ["--connect", ep]
+            zenoh_args[v] = argv
+        own = transport.ZenohOptions("peer", (launcher_ep,), ())
+        observer_argv = ["--listen", placement.endpoint(access.OBSERVER, tls)]
+        observer_argv += ["--connect", launcher_ep]
         if launch.observed:  # a run without an observer has no observer credentials
             observer_argv = [*launch.config_argv(access.OBSERVER), *observer_argv]
-
-    with transport.session_scope(own) as session:
-        transport.subscribe(
-            session,
-            keys.progress_key(launch.fleet, "*"),
-            launch.on_progress,
+    if placement.lease_ms is not None:
+        lease = ["--lease-ms", str(placement.lease_ms)]
+        zenoh_args = {v: [*a, *lease] for v, a in zenoh_args.items()}
+        observer_argv = [*observer_argv, *lease]
+    if coordinator:  # the launcher's own session: only the coordinator's launcher has one
+        own = dataclasses.replace(
+            own, config_file=launch.config_file(access.LAUNCHER), lease_ms=placement.lease_ms
         )
-        transport.watch_liveliness(session, keys.alive_key(launch.fleet, "*"), launch.on_alive)
-        transport.watch_liveliness(session, keys.observer_key(launch.fleet), launch.on_observer)
-        start_pub = session.declare_publisher(keys.start_key(launch.fleet))
+
+    with transport.session_scope(own) if coordinator else nullcontext() as session:
+        start_pub = None
+        if session is not None:
+            transport.subscribe(
+                session,
+                keys.progress_key(launch.fleet, "*"),
+                launch.on_progress,
+            )
+            transport.watch_liveliness(
+                session, keys.alive_key(launch.fleet, "*"), launch.on_alive
+            )
+            transport.watch_liveliness(
+                session, keys.observer_key(launch.fleet), launch.on_observer
+            )
+            start_pub = session.declare_publisher(keys.start_key(launch.fleet))
+        elif not launch.quiet:
+            print(
+                f"host {launch.host}: vessels {', '.join(map(str, local))}; the start and the "
+                f"progress are on host {placement.coordinator}",
+                file=sys.stderr,
+                flush=True,
+            )
         if launch.observed:
             _start_observer(launch, observer_argv)
         launch.zenoh_args = zenoh_args
-        for v in vessels:
+        for v in local:
             name = "leader" if v == LEADER else f"vessel-{v}"
             launch.spawn(name, v, launch.vessel_argv(v, zenoh_args[v]))
         _write_pids(launch)
-        failed = _watch(launch, vessels, start_pub)
+        failed = _watch(launch, list(sc.formation.order), start_pub)
         if failed is None and launch.stop_signal is None:
             _finish_observer(launch)
     if launch.stop_signal is not None:
@@ -518,32 +639,44 @@ def _write_pids(launch: Launch) -> None:
     atomic_file.write_text(launch.out / "processes.json", doc)
 
 
-def _wait_listening(launch: Launch, endpoint: str, timeout: float = 20.0) -> None:
+def _wait_listening(
+    launch: Launch, endpoint: str, router: Child | None, timeout: float = 20.0
+) -> None:
+    """Wait for the router to accept connections: ours (``router``), or, on another host of
+    the fleet, the coordinator's, which may be started after this one (so wait longer)."""
     import socket
 
     host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
+    timeout = timeout if router is not None else UP_TIMEOUT_S
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        if launch.children[-1].proc.poll() is not None:
-            raise UsageError(f"the router {launch.children[-1].describe_exit()}")
+        if router is not None and router.proc.poll() is not None:
+            raise UsageError(f"the router {router.describe_exit()}")
+        if launch.stop_signal is not None:
+            return
         try:
-            with socket.create_connection((host, int(port)), timeout=0.2):
+            with socket.create_connection((host.strip("[]"), int(port)), timeout=0.2):
                 return
         except OSError:
             time.sleep(0.05)
     raise UsageError(f"the router did not listen on {endpoint} within {timeout:.0f} s")
 
 
-def _watch(launch: Launch, vessels: list[int], start_pub: Any) -> Child | None:
-    """Wait until every vessel process ends; the first failure (or a signal) ends the wait."""
+def _watch(launch: Launch, vessels: list[int], start_pub: Any | None) -> Child | None:
+    """Wait until every vessel process of this host ends; the first failure (or a signal) ends
+    the wait. ``vessels`` is the whole fleet; ``start_pub`` (None on a host that is not the
+    fleet's coordinator) is where the start goes once every one of them is up."""
     sc = launch.scenario
     start_at: float | None = None
     next_line = time.monotonic() + 2.0
     last_progress, last_change = -2, time.monotonic()
     up_timeout = UP_TIMEOUT_S + UP_TIMEOUT_PER_VESSEL_S * len(vessels)
+    if len(launch.local_vessels) < len(vessels):
+        up_timeout = max(up_timeout, HOSTS_UP_TIMEOUT_S)
     up_deadline = time.monotonic() + up_timeout
     warned: list[Child] = []
     misses_seen = MissWatch(len(vessels))
+    local = set(launch.local_vessels)
     while True:
         if launch.stop_signal is not None:
             return None
@@ -574,12 +707,24 @@ def _watch(launch: Launch, vessels: list[int], start_pub: Any) -> Child | None:
             running_vessels = {
                 c.vessel for c in launch.children if c.vessel is not None and c.proc.poll() is None
             }
+            running_vessels |= alive - local  # another host's: seen by its alive token
             slowest = min(
                 (launch.progress.get(v, -1) for v in vessels if v in running_vessels), default=-1
             )
             misses = sum(launch.misses.values())
             done = sum(max(0, launch.progress.get(v, -1)) for v in vessels)
         now = time.monotonic()
+        if start_pub is None:  # another host starts the fleet and sees its progress
+            if now >= next_line and not launch.quiet:
+                print(
+                    f"  host {launch.host}: {len(running_vessels)}/{len(local)} vessel "
+                    "processes running",
+                    file=sys.stderr,
+                    flush=True,
+                )
+                next_line = now + 2.0
+            time.sleep(0.05)
+            continue
         if start_at is None and alive >= set(vessels):
             # every vessel is up: in realtime, when to start; in lockstep, go
             margin = START_MARGIN_S + START_MARGIN_PER_VESSEL_S * len(vessels)
@@ -638,6 +783,9 @@ class MissWatch:
 
 
 def _write_results(launch: Launch, partial: bool) -> int:
+    missing = [v for v in launch.scenario.formation.order if not log_path(launch.out, v).exists()]
+    if launch.placement is not None and len(launch.placement.hosts) > 1 and missing:
+        return _host_done(launch, missing, partial)
     extra: dict[str, Any] = {"zenoh": launch.zenoh_mode, "secure": launch.secure}
     if launch.scenario.faults:
         extra["faults"] = launch.fault_log
@@ -658,3 +806,16 @@ def _write_results(launch: Launch, partial: bool) -> int:
     if partial:
         return 3
     return 0 if doc["converged"] else 1
+
+
+def _host_done(launch: Launch, missing: list[int], partial: bool) -> int:
+    """One host of several: its vessels' logs are here, the others' on their hosts; the run's
+    results are merged once they are gathered in one place."""
+    here = ", ".join(map(str, launch.local_vessels))
+    print(
+        f"host {launch.host}: vessels {here} done; their logs are in {launch.out / 'vessels'}. "
+        f"Gather every host's DIR/vessels/ into one DIR (vessels {', '.join(map(str, missing))} "
+        f"ran elsewhere), then: flotilla merge {launch.scenario_path} DIR",
+        file=sys.stderr,
+    )
+    return 3 if partial else 0

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import tomllib
 from pathlib import Path
+from typing import Any
 
 from agents import atomic_file
 from common.config import Scenario, ScenarioError, parse_scenario
@@ -19,25 +20,37 @@ def resolve(name_or_path: str) -> Path:
     return SCENARIO_DIR / f"{name_or_path}.toml"
 
 
+class TomlFileError(ValueError):
+    """A TOML file that cannot be read; the message names the file and why."""
+
+
+def read_toml(path: Path, what: str = "file") -> dict[str, Any]:
+    """The table of a TOML file, every way of failing to read it turned into one message."""
+    try:
+        with path.open("rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise TomlFileError(f"{path}: no such {what}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise TomlFileError(f"{path}: not valid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise TomlFileError(
+            f"{path}: not UTF-8 text (byte {exc.start} is {exc.object[exc.start]:#04x})"
+        ) from None
+    except RecursionError:  # tomllib reads nested arrays and inline tables recursively
+        raise TomlFileError(f"{path}: arrays or tables nested too deeply") from None
+    except IsADirectoryError:
+        raise TomlFileError(f"{path}: is a directory, not a {what}") from None
+    except OSError as exc:
+        raise TomlFileError(f"{path}: cannot read: {exc.strerror}") from None
+
+
 def load_scenario(name_or_path: str, check_reference: bool = True) -> Scenario:
     path = resolve(name_or_path)
     try:
-        with path.open("rb") as f:
-            data = tomllib.load(f)
-    except FileNotFoundError:
-        raise ScenarioError("", f"{path}: no such scenario file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError("", f"{path}: not valid TOML: {exc}") from None
-    except UnicodeDecodeError as exc:
-        raise ScenarioError(
-            "", f"{path}: not UTF-8 text (byte {exc.start} is {exc.object[exc.start]:#04x})"
-        ) from None
-    except RecursionError:  # tomllib reads nested arrays and inline tables recursively
-        raise ScenarioError("", f"{path}: arrays or tables nested too deeply") from None
-    except IsADirectoryError:
-        raise ScenarioError("", f"{path}: is a directory, not a scenario file") from None
-    except OSError as exc:
-        raise ScenarioError("", f"{path}: cannot read: {exc.strerror}") from None
+        data = read_toml(path, "scenario file")
+    except TomlFileError as exc:
+        raise ScenarioError("", str(exc)) from None
     return parse_scenario(data, path.stem, check_reference)
 
 
