@@ -1,0 +1,545 @@
+"""A network lab for tests: hosts as Linux network namespaces on one bridge, and real faults.
+
+Every Flotilla vessel is its own process talking Zenoh over a network; tests that want to see
+what a lossy, slow, cut or partitioned network does to it need a real network stack between the
+processes, not the in-process impairments of common/impairments.py. ``Lab`` builds one:
+
+* a hub namespace holding a Linux bridge, and one namespace per host whose ``eth0`` is a veth
+  whose peer is a port of that bridge; addresses only inside those namespaces (a random
+  ``10.X.Y.0/24``, so nothing collides with the machine's own networks or leaks to them);
+* namespace names that start with ``flt<pid>x<random>-``, so two test runs on one machine never
+  collide, and a Lab can tell the leftovers of a dead run (their pid is gone) from those of a
+  live one;
+* faults with real kernel machinery, since this kernel has no netem (see shared/NOTES.md):
+  random loss with nftables ``numgen random``; a fixed delay with iptables NFQUEUE and
+  tests/delay_queue.py at real-time priority; link down/up; a tbf rate limit; a partition as
+  nftables drops on the bridge.
+
+Every fault returns a ``Fault`` whose ``undo()`` removes it; ``close()`` undoes everything:
+it ends the processes the lab started (by process group), and deletes the namespaces, which
+takes the veths, the rules and the qdiscs with them. ``close()`` runs from ``__exit__``, from an
+atexit hook and from a SIGTERM handler held for the Lab's lifetime, so a failing or interrupted
+test still leaves nothing behind.
+
+Netlink work (namespaces, links, addresses, link state) goes through pyroute2; nft, iptables and
+tc rules are written with their own commands run inside a namespace, whose output is never
+parsed.
+"""
+
+from __future__ import annotations
+
+import atexit
+import contextlib
+import ipaddress
+import os
+import re
+import secrets
+import selectors
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import Any, Literal
+
+Direction = Literal["in", "out", "both"]
+
+DELAY_QUEUE = Path(__file__).with_name("delay_queue.py")
+NETNS_DIR = Path("/run/netns")
+# flt<owner pid>x<random hex>-<host or "hub">
+PREFIX_RE = re.compile(r"^flt(\d+)x[0-9a-f]+-")
+TOOLS = ("ip", "nft", "iptables", "tc", "chrt")
+CAP_NET_ADMIN = 12
+CAP_SYS_ADMIN = 21  # mounting /run/netns/NAME
+
+
+@dataclass(frozen=True)
+class Host:
+    """One host of the lab: its namespace, its address on the lab's subnet, its interface."""
+
+    name: str
+    netns: str
+    address: str
+    ifname: str = "eth0"
+
+
+@dataclass
+class Fault:
+    """An active fault; ``undo()`` removes it (once; later calls do nothing)."""
+
+    description: str
+    _undo: Callable[[], None] = field(repr=False)
+    done: bool = False
+
+    def undo(self) -> None:
+        if self.done:
+            return
+        self.done = True
+        self._undo()
+
+    # a partition reads better healed than undone
+    heal = undo
+
+
+def _capabilities() -> int:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("CapEff:"):
+            return int(line.split()[1], 16)
+    return 0
+
+
+def unavailable_reason() -> str | None:
+    """Why a Lab cannot be made on this machine, or None when it can.
+
+    Checked: CAP_NET_ADMIN and CAP_SYS_ADMIN (root has both; namespaces need the first to be
+    configured and the second to be named under /run/netns), the commands ip, nft, iptables,
+    tc and chrt, and the Python packages pyroute2 and netfilterqueue (the `test` extra; the
+    latter builds against Debian's libnetfilter-queue-dev, which .ci/run installs).
+    """
+    caps = _capabilities()
+    missing_caps = [name for bit, name in ((CAP_NET_ADMIN, "CAP_NET_ADMIN"),
+                                           (CAP_SYS_ADMIN, "CAP_SYS_ADMIN"))
+                    if not caps >> bit & 1]
+    if missing_caps:
+        return (f"network namespaces need root ({' and '.join(missing_caps)} missing; "
+                f"euid {os.geteuid()})")
+    tools = [t for t in TOOLS if shutil.which(t) is None]
+    if tools:
+        return (f"missing commands {', '.join(tools)}: apt-get install iproute2 nftables "
+                f"iptables util-linux")
+    for module in ("pyroute2", "netfilterqueue"):
+        try:
+            __import__(module)
+        except ImportError as e:
+            return (f"Python package {module} missing ({e}): pip install -e '.[test]' "
+                    f"(netfilterqueue needs Debian's libnetfilter-queue-dev to build)")
+    return None
+
+
+def lab_or_skip(hosts: int | list[str], subnet: str | None = None) -> Lab:
+    """A Lab, or pytest.skip with the precise reason where namespaces truly cannot be made.
+
+    Only the checks of ``unavailable_reason`` lead to a skip: where they pass (CI runs as root
+    with the tools installed), a Lab that then fails to build is an error, not a skip.
+    """
+    import pytest
+
+    reason = unavailable_reason()
+    if reason is not None:
+        pytest.skip(f"netlab: {reason}")
+    return Lab(hosts, subnet)
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_dead_leftovers() -> list[str]:
+    """Delete namespaces of earlier Labs whose owner process is gone; returns their names.
+
+    Only names of the Lab pattern ``flt<pid>x<hex>-...`` whose pid is not alive are touched;
+    anything else (another engineer's namespaces, a live Lab's) is left alone.
+    """
+    from pyroute2 import netns
+
+    removed = []
+    for name in netns.listnetns():
+        m = PREFIX_RE.match(name)
+        if m and not _pid_alive(int(m.group(1))):
+            with contextlib.suppress(OSError):
+                netns.remove(name)
+                removed.append(name)
+    return removed
+
+
+def _index(ipr: Any, ifname: str) -> int:
+    """The interface's index, from a dump: pyroute2 0.9's link_lookup(ifname=...) failed with
+    ENODEV on a fresh socket into another namespace, a dump does not."""
+    for link in ipr.get_links():
+        if link.get("IFLA_IFNAME") == ifname:
+            return int(link["index"])
+    raise LookupError(f"no interface {ifname}")
+
+
+def _random_subnet() -> ipaddress.IPv4Network:
+    return ipaddress.IPv4Network(f"10.{secrets.randbelow(254) + 1}.{secrets.randbelow(256)}.0/24")
+
+
+class Lab:
+    """Hosts as network namespaces on one bridge; faults on their links. A context manager.
+
+    ``hosts`` is a count (hosts named h0, h1, ...) or a list of names. ``subnet`` defaults to a
+    random 10.X.Y.0/24; host i gets address i+1.
+    """
+
+    def __init__(self, hosts: int | list[str], subnet: str | None = None) -> None:
+        from pyroute2 import IPRoute, netns
+
+        names = [f"h{i}" for i in range(hosts)] if isinstance(hosts, int) else list(hosts)
+        if not names or len(set(names)) != len(names):
+            raise ValueError(f"hosts must be distinct and at least one: {names}")
+        net = ipaddress.IPv4Network(subnet) if subnet else _random_subnet()
+        if len(names) > net.num_addresses - 2:
+            raise ValueError(f"{len(names)} hosts do not fit in {net}")
+        self.subnet = net
+        self._owner = os.getpid()
+        self.prefix = f"flt{self._owner}x{secrets.token_hex(3)}-"
+        self.hub = self.prefix + "hub"
+        self.hosts: dict[str, Host] = {}
+        self.removed_leftovers = remove_dead_leftovers()
+        self._procs: list[subprocess.Popen[Any]] = []
+        self._faults: list[Fault] = []
+        self._namespaces: list[str] = []
+        self._queue_nums: dict[str, int] = {}
+        self._table_seq = 0
+        self._closed = False
+        self._lock = threading.RLock()
+        self._prev_sigterm: Any = None
+        self._handler_installed = False
+        atexit.register(self.close)
+        if threading.current_thread() is threading.main_thread():
+            self._prev_sigterm = signal.signal(signal.SIGTERM, self._on_sigterm)
+            self._handler_installed = True
+        try:
+            netns.create(self.hub)
+            self._namespaces.append(self.hub)
+            with IPRoute(netns=self.hub) as hub:
+                hub.link("add", ifname="br0", kind="bridge")
+                bridge = _index(hub, "br0")
+                for i, name in enumerate(names):
+                    ns = self.prefix + name
+                    netns.create(ns)
+                    self._namespaces.append(ns)
+                    port = f"p{i}"
+                    hub.link("add", ifname=port, kind="veth",
+                             peer={"ifname": "eth0", "net_ns_fd": ns})
+                    idx = _index(hub, port)
+                    hub.link("set", index=idx, master=bridge, state="up")
+                    address = str(net.network_address + i + 1)
+                    with IPRoute(netns=ns) as ipr:
+                        lo = _index(ipr, "lo")
+                        ipr.link("set", index=lo, state="up")
+                        eth = _index(ipr, "eth0")
+                        ipr.addr("add", index=eth, address=address, prefixlen=net.prefixlen)
+                        ipr.link("set", index=eth, state="up")
+                    self.hosts[name] = Host(name, ns, address)
+                lo = _index(hub, "lo")
+                hub.link("set", index=lo, state="up")
+                hub.link("set", index=bridge, state="up")
+            self._ports = {name: f"p{i}" for i, name in enumerate(names)}
+        except BaseException:
+            self.close()
+            raise
+
+    # --- life cycle -----------------------------------------------------------------------
+
+    def __enter__(self) -> Lab:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _on_sigterm(self, signum: int, frame: FrameType | None) -> None:
+        if os.getpid() != self._owner:
+            return
+        prev = self._prev_sigterm
+        self.close()  # restores the previous handler
+        if callable(prev):
+            prev(signum, frame)
+        elif prev == signal.SIG_DFL:
+            os.kill(os.getpid(), signal.SIGTERM)  # die of it, as we would have without the lab
+
+    def close(self) -> None:
+        """End the lab's processes by process group, undo faults, delete the namespaces.
+
+        Idempotent, and safe from a signal handler or atexit. The hub goes last, so that no
+        host's veth is ever left without its bridge while the host still exists.
+        """
+        if os.getpid() != self._owner:
+            # a forked child (pyroute2 forks one to open a socket in another namespace) inherits
+            # the atexit hook: only the process that made the lab may tear it down
+            return
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+        self._stop_processes(self._procs)
+        for fault in reversed(self._faults):
+            with contextlib.suppress(Exception):
+                fault.undo()
+        from pyroute2 import netns
+
+        for ns in sorted(self._namespaces, key=lambda n: n == self.hub):
+            with contextlib.suppress(OSError):
+                netns.remove(ns)
+        if self._handler_installed:
+            self._handler_installed = False
+            if signal.getsignal(signal.SIGTERM) == self._on_sigterm:
+                signal.signal(signal.SIGTERM, self._prev_sigterm)
+        atexit.unregister(self.close)
+
+    @staticmethod
+    def _stop_processes(procs: Sequence[subprocess.Popen[Any]], grace: float = 3.0) -> None:
+        """SIGTERM each process group, wait up to ``grace`` s, SIGKILL what is left."""
+        groups = []
+        for p in procs:
+            # the group exists while any member lives, so its id cannot have been reused
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(p.pid, signal.SIGTERM)
+                groups.append(p)
+        deadline = time.monotonic() + grace
+        for p in groups:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                p.wait(max(0.0, deadline - time.monotonic()))
+        for p in groups:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(p.pid, signal.SIGKILL)
+        for p in procs:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                p.wait(5)
+
+    # --- processes ------------------------------------------------------------------------
+
+    def _host(self, host: str) -> Host:
+        try:
+            return self.hosts[host]
+        except KeyError:
+            raise KeyError(f"no host {host!r} in this lab (hosts: {list(self.hosts)})") from None
+
+    def _in(self, ns: str, argv: Sequence[str]) -> list[str]:
+        return ["ip", "netns", "exec", ns, *argv]
+
+    def popen(self, host: str, argv: list[str], **kw: Any) -> subprocess.Popen[Any]:
+        """Start ``argv`` inside the host's namespace, in a process group of its own.
+
+        The lab remembers it: ``close()`` ends its whole group (SIGTERM, a grace, SIGKILL), so
+        children it forks go too, and nothing outside the group is ever signalled.
+        """
+        if self._closed:
+            raise RuntimeError("lab is closed")
+        kw.setdefault("start_new_session", True)
+        if not kw["start_new_session"]:
+            raise ValueError("lab processes need their own session (start_new_session=True)")
+        p = subprocess.Popen(self._in(self._host(host).netns, argv), **kw)
+        self._procs.append(p)
+        return p
+
+    def run(self, host: str, argv: list[str], check: bool = True,
+            input: str | None = None, timeout: float = 30) -> subprocess.CompletedProcess[str]:
+        """Run ``argv`` to its end inside the host's namespace; output captured as text."""
+        return self._run_ns(self._host(host).netns, argv, check, input, timeout)
+
+    @staticmethod
+    def _run_ns(ns: str, argv: Sequence[str], check: bool = True, input: str | None = None,
+                timeout: float = 30) -> subprocess.CompletedProcess[str]:
+        r = subprocess.run(["ip", "netns", "exec", ns, *argv], input=input, text=True,
+                           capture_output=True, timeout=timeout)
+        if check and r.returncode != 0:
+            raise subprocess.CalledProcessError(r.returncode, r.args, r.stdout,
+                                                f"{r.stderr}\n(in {ns}: {' '.join(argv)})")
+        return r
+
+    def _add(self, description: str, undo: Callable[[], None]) -> Fault:
+        fault = Fault(description, undo)
+        self._faults.append(fault)
+        return fault
+
+    def _nft_table(self, ns: str, family: str, chains: dict[str, tuple[str, list[str]]]) -> Fault:
+        """One nft table of its own per fault, so undoing it is deleting that table.
+
+        ``chains`` maps a chain name to its hook (e.g. 'forward', 'ingress device "eth0"') and
+        its rules.
+        """
+        self._table_seq += 1
+        table = f"flt{self._table_seq}"
+        body = "\n".join(
+            f"  chain {name} {{\n    type filter hook {hook} priority 0; policy accept;\n"
+            + "".join(f"    {rule}\n" for rule in rules) + "  }"
+            for name, (hook, rules) in chains.items())
+        self._run_ns(ns, ["nft", "-f", "-"], input=f"table {family} {table} {{\n{body}\n}}\n")
+
+        def undo() -> None:
+            self._run_ns(ns, ["nft", "delete", "table", family, table], check=False)
+
+        return self._add(f"nft {family} {table} in {ns}", undo)
+
+    @staticmethod
+    def _directions(direction: Direction) -> list[Literal["in", "out"]]:
+        if direction not in ("in", "out", "both"):
+            raise ValueError(f"direction must be in, out or both, not {direction!r}")
+        return ["in", "out"] if direction == "both" else [direction]
+
+    # --- faults ---------------------------------------------------------------------------
+
+    def loss(self, host: str, percent: float, direction: Direction = "in",
+             peer: str | None = None) -> Fault:
+        """Drop ``percent`` % of the host's IPv4 packets at random (nftables numgen random).
+
+        The drop is on the wire: netdev ingress/egress hooks of the host's eth0, not the
+        input/output hooks, where a drop of a packet the host sends fails its ``sendto`` with
+        EPERM (no real lossy link does that; it crashed a UDP echo server). ``direction`` is
+        the host's: "in" drops what it receives, "out" what it sends, "both" each
+        independently. With ``peer`` only the packets between the host and that peer are
+        affected. Resolution 0.01 %.
+        """
+        if not 0 <= percent <= 100:
+            raise ValueError(f"percent must be within 0..100, not {percent}")
+        h = self._host(host)
+        threshold = round(percent * 100)
+        chains: dict[str, tuple[str, list[str]]] = {}
+        for way in self._directions(direction):
+            match = ""
+            if peer is not None:
+                match = f"ip {'saddr' if way == 'in' else 'daddr'} {self._host(peer).address} "
+            hook = f'{"ingress" if way == "in" else "egress"} device "{h.ifname}"'
+            chains[way] = (hook, [f"meta protocol ip {match}numgen random mod 10000 < {threshold} "
+                                  "drop"])
+        fault = self._nft_table(h.netns, "netdev", chains)
+        fault.description = f"loss {percent}% {direction} at {host}" + (f" from/to {peer}"
+                                                                         if peer else "")
+        return fault
+
+    def delay(self, host: str, ms: float, direction: Direction = "in", peer: str | None = None,
+              protocol: str | None = None) -> Fault:
+        """Hold the host's IPv4 packets ``ms`` milliseconds (iptables NFQUEUE, delay_queue.py).
+
+        Each call starts its own tests/delay_queue.py inside the host's namespace under
+        ``chrt -f 50`` (a 50 ms hold jitters up to 160 ms at normal priority on a busy machine)
+        and only then adds the rule, with ``--queue-bypass`` so that traffic flows undelayed
+        should the program die. ``protocol`` (e.g. "tcp", "udp") limits it to one protocol;
+        ``peer`` to the packets between host and peer. "both" delays each way (twice ``ms``
+        on a round trip). Packets keep their order.
+        """
+        if ms < 0:
+            raise ValueError(f"ms must be >= 0, not {ms}")
+        h = self._host(host)
+        ways = self._directions(direction)
+        queue = self._queue_nums.get(host, 0)
+        self._queue_nums[host] = queue + 1
+        argv = [sys.executable, str(DELAY_QUEUE), "--queue", str(queue), "--delay-ms", str(ms)]
+        realtime = subprocess.run(["chrt", "-f", "50", "true"], capture_output=True).returncode == 0
+        if realtime:
+            argv = ["chrt", "-f", "50", *argv]
+        proc = self.popen(host, argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self._await_ready(proc, f"delay_queue in {h.netns}")
+        rules = []
+        for way in ways:
+            chain = "INPUT" if way == "in" else "OUTPUT"
+            spec = []
+            if protocol:
+                spec += ["-p", protocol]
+            if peer is not None:
+                spec += ["-s" if way == "in" else "-d", self._host(peer).address]
+            spec += ["-j", "NFQUEUE", "--queue-num", str(queue), "--queue-bypass"]
+            self._run_ns(h.netns, ["iptables", "-I", chain, *spec])
+            rules.append((chain, spec))
+
+        def undo() -> None:
+            for chain, spec in rules:
+                self._run_ns(h.netns, ["iptables", "-D", chain, *spec], check=False)
+            self._stop_processes([proc])
+
+        what = f"delay {ms} ms {direction} at {host}" + (f" from/to {peer}" if peer else "")
+        return self._add(what + ("" if realtime else " (not real-time: chrt refused)"), undo)
+
+    @staticmethod
+    def _await_ready(proc: subprocess.Popen[str], what: str, timeout: float = 10) -> None:
+        assert proc.stdout is not None
+        with selectors.DefaultSelector() as sel:
+            sel.register(proc.stdout, selectors.EVENT_READ)
+            if sel.select(timeout) and proc.stdout.readline().strip() == "ready":
+                return
+        proc.kill()
+        _, err = proc.communicate(timeout=5)
+        raise RuntimeError(f"{what} did not start (exit {proc.returncode}): {err.strip()}")
+
+    def _set_port(self, host: str, state: str) -> None:
+        from pyroute2 import IPRoute
+
+        self._host(host)
+        with IPRoute(netns=self.hub) as hub:
+            hub.link("set", index=_index(hub, self._ports[host]), state=state)
+
+    def link_down(self, host: str) -> Fault:
+        """Cut the host's cable: its bridge port goes down (the host sees NO-CARRIER).
+
+        The port rather than the host's own eth0, so that the host keeps its addresses and
+        routes, as a host whose cable is pulled does; what it sends is lost. ``undo()`` is
+        ``link_up``.
+        """
+        self._set_port(host, "down")
+        return self._add(f"link down at {host}", lambda: self._set_port(host, "up"))
+
+    def link_up(self, host: str) -> None:
+        """Put the host's bridge port back up (and forget the link_down faults of that host)."""
+        for fault in self._faults:
+            if fault.description == f"link down at {host}":
+                fault.done = True
+        self._set_port(host, "up")
+
+    def rate_limit(self, host: str, kbit: float, burst_bytes: int = 4096,
+                   latency_ms: float = 50) -> Fault:
+        """Cap what the host *sends* to ``kbit`` kbit/s: a tbf as the root qdisc of its eth0.
+
+        ``burst_bytes`` is the bucket (at least one full frame, 1514 bytes), ``latency_ms``
+        how long a packet may wait for tokens before tbf drops it. Ingress is not shaped at all
+        (tbf only queues egress): to cap what a host receives, rate-limit its peers, or shape
+        its bridge port in the hub, which is the hub's egress towards the host.
+        """
+        h = self._host(host)
+        self._run_ns(h.netns, ["tc", "qdisc", "replace", "dev", h.ifname, "root", "tbf",
+                               "rate", f"{kbit}kbit", "burst", str(burst_bytes),
+                               "latency", f"{latency_ms}ms"])
+
+        def undo() -> None:
+            self._run_ns(h.netns, ["tc", "qdisc", "del", "dev", h.ifname, "root"], check=False)
+
+        return self._add(f"rate {kbit} kbit/s out of {host}", undo)
+
+    def partition(self, group_a: list[str], group_b: list[str]) -> Fault:
+        """Drop everything between the two groups, both ways, on the bridge; ``heal()`` it.
+
+        The drop is on the hub's bridge (nftables bridge family, forward hook), like a switch
+        configured to separate them: the hosts themselves keep their rules untouched, and hosts
+        within a group still reach each other.
+        """
+        if set(group_a) & set(group_b):
+            raise ValueError(f"groups overlap: {set(group_a) & set(group_b)}")
+        a = ", ".join(self._host(x).address for x in group_a)
+        b = ", ".join(self._host(x).address for x in group_b)
+        rules = [f"ip saddr {{ {a} }} ip daddr {{ {b} }} drop",
+                 f"ip saddr {{ {b} }} ip daddr {{ {a} }} drop"]
+        fault = self._nft_table(self.hub, "bridge", {"forward": ("forward", rules)})
+        fault.description = f"partition {group_a} | {group_b}"
+        return fault
+
+    # --- introspection --------------------------------------------------------------------
+
+    def namespaces(self) -> list[str]:
+        """The lab's namespaces that exist now (empty after close())."""
+        return namespaces_with_prefix(self.prefix)
+
+    def pids(self) -> list[int]:
+        """PIDs of the processes the lab started (alive or not)."""
+        return [p.pid for p in self._procs]
+
+    def faults(self) -> Iterator[Fault]:
+        """The faults still active."""
+        return (f for f in self._faults if not f.done)
+
+
+def namespaces_with_prefix(prefix: str) -> list[str]:
+    from pyroute2 import netns
+
+    return [n for n in netns.listnetns() if n.startswith(prefix)]
