@@ -275,9 +275,9 @@ class Lab:
                 return
             self._closed = True
         self._stop_processes(self._procs)
-        for fault in reversed(self._faults):
-            with contextlib.suppress(Exception):
-                fault.undo()
+        for fault in self._faults:
+            # nothing to run: its rules and qdiscs go with the namespace, its processes went above
+            fault.done = True
         from pyroute2 import netns
 
         for ns in sorted(self._namespaces, key=lambda n: n == self.hub):
