@@ -106,8 +106,8 @@ def unavailable_reason() -> str | None:
                                            (CAP_SYS_ADMIN, "CAP_SYS_ADMIN"))
                     if not caps >> bit & 1]
     if missing_caps:
-        return (f"network namespaces need root ({' and '.join(missing_caps)} missing; "
-                f"euid {os.geteuid()})")
+        return (f"network namespaces need CAP_NET_ADMIN and CAP_SYS_ADMIN, as root has them; "
+                f"{' and '.join(missing_caps)} missing (euid {os.geteuid()})")
     tools = [t for t in TOOLS if shutil.which(t) is None]
     if tools:
         return (f"missing commands {', '.join(tools)}: apt-get install iproute2 nftables "

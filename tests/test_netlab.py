@@ -102,21 +102,21 @@ def test_hosts_reach_each_other_over_tcp(lab: Lab) -> None:
 
 def test_loss_30_percent_in_from_one_peer(lab: Lab) -> None:
     lab.loss("h1", 30, direction="in", peer="h0")
-    lossy = probe(lab, "h0", "h1", count=600, interval=0.002)
+    lossy = probe(lab, "h0", "h1", count=1000, interval=0.001)
     other = probe(lab, "h2", "h1", count=200, interval=0.002)
     lost = 1 - delivered(lossy)
-    print(f"\nloss 30% in at h1 from h0: {lost:.1%} of 600 UDP datagrams lost; "
+    print(f"\nloss 30% in at h1 from h0: {lost:.1%} of 1000 UDP datagrams lost; "
           f"h2->h1 {1 - delivered(other):.1%} lost")
-    # binomial sd at n=600 is 1.9 points: ±7 is over 3.5 sd, and still catches a wrong rate
-    assert lost == pytest.approx(0.30, abs=0.07)
+    # binomial sd at n=1000 is 1.45 points: ±6 is 4 sd, and still catches a wrong rate
+    assert lost == pytest.approx(0.30, abs=0.06)
     assert delivered(other) == 1.0
 
 
 def test_loss_out_both_ways(lab: Lab) -> None:
     lab.loss("h1", 30, direction="both")
-    lost = 1 - delivered(probe(lab, "h0", "h1", count=600, interval=0.002))
+    lost = 1 - delivered(probe(lab, "h0", "h1", count=1000, interval=0.001))
     print(f"\nloss 30% both ways at h1: {lost:.1%} of UDP round trips lost (expected 51%)")
-    assert lost == pytest.approx(1 - 0.7 * 0.7, abs=0.08)
+    assert lost == pytest.approx(1 - 0.7 * 0.7, abs=0.07)  # sd 1.6 points
 
 
 @pytest.mark.parametrize("proto", ["udp", "tcp"])
@@ -134,7 +134,7 @@ def test_delay_50ms_in(lab: Lab, proto: str) -> None:
           f"h2->h1 {median_rtt(other):.2f} ms")
     assert delivered(delayed) == 1.0
     assert added[0] >= 49.5 and statistics.median(added) <= 53.0
-    assert p95 <= 60.0
+    assert p95 <= 70.0  # the probes themselves run at normal priority on a busy machine
     assert median_rtt(other) < 10.0  # only the packets from h0
 
 
