@@ -411,7 +411,7 @@ class Lab:
         return fault
 
     def delay(self, host: str, ms: float, direction: Direction = "in", peer: str | None = None,
-              protocol: str | None = None) -> Fault:
+              protocol: str | None = None, realtime: bool = True) -> Fault:
         """Hold the host's IPv4 packets ``ms`` milliseconds (iptables NFQUEUE, delay_queue.py).
 
         Each call starts its own tests/delay_queue.py inside the host's namespace under
@@ -419,7 +419,8 @@ class Lab:
         and only then adds the rule, with ``--queue-bypass`` so that traffic flows undelayed
         should the program die. ``protocol`` (e.g. "tcp", "udp") limits it to one protocol;
         ``peer`` to the packets between host and peer. "both" delays each way (twice ``ms``
-        on a round trip). Packets keep their order.
+        on a round trip). Packets keep their order. ``realtime=False`` runs the program at
+        normal priority (for comparison); so does a machine where chrt is refused.
         """
         if ms < 0:
             raise ValueError(f"ms must be >= 0, not {ms}")
@@ -428,7 +429,8 @@ class Lab:
         queue = self._queue_nums.get(host, 0)
         self._queue_nums[host] = queue + 1
         argv = [sys.executable, str(DELAY_QUEUE), "--queue", str(queue), "--delay-ms", str(ms)]
-        realtime = subprocess.run(["chrt", "-f", "50", "true"], capture_output=True).returncode == 0
+        realtime = realtime and subprocess.run(["chrt", "-f", "50", "true"],
+                                               capture_output=True).returncode == 0
         if realtime:
             argv = ["chrt", "-f", "50", *argv]
         proc = self.popen(host, argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -451,7 +453,7 @@ class Lab:
             self._stop_processes([proc])
 
         what = f"delay {ms} ms {direction} at {host}" + (f" from/to {peer}" if peer else "")
-        return self._add(what + ("" if realtime else " (not real-time: chrt refused)"), undo)
+        return self._add(what + ("" if realtime else " (not real-time)"), undo)
 
     @staticmethod
     def _await_ready(proc: subprocess.Popen[str], what: str, timeout: float = 10) -> None:
