@@ -274,6 +274,15 @@ class Lab:
             if self._closed:
                 return
             self._closed = True
+        # a SIGTERM or Ctrl-C now would stop the cleanup halfway: hold them until it is done
+        # (then SIGTERM meets the previous handler again, and does what it would have done)
+        held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM, signal.SIGINT})
+        try:
+            self._teardown()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, held)
+
+    def _teardown(self) -> None:
         self._stop_processes(self._procs)
         for fault in self._faults:
             # nothing to run: its rules and qdiscs go with the namespace, its processes went above

@@ -138,6 +138,15 @@ def test_delay_50ms_in(lab: Lab, proto: str) -> None:
     assert median_rtt(other) < 10.0  # only the packets from h0
 
 
+@pytest.mark.parametrize(("direction", "added_ms"), [("out", 50.0), ("both", 100.0)])
+def test_delay_out_and_both_ways(lab: Lab, direction: str, added_ms: float) -> None:
+    base = median_rtt(probe(lab, "h0", "h1", count=50, interval=0.01))
+    lab.delay("h1", 50, direction=direction)  # type: ignore[arg-type]
+    delayed = median_rtt(probe(lab, "h0", "h1", count=50, interval=0.01))
+    print(f"\ndelay 50 ms {direction} at h1: round trip +{delayed - base:.2f} ms")
+    assert delayed - base == pytest.approx(added_ms + 0.3, abs=2.5)
+
+
 def test_link_down_cuts_and_link_up_restores(lab: Lab) -> None:
     lab.link_down("h1")
     assert delivered(probe(lab, "h0", "h1", count=20)) == 0.0
