@@ -13,6 +13,10 @@ $(PY):
 
 $(STAMP): $(PY) pyproject.toml
 	$(PY) -m pip install --quiet -e '.[test]'
+	@# netfilterqueue compiles against libnetfilter-queue-dev: without it, only the lab's fixed
+	@# delay is missing, and its tests say so
+	$(PY) -m pip install --quiet -e '.[test,netlab]' \
+	  || echo "make: netfilterqueue not installed (no libnetfilter-queue-dev?): the network lab's delay tests will skip"
 	touch $(STAMP)
 
 # --force: a second `make run` replaces the last one's results in $(OUT) (only the files

@@ -98,8 +98,8 @@ def unavailable_reason() -> str | None:
 
     Checked: CAP_NET_ADMIN and CAP_SYS_ADMIN (root has both; namespaces need the first to be
     configured and the second to be named under /run/netns), the commands ip, nft, iptables,
-    tc and chrt, and the Python packages pyroute2 and netfilterqueue (the `test` extra; the
-    latter builds against Debian's libnetfilter-queue-dev, which .ci/run installs).
+    tc and chrt, and the Python packages pyroute2 (the `test` extra) and netfilterqueue (the
+    `netlab` extra, which builds against Debian's libnetfilter-queue-dev: .ci/run installs it).
     """
     caps = _capabilities()
     missing_caps = [name for bit, name in ((CAP_NET_ADMIN, "CAP_NET_ADMIN"),
@@ -163,7 +163,7 @@ def remove_dead_leftovers() -> list[str]:
     return removed
 
 
-def _index(ipr: Any, ifname: str) -> int:
+def interface_index(ipr: Any, ifname: str) -> int:
     """The interface's index, from a dump: pyroute2 0.9's link_lookup(ifname=...) failed with
     ENODEV on a fresh socket into another namespace, a dump does not."""
     for link in ipr.get_links():
@@ -216,7 +216,7 @@ class Lab:
             self._namespaces.append(self.hub)
             with IPRoute(netns=self.hub) as hub:
                 hub.link("add", ifname="br0", kind="bridge")
-                bridge = _index(hub, "br0")
+                bridge = interface_index(hub, "br0")
                 for i, name in enumerate(names):
                     ns = self.prefix + name
                     netns.create(ns)
@@ -224,17 +224,17 @@ class Lab:
                     port = f"p{i}"
                     hub.link("add", ifname=port, kind="veth",
                              peer={"ifname": "eth0", "net_ns_fd": ns})
-                    idx = _index(hub, port)
+                    idx = interface_index(hub, port)
                     hub.link("set", index=idx, master=bridge, state="up")
                     address = str(net.network_address + i + 1)
                     with IPRoute(netns=ns) as ipr:
-                        lo = _index(ipr, "lo")
+                        lo = interface_index(ipr, "lo")
                         ipr.link("set", index=lo, state="up")
-                        eth = _index(ipr, "eth0")
+                        eth = interface_index(ipr, "eth0")
                         ipr.addr("add", index=eth, address=address, prefixlen=net.prefixlen)
                         ipr.link("set", index=eth, state="up")
                     self.hosts[name] = Host(name, ns, address)
-                lo = _index(hub, "lo")
+                lo = interface_index(hub, "lo")
                 hub.link("set", index=lo, state="up")
                 hub.link("set", index=bridge, state="up")
             self._ports = {name: f"p{i}" for i, name in enumerate(names)}
@@ -395,28 +395,29 @@ class Lab:
              peer: str | None = None) -> Fault:
         """Drop ``percent`` % of the host's IPv4 packets at random (nftables numgen random).
 
-        The drop is on the wire: netdev ingress/egress hooks of the host's eth0, not the
-        input/output hooks, where a drop of a packet the host sends fails its ``sendto`` with
-        EPERM (no real lossy link does that; it crashed a UDP echo server). ``direction`` is
-        the host's: "in" drops what it receives, "out" what it sends, "both" each
-        independently. With ``peer`` only the packets between the host and that peer are
-        affected. Resolution 0.01 %.
+        The drop is on the wire: on the hub's bridge (bridge family, forward hook), as the
+        packets leave the host's port ("out") or enter it towards the host ("in"). Not in the
+        host itself: a drop on its own output path (the output hook, or even its eth0's netdev
+        egress hook) is reported back to the sender at once, TCP then re-sends the segment
+        within microseconds, and the loss costs nothing (measured: 30 % "out" there, 5
+        retransmissions in 933 segments). ``direction`` is the host's: "in" drops what it
+        receives, "out" what it sends, "both" each independently. With ``peer`` only the
+        packets between the host and that peer are affected. Resolution 0.01 %.
         """
         if not 0 <= percent <= 100:
             raise ValueError(f"percent must be within 0..100, not {percent}")
         h = self._host(host)
+        port = self._ports[host]
         threshold = round(percent * 100)
-        chains: dict[str, tuple[str, list[str]]] = {}
+        rules = []
         for way in self._directions(direction):
-            match = ""
+            match = f'{"oifname" if way == "in" else "iifname"} "{port}" meta protocol ip '
             if peer is not None:
-                match = f"ip {'saddr' if way == 'in' else 'daddr'} {self._host(peer).address} "
-            hook = f'{"ingress" if way == "in" else "egress"} device "{h.ifname}"'
-            chains[way] = (hook, [f"meta protocol ip {match}numgen random mod 10000 < {threshold} "
-                                  "drop"])
-        fault = self._nft_table(h.netns, "netdev", chains)
-        fault.description = f"loss {percent}% {direction} at {host}" + (f" from/to {peer}"
-                                                                         if peer else "")
+                match += f"ip {'saddr' if way == 'in' else 'daddr'} {self._host(peer).address} "
+            rules.append(f"{match}numgen random mod 10000 < {threshold} drop")
+        fault = self._nft_table(self.hub, "bridge", {"forward": ("forward", rules)})
+        fault.description = f"loss {percent}% {direction} at {h.name}" + (
+            f" from/to {peer}" if peer else "")
         return fault
 
     def delay(self, host: str, ms: float, direction: Direction = "in", peer: str | None = None,
@@ -480,7 +481,7 @@ class Lab:
 
         self._host(host)
         with IPRoute(netns=self.hub) as hub:
-            hub.link("set", index=_index(hub, self._ports[host]), state=state)
+            hub.link("set", index=interface_index(hub, self._ports[host]), state=state)
 
     def link_down(self, host: str) -> Fault:
         """Cut the host's cable: its bridge port goes down (the host sees NO-CARRIER).
