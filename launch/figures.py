@@ -7,7 +7,6 @@ metrics.json), so a figure shows exactly what the run recorded and what its metr
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -27,20 +26,17 @@ from matplotlib.path import Path as MplPath
 from matplotlib.transforms import Affine2D
 
 from agents import atomic_file
-from common.config import Scenario, ScenarioError
+from common.config import Scenario
 from common.graph import LEADER, Formation
 from common.metrics import EdgeSeries, edge_series
 from common.palette import vessel_colour
 from common.proximity import Approach, ClosestApproach
 from common.record import LAW_CODE, NO_LAW, RunRecord
-from launch.errors import UsageError
-from launch.results import read_record, run_approach
-from launch.scenario_file import RUN_SCENARIO, load_run_scenario
+from launch.results import run_approach
+from launch.saved_run import read_run
 
 ERRORS_PNG = "errors.png"
 PATHS_PNG = "paths.png"
-TRAJECTORY_CSV = "trajectory.csv"
-METRICS_JSON = "metrics.json"
 
 # 10 x 6.25 in at 160 dpi is 1600 x 1000 px: large enough for a 14-vessel legend, small enough
 # in inches that the default font sizes read like a printed figure's.
@@ -78,42 +74,13 @@ _BOAT = np.array([[1.0, 0.0], [-0.7, 0.6], [-0.4, 0.0], [-0.7, -0.6], [1.0, 0.0]
 def write_figures(run_dir: Path) -> list[Path]:
     """Write `run_dir/errors.png` and `run_dir/paths.png` (1600 x 1000 px) and return them."""
     run_dir = Path(run_dir)
-    scenario, record, doc = _read_run(run_dir)
+    scenario, record, doc = read_run(run_dir)
     series = edge_series(scenario.formation, record, scenario.schedule)
     errors = run_dir / ERRORS_PNG
     paths = run_dir / PATHS_PNG
     _save(_errors_figure(scenario, series, doc, hybrid_intervals(record, scenario.dt)), errors)
     _save(_paths_figure(scenario, record, doc, run_approach(scenario, record)), paths)
     return [errors, paths]
-
-
-def _read_run(run_dir: Path) -> tuple[Scenario, RunRecord, Mapping[str, Any]]:
-    if not run_dir.is_dir():
-        raise UsageError(f"{run_dir}: no such run directory")
-    missing = [n for n in (TRAJECTORY_CSV, RUN_SCENARIO) if not (run_dir / n).is_file()]
-    if missing:
-        raise UsageError(f"{run_dir}: not a run directory (no {' and no '.join(missing)})")
-    try:
-        scenario = load_run_scenario(run_dir)
-    except ScenarioError as exc:
-        raise UsageError(f"{run_dir / RUN_SCENARIO}: {exc}") from None
-    try:
-        record = read_record(run_dir / TRAJECTORY_CSV, scenario.dt, scenario.formation.vessels)
-    except (KeyError, ValueError) as exc:
-        raise UsageError(f"{run_dir / TRAJECTORY_CSV}: unreadable: {exc}") from None
-    if not len(record):
-        raise UsageError(f"{run_dir / TRAJECTORY_CSV}: no rows for the scenario's vessels")
-    # metrics.json only adds the run mode and settle time to the titles; a run interrupted
-    # before writing it can still be plotted.
-    doc: Mapping[str, Any] = {}
-    metrics = run_dir / METRICS_JSON
-    if metrics.is_file():
-        try:
-            loaded = json.loads(metrics.read_text())
-        except (OSError, ValueError):
-            loaded = {}
-        doc = loaded if isinstance(loaded, dict) else {}
-    return scenario, record, doc
 
 
 def _new_figure() -> Figure:
