@@ -30,6 +30,7 @@ COMMANDS = {
     "plot": "launch.view_cmd",
     "sweep": "launch.sweep_cmd",
     "merge": "launch.merge",
+    "export": "launch.export_cmd",
     "generate": "launch.generate_cmd",
 }
 

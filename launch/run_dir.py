@@ -35,6 +35,7 @@ RUN_FILES = (
     "scenario.toml",
     "observer.json",
     "processes.json",
+    "run.mcap",  # `flotilla export --mcap`: made from the results, stale with new ones
 )
 MERGE_FILES = (METRICS_JSON, TRAJECTORY_CSV, *FIGURES)  # and recording.rrd if it makes one
 MONTE_CARLO_FILES = ("monte_carlo.json",)
