@@ -314,6 +314,14 @@ def declare_state_publisher(
     )
 
 
+def declare_view_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """Publisher for a view of the fleet (the ROS 2 topics): DROP, and below the fleet's own
+    traffic, so that a slow viewer never holds back the observer or a vessel."""
+    return session.declare_publisher(
+        key, congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.DATA_LOW
+    )
+
+
 def has_subscribers(publisher: zenoh.Publisher) -> bool:
     """Whether any subscriber (local or on a linked session) currently matches ``publisher``."""
     # The 1.10 stub types matching_status as bool, but it returns a MatchingStatus object, which

@@ -9,7 +9,9 @@ Every process of a secure run is identified by the common name of its TLS certif
   neighbour from a late one: who is up is no secret inside the fleet);
 * the observer only subscribes (every telemetry, every alive token) and declares its own token;
 * the launcher alone puts the start time; it subscribes to every progress and alive token;
-* a router (``--zenoh router``) relays what the others may send and receive.
+* a router (``--zenoh router``) relays what the others may send and receive;
+* with the ROS 2 view (``ros2``), the observer also puts the view's topics and a ROS 2 bridge
+  (subject ``ros2``, e.g. zenoh-bridge-ros2dds) may subscribe to them, and to nothing else.
 
 The result is the ``access_control`` section of a Zenoh config, default deny, enforced by the
 process that *receives* a message (ingress) and by the one that sends it (egress): a peer holding
@@ -25,10 +27,12 @@ from typing import Any
 
 from common import keys
 from common.graph import LEADER, Formation
+from common.ros2_topics import topic_patterns
 
 LAUNCHER = "launcher"
 OBSERVER = "observer"
 ROUTER = "router"
+ROS2 = "ros2"
 
 
 def subject(vessel: int) -> str:
@@ -48,10 +52,15 @@ class Grant:
 
 
 def grants(
-    formation: Formation, fleet: str, observed: bool = True, router: bool = False
+    formation: Formation,
+    fleet: str,
+    observed: bool = True,
+    router: bool = False,
+    ros2: bool = False,
 ) -> list[Grant]:
     """One grant per process of the fleet: its vessels, the launcher, the observer (if
-    ``observed``) and the router (if ``router``: vessels as its clients)."""
+    ``observed``), the router (if ``router``: vessels as its clients) and a ROS 2 bridge (if
+    ``ros2``: the observer publishes the ROS 2 view)."""
     every_alive = keys.alive_key(fleet, "*")
     out = []
     for v in formation.order:
@@ -80,15 +89,19 @@ def grants(
             watch=(every_alive, keys.observer_key(fleet)),
         )
     )
-    if observed:
+    view = tuple(keys.ros2_key(fleet, t) for t in topic_patterns()) if ros2 else ()
+    if observed or ros2:
         out.append(
             Grant(
                 OBSERVER,
+                put=view,
                 token=(keys.observer_key(fleet),),
                 subscribe=(keys.telemetry_key(fleet, "*"),),
                 watch=(every_alive,),
             )
         )
+    if ros2:
+        out.append(Grant(ROS2, subscribe=view))
     if router:
         # A router relays: on the link to it, everything the fleet sends in either direction.
         # Its own ingress rules (the grants above, per client) are what hold each vessel to

@@ -5,6 +5,8 @@ flotilla/<fleet>/<id>/telemetry  the same messages for observers (never flow-con
 flotilla/<fleet>/<id>/progress   lockstep flow control: the last step the vessel consumed
 flotilla/<fleet>/<id>/alive      liveliness token while the vessel process runs
 flotilla/<fleet>/start           realtime: the wall-clock start time, from the launcher
+flotilla/<fleet>/ros2/<topic>    the observer's ROS 2 view (common/ros2_view.py): a ROS topic
+                                 name as zenoh-bridge-ros2dds maps it, under this prefix
 """
 
 from __future__ import annotations
@@ -48,3 +50,14 @@ def observer_key(fleet: str) -> str:
 def vessel_of(key: str) -> int:
     """The vessel id in a fleet key (`flotilla/<fleet>/<id>/...`)."""
     return int(key.split("/")[2])
+
+
+def ros2_prefix(fleet: str) -> str:
+    """The prefix of the ROS 2 view's keys: a bridge with this Zenoh `namespace` sees the topic
+    /vessel_3/odom on the key <prefix>/vessel_3/odom."""
+    return f"{PREFIX}/{fleet}/ros2"
+
+
+def ros2_key(fleet: str, topic: str) -> str:
+    """The key of a ROS 2 topic (`/vessel_3/odom`) in the fleet's view."""
+    return ros2_prefix(fleet) + topic

@@ -38,24 +38,16 @@ from common.formation_schedule import FormationSchedule
 from common.graph import Formation
 from common.metrics import edge_errors
 from common.record import RunRecord
-
-MAP_FRAME = "map"
-TF_TOPIC = "/tf"
-ODOM, SLOT, ERRORS = "odom", "slot", "formation_errors"
-VESSEL_TOPICS = {ODOM: m.ODOMETRY, SLOT: m.POSE_STAMPED, ERRORS: m.FLOAT64_MULTI_ARRAY}
-ERROR_ROW = "x,y,heading,distance"
-
-
-def namespace(vessel: int) -> str:
-    return f"vessel_{vessel}"
-
-
-def base_link(vessel: int) -> str:
-    return f"{namespace(vessel)}/base_link"
-
-
-def topic(vessel: int, name: str) -> str:
-    return f"/{namespace(vessel)}/{name}"
+from common.ros2_topics import (
+    ERROR_ROW,
+    ERRORS,
+    MAP_FRAME,
+    ODOM,
+    SLOT,
+    TF_TOPIC,
+    base_link,
+    topic,
+)
 
 
 class Ros2Message(NamedTuple):
@@ -63,16 +55,6 @@ class Ros2Message(NamedTuple):
     type_name: str
     stamp_ns: int  # the header's stamp, in ns of simulated time
     data: bytes  # CDR, with its encapsulation header
-
-
-def topics(formation: Formation) -> dict[str, str]:
-    """Every topic of a fleet and its type."""
-    out = {TF_TOPIC: m.TF_MESSAGE}
-    for v in formation.vessels:
-        for name, type_name in VESSEL_TOPICS.items():
-            if name == ODOM or v in formation.followers:
-                out[topic(v, name)] = type_name
-    return out
 
 
 class FleetView:

@@ -21,7 +21,7 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import NameOID
 
-from common import access
+from common import access, keys
 from common.graph import Formation
 
 CA_FILE = "ca.pem"
@@ -160,18 +160,22 @@ def write_fleet(
     router: bool = False,
     hosts: dict[str, str] | None = None,
     files_at: Path | None = None,
+    ros2: bool = False,
 ) -> dict[str, Credentials]:
     """Make ``directory`` (0700, must not exist) with the CA and every process's files.
 
     ``hosts`` maps a subject (``access.subject(v)``, ``"launcher"``, ``"observer"``, ...) to the
     address its peers dial; absent ones are on loopback. ``files_at`` is where the configs say
     the files are (default ``directory``): where they will be installed on the hosts.
+    ``ros2`` adds the ROS 2 view's rights and a ``ros2`` subject, whose config is a ROS 2
+    bridge's (zenoh-bridge-ros2dds ``-c``): its Zenoh ``namespace`` is the view's prefix, so
+    that the bridge's ROS topic /vessel_3/odom is the view's key.
     Returns the credentials by subject.
     """
     at = (files_at or directory).absolute()
     directory.mkdir(mode=0o700, parents=False, exist_ok=False)
     os.chmod(directory, 0o700)  # whatever the umask
-    fleet_grants = access.grants(formation, fleet, observed, router)
+    fleet_grants = access.grants(formation, fleet, observed, router, ros2)
     ca = Authority()
     (directory / CA_FILE).write_bytes(_cert_pem(ca.cert))
     out = {}
@@ -184,7 +188,10 @@ def write_fleet(
         acl = access.access_control(
             fleet_grants, access.linked(formation, fleet_grants, g.subject)
         )
-        config.write_text(json.dumps(zenoh_config(at, g.subject, acl), indent=1) + "\n")
+        doc = zenoh_config(at, g.subject, acl)
+        if g.subject == access.ROS2:
+            doc["namespace"] = keys.ros2_prefix(fleet)
+        config.write_text(json.dumps(doc, indent=1) + "\n")
         os.chmod(config, 0o600)
         out[g.subject] = Credentials(g.subject, config)
     return out

@@ -17,7 +17,8 @@ from typing import Any
 
 from agents import atomic_file
 from common import ros2_msgs
-from common.ros2_view import FleetView, topics
+from common.ros2_topics import topics
+from common.ros2_view import FleetView
 from launch.errors import UsageError
 from launch.saved_run import read_run
 

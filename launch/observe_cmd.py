@@ -30,6 +30,12 @@ def add_parser(sub: Any) -> None:
         metavar="URL",
         help="a viewer's gRPC address, e.g. rerun+http://127.0.0.1:9876/proxy",
     )
+    p.add_argument(
+        "--ros2",
+        action="store_true",
+        help="also publish the fleet as ROS 2 messages (nav_msgs/Odometry, ...) on "
+        "flotilla/<fleet>/ros2/<topic>, for zenoh-bridge-ros2dds (README, With ROS 2)",
+    )
     p.add_argument("--exit-with-parent", type=count(1, MAX_PID), default=None,
                    help=argparse.SUPPRESS)
     transport.add_zenoh_arguments(p)
@@ -55,6 +61,7 @@ def run(args: argparse.Namespace) -> int:
                 zenoh,
                 args.connect_viewer,
                 args.exit_with_parent,
+                args.ros2,
             )
         )
     except transport.TransportError as exc:

@@ -25,6 +25,7 @@ from common import access, keys
 from common.config import Scenario
 from common.graph import LEADER
 from common.messages import MessageError, decode_progress, encode_float
+from launch import ros2_live
 from launch.credentials import Credentials, write_fleet
 from launch.errors import UsageError
 from launch.merge import MISSES_WARN, merge_run, report
@@ -111,6 +112,7 @@ def add_parser(sub: Any) -> None:
     )
     add_schedule_argument(p)
     add_network_arguments(p)
+    ros2_live.add_argument(p)
     p.set_defaults(handler=run)
 
 
@@ -167,13 +169,14 @@ class Launch:
     recording: bool = True
     secure: bool = True
     credentials: dict[str, Credentials] = field(default_factory=dict)
+    ros2: bool = False
 
     @property
     def observed(self) -> bool:
         """Whether an observer process runs: in realtime, to record; in lockstep, only to feed a
         live viewer (the recording is made from the logs at the end)."""
         wants_view = self.viewer_kind != "none" or self.viewer_url is not None
-        return self.recording and (self.clock == "realtime" or wants_view)
+        return self.recording and (self.clock == "realtime" or wants_view or self.ros2)
     lock: threading.Lock = field(default_factory=threading.Lock)
     started: float = field(default_factory=time.time)
     stop_signal: int | None = None
@@ -287,6 +290,7 @@ def run(args: argparse.Namespace) -> int:
     if args.no_recording and (args.viewer not in (None, "none") or args.connect_viewer):
         raise UsageError("--no-recording runs no observer, so there is nothing to view: "
                          "leave out --viewer and --connect-viewer")
+    ros2_live.check(args)
     out: Path = args.out or Path("runs") / scenario.name
     # the vessels' logs append: an earlier run's are removed (with --force), never mixed in
     claim(out, RUN_FILES, args.force, vessels=True, source=resolve(args.scenario))
@@ -302,6 +306,7 @@ def run(args: argparse.Namespace) -> int:
     launch.viewer_url = args.connect_viewer
     launch.plot = args.plot
     launch.secure = not args.insecure
+    launch.ros2 = args.ros2
     if args.insecure:
         print(
             "flotilla run: WARNING: --insecure: plain TCP, no authentication, no access "
@@ -322,7 +327,8 @@ def run(args: argparse.Namespace) -> int:
             shutil.rmtree(secrets, ignore_errors=True)  # a killed run's: its CA is worthless
             try:
                 launch.credentials = write_fleet(
-                    secrets, scenario.formation, fleet, launch.observed, args.zenoh == "router"
+                    secrets, scenario.formation, fleet, launch.observed, args.zenoh == "router",
+                    ros2=launch.ros2,
                 )
             except OSError as exc:  # e.g. a DIR/.secrets left that is not ours to remove
                 raise UsageError(
@@ -449,6 +455,10 @@ def _start_observer(launch: Launch, zenoh_argv: list[str]) -> None:
     ]
     if launch.viewer_url is not None:
         argv += ["--connect-viewer", launch.viewer_url]
+    if launch.ros2:
+        argv.append("--ros2")
+        secrets = launch.out / SECRETS if launch.secure else None
+        print(ros2_live.notice(launch.fleet, zenoh_argv, secrets), file=sys.stderr, flush=True)
     child = launch.spawn("observer", None, argv)
     deadline = time.monotonic() + OBSERVER_UP_TIMEOUT_S
     while not launch.observer_up:

@@ -30,8 +30,9 @@ from agents import atomic_file, transport
 from common import keys
 from common.config import Scenario
 from common.messages import MessageError, decode_batch
-from common.record import RecordBuilder
+from common.record import RecordBuilder, RunRecord
 from observer.rerun_log import FleetLogger, close_recording, open_recording
+from observer.ros2_bridge import Ros2Bridge
 
 TAKE_EVERY_S = 0.1
 RECORDING = "recording.rrd"
@@ -54,13 +55,14 @@ class Ingest:
         except MessageError:
             self.bad += 1
 
-    def log(self) -> None:
-        """Log what has arrived since the last call."""
+    def log(self) -> RunRecord:
+        """Log what has arrived since the last call; return it."""
         block = self.builder.take()
         if len(block):
             self.logger.log(block)
             latest = np.where(block.present, block.steps[:, None], -1).max(axis=0)
             np.maximum(self.last_step, latest, out=self.last_step)
+        return block
 
     def complete(self) -> bool:
         """Every vessel's last step has been seen."""
@@ -83,6 +85,7 @@ class ObserverOptions:
     zenoh: transport.ZenohOptions
     viewer_url: str | None = None
     exit_with_parent: int | None = None
+    ros2: bool = False  # publish the ROS 2 view (observer/ros2_bridge.py)
 
 
 def observe(o: ObserverOptions) -> int:
@@ -104,11 +107,16 @@ def observe(o: ObserverOptions) -> int:
     logger = open_recording(o.scenario, o.out / RECORDING, o.viewer_url)
     ingest = Ingest(o.scenario, logger)
     inbox: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+    bridge: Ros2Bridge | None = None
     try:
         with transport.session_scope(o.zenoh) as session:
             transport.subscribe(
                 session, keys.telemetry_key(o.fleet, "*"), lambda _k, payload: inbox.put(payload)
             )
+            if o.ros2:
+                bridge = Ros2Bridge(session, o.scenario, o.fleet)
+                print(f"observer: ROS 2 view on {keys.ros2_prefix(o.fleet)}/<topic>",
+                      file=sys.stderr, flush=True)
             token = transport.declare_token(session, keys.observer_key(o.fleet))
             # woken every TAKE_EVERY_S, not by every payload: at 100 vessels a wake-up per
             # payload (thread switch, GIL hand-over) cost more than decoding it
@@ -116,7 +124,9 @@ def observe(o: ObserverOptions) -> int:
             while not stop.wait(max(0.0, next_log - time.monotonic())):
                 next_log = time.monotonic() + TAKE_EVERY_S
                 _drain(inbox, ingest)
-                ingest.log()
+                block = ingest.log()
+                if bridge is not None and len(block):
+                    bridge.publish(block)
                 if ingest.complete():
                     break
             token.undeclare()
@@ -128,6 +138,7 @@ def observe(o: ObserverOptions) -> int:
         usage = resource.getrusage(resource.RUSAGE_SELF)
         doc = {
             **ingest.summary(o.viewer_url),
+            **({"ros2_published": bridge.published} if bridge is not None else {}),
             "cpu_s": round(usage.ru_utime + usage.ru_stime, 3),
             "max_rss_mb": round(usage.ru_maxrss / 1024, 1),
         }

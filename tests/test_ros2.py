@@ -18,7 +18,8 @@ from common.config import Scenario
 from common.messages import StateMessage
 from common.metrics import edge_series
 from common.record import record_of
-from common.ros2_view import FleetView, base_link, topics
+from common.ros2_topics import base_link, topics
+from common.ros2_view import FleetView
 from launch.results import read_record
 from tests.cli_helpers import flotilla, variant
 
@@ -222,3 +223,86 @@ def test_export_bad_input(tmp_path: Path) -> None:
     r = flotilla("export", str(tmp_path))
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "--mcap" in r.stderr
     assert not (tmp_path / "run.mcap").exists()
+
+
+def test_the_ros2_view_is_granted_to_the_observer_and_a_bridge_only(paper: Scenario) -> None:
+    from common import access
+
+    plain = {g.subject: g for g in access.grants(paper.formation, "f")}
+    assert access.ROS2 not in plain and plain[access.OBSERVER].put == ()
+    by = {g.subject: g for g in access.grants(paper.formation, "f", ros2=True)}
+    view = ("flotilla/f/ros2/*/odom", "flotilla/f/ros2/*/slot",
+            "flotilla/f/ros2/*/formation_errors", "flotilla/f/ros2/tf")
+    assert by[access.OBSERVER].put == view
+    assert by[access.ROS2] == access.Grant(access.ROS2, subscribe=view)
+    for v in paper.formation.vessels:  # the vessels are as they were
+        assert by[access.subject(v)] == plain[access.subject(v)]
+    # without an observer for the recording, the view still has one
+    assert access.OBSERVER in {g.subject for g in access.grants(paper.formation, "f", False,
+                                                                 ros2=True)}
+
+
+def test_run_ros2_without_an_observer_is_refused(tmp_path: Path) -> None:
+    r = flotilla("run", "paper", "--ros2", "--no-recording", "--out", str(tmp_path / "x"))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "--ros2" in r.stderr
+
+
+@pytest.mark.slow
+def test_a_secure_run_delivers_the_ros2_view_to_the_bridge_s_credentials(tmp_path: Path) -> None:
+    """`flotilla run --ros2`, secure: a Zenoh session with the run's `ros2` credentials (what a
+    zenoh-bridge-ros2dds would be given) at the endpoint the launcher names receives the ROS 2
+    topics on their plain names (its Zenoh namespace is the view's prefix); one with vessel 3's
+    credentials, at the same endpoint, receives nothing."""
+    import re
+    import subprocess
+    import sys
+    import threading
+
+    from agents import transport
+    from tests.cli_helpers import ROOT
+
+    path = variant(tmp_path, "paper", duration=4.0)
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "launch", "run", str(path), "--clock", "realtime", "--ros2",
+         "--out", str(out), "--quiet", "--viewer", "none"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    assert proc.stderr is not None
+    line = ""
+    for line in proc.stderr:
+        if line.startswith("ROS 2 view on"):
+            break
+    found = re.search(r"^ROS 2 view on (\S+)/<topic>: .* -e (\S+) -c (\S+)$", line.strip())
+    assert found, line
+    prefix, endpoint, config = found.group(1), found.group(2), Path(found.group(3))
+    assert config == out / ".secrets" / "ros2.json5"
+    rest: list[str] = []
+    drain = threading.Thread(target=lambda: rest.extend(proc.stderr or []), daemon=True)
+    drain.start()
+    got: list[tuple[str, bytes]] = []
+    stolen: list[tuple[str, bytes]] = []
+    bridge = transport.open_session(transport.ZenohOptions("peer", (), (endpoint,), config))
+    thief = transport.open_session(transport.ZenohOptions(
+        "peer", (), (endpoint,), out / ".secrets" / "vessel-3.json5"))
+    try:
+        for key in ("vessel_1/odom", "vessel_4/formation_errors", "tf"):
+            transport.subscribe(bridge, key, lambda k, p: got.append((str(k), p)))
+        for key in (f"{prefix}/vessel_1/odom", "vessel_1/odom", f"{prefix}/tf", "**"):
+            transport.subscribe(thief, key, lambda k, p: stolen.append((str(k), p)))
+        assert proc.wait(timeout=120) in (0, 1), "".join(rest)
+    finally:
+        bridge.close()
+        thief.close()
+    drain.join(5)
+    store = STORES[1]
+    odom = [store.deserialize_cdr(p, m.ODOMETRY) for k, p in got if k == "vessel_1/odom"]
+    tf = [store.deserialize_cdr(p, m.TF_MESSAGE) for k, p in got if k == "tf"]
+    errors = [p for k, p in got if k == "vessel_4/formation_errors"]
+    assert len(odom) > 10 and len(tf) > 10 and errors, {k for k, _ in got}
+    assert {o.child_frame_id for o in odom} == {"vessel_1/base_link"}
+    stamps = [o.header.stamp.sec + o.header.stamp.nanosec * 1e-9 for o in odom]
+    assert stamps == sorted(stamps) and stamps[-1] <= 4.0
+    assert all(math.isfinite(o.pose.pose.position.x) for o in odom)
+    assert stolen == []
+    assert not (out / ".secrets").exists()

@@ -1,0 +1,42 @@
+"""The observer's ROS 2 view: the fleet's telemetry republished as ROS 2 messages over Zenoh.
+
+Each block of telemetry the observer takes (every 0.1 s) goes out as the standard messages of
+common/ros2_view.py, CDR-encoded, one key per ROS topic under keys.ros2_prefix (the layout
+zenoh-bridge-ros2dds maps topics to). Only every LIVE_PERIOD_S of simulated time: a view for
+RViz and Foxglove, not a log (`flotilla export --mcap` has every step). A follower's slot and
+errors go out for a step once it and its in-neighbours are in the same block.
+
+Why in the observer and not in each vessel: the observer already receives every vessel's
+telemetry and is the one process allowed to see the whole fleet; publishing there needs one
+grant and no change to the vessels, whose 10 ms step stays free of the encoding and the extra
+puts (the costs: benchmarks/bench_ros2.py).
+"""
+
+from __future__ import annotations
+
+import zenoh
+
+from agents import transport
+from common import keys
+from common.config import Scenario
+from common.record import RunRecord
+from common.ros2_topics import topics
+from common.ros2_view import FleetView
+
+LIVE_PERIOD_S = 0.1
+
+
+class Ros2Bridge:
+    def __init__(self, session: zenoh.Session, scenario: Scenario, fleet: str) -> None:
+        self.view = FleetView(scenario.formation, scenario.schedule)
+        self.every = max(1, round(LIVE_PERIOD_S / scenario.dt))
+        self.publishers = {
+            t: transport.declare_view_publisher(session, keys.ros2_key(fleet, t))
+            for t in topics(scenario.formation)
+        }
+        self.published = 0
+
+    def publish(self, block: RunRecord) -> None:
+        for msg in self.view.messages(block, self.every):
+            self.publishers[msg.topic].put(msg.data)
+            self.published += 1
