@@ -53,6 +53,12 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--router", action="store_true", help="vessels are clients of a router (flotilla router)"
     )
+    p.add_argument(
+        "--ros2",
+        action="store_true",
+        help="the observer publishes the ROS 2 view (flotilla observe --ros2), and ros2.json5 "
+        "is the config of a zenoh-bridge-ros2dds that reads it",
+    )
     p.set_defaults(handler=run)
 
 
@@ -75,7 +81,8 @@ def run(args: argparse.Namespace) -> int:
         fleet = keys.check_fleet(args.fleet or scenario.name)
     except ValueError as exc:
         raise UsageError(f"--fleet: {exc}") from None
-    grants = access.grants(scenario.formation, fleet, not args.no_observer, args.router)
+    grants = access.grants(scenario.formation, fleet, not args.no_observer, args.router,
+                           args.ros2)
     known = {g.subject for g in grants}
     hosts = _hosts(args.host, known)
     if args.out.exists():
@@ -84,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--out {args.out}: no directory {args.out.parent}")
     creds = write_fleet(
         args.out, scenario.formation, fleet, not args.no_observer, args.router, hosts,
-        args.install_dir,
+        args.install_dir, ros2=args.ros2,
     )
     where = (args.install_dir or args.out).absolute()
     print(f"wrote {args.out}/: {CA_FILE} and, for each of {', '.join(sorted(creds))}:")
