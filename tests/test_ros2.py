@@ -134,6 +134,30 @@ def test_the_fleet_view_is_the_run(paper: Scenario, paper_rows: list[StateMessag
     assert len(msgs) == len(range(0, paper.steps + 1, 100)) * (1 + 5 + 2 * 4)
 
 
+def test_the_slots_and_errors_follow_a_formation_change() -> None:
+    from common.config import parse_scenario
+    from common.simulation import simulate
+    from tests.conftest import scenario_data
+
+    data = scenario_data("paper")
+    data.update(duration=3.0, formation_change=[
+        {"at_s": 1.0, "duration_s": 1.0, "slots": {"1": [0.0, 3.0], "2": [0.0, 6.0]}}])
+    sc = parse_scenario(data, "paper")
+    record = record_of(simulate(sc), sc.formation.vessels)
+    msgs = list(FleetView(sc.formation, sc.schedule).messages(record))
+    series = {s.name: s for s in edge_series(sc.formation, record, sc.schedule)}
+    store = STORES[1]
+    distance = [store.deserialize_cdr(x.data, m.FLOAT64_MULTI_ARRAY).data[3]
+                for x in msgs if x.topic == "/vessel_2/formation_errors"]
+    assert distance == series["2<-1"].position.tolist()
+    slot = [store.deserialize_cdr(x.data, m.POSE_STAMPED).pose.position
+            for x in msgs if x.topic == "/vessel_1/slot"]
+    leader = record.track.pose[:, record.track.column[0]]
+    # 1's only in-neighbour is the leader: its slot is the leader's position plus its own slot
+    assert (slot[0].x - leader[0, 0], slot[0].y - leader[0, 1]) == pytest.approx((3.0, 3.0))
+    assert (slot[-1].x - leader[-1, 0], slot[-1].y - leader[-1, 1]) == pytest.approx((0.0, 3.0))
+
+
 def read_mcap(path: Path) -> tuple[Any, dict[str, list[tuple[int, Any, bytes]]]]:
     out: dict[str, list[tuple[int, Any, bytes]]] = {}
     with path.open("rb") as f:
