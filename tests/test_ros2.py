@@ -272,7 +272,10 @@ def test_run_ros2_without_an_observer_is_refused(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_a_secure_run_delivers_the_ros2_view_to_the_bridge_s_credentials(tmp_path: Path) -> None:
+@pytest.mark.parametrize("zenoh", ["peer", "router"])
+def test_a_secure_run_delivers_the_ros2_view_to_the_bridge_s_credentials(
+    tmp_path: Path, zenoh: str
+) -> None:
     """`flotilla run --ros2`, secure: a Zenoh session with the run's `ros2` credentials (what a
     zenoh-bridge-ros2dds would be given) at the endpoint the launcher names receives the ROS 2
     topics on their plain names (its Zenoh namespace is the view's prefix); one with vessel 3's
@@ -289,7 +292,7 @@ def test_a_secure_run_delivers_the_ros2_view_to_the_bridge_s_credentials(tmp_pat
     out = tmp_path / "run"
     proc = subprocess.Popen(
         [sys.executable, "-m", "launch", "run", str(path), "--clock", "realtime", "--ros2",
-         "--out", str(out), "--quiet", "--viewer", "none"],
+         "--out", str(out), "--quiet", "--viewer", "none", "--zenoh", zenoh],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     assert proc.stderr is not None
