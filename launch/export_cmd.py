@@ -20,9 +20,8 @@ from common import ros2_msgs
 from common.ros2_topics import topics
 from common.ros2_view import FleetView
 from launch.errors import UsageError
+from launch.run_dir import RUN_MCAP
 from launch.saved_run import read_run
-
-RUN_MCAP = "run.mcap"
 
 
 def add_parser(sub: Any) -> None:

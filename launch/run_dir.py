@@ -24,6 +24,7 @@ from launch.errors import UsageError
 TRAJECTORY_CSV = "trajectory.csv"
 METRICS_JSON = "metrics.json"
 RECORDING_RRD = "recording.rrd"
+RUN_MCAP = "run.mcap"  # `flotilla export --mcap`
 FIGURES = ("errors.png", "paths.png")
 # every file `run` or `simulate` writes in DIR: a new run replaces them all, so that nothing of
 # an earlier run (an observer's summary, a process list) is left beside the new results
@@ -35,7 +36,7 @@ RUN_FILES = (
     "scenario.toml",
     "observer.json",
     "processes.json",
-    "run.mcap",  # `flotilla export --mcap`: made from the results, stale with new ones
+    RUN_MCAP,  # made from the results by `export`: stale beside new ones
 )
 MERGE_FILES = (METRICS_JSON, TRAJECTORY_CSV, *FIGURES)  # and recording.rrd if it makes one
 MONTE_CARLO_FILES = ("monte_carlo.json",)
