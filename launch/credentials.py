@@ -166,6 +166,7 @@ def write_fleet(
     hosts: dict[str, str] | None = None,
     files_at: Path | None = None,
     placement: Placement | None = None,
+    ros2: bool = False,
 ) -> dict[str, Credentials]:
     """Make ``directory`` (0700, must not exist) with the CA and every process's files.
 
@@ -175,11 +176,15 @@ def write_fleet(
     ``placement`` (a fleet file), every host gets a directory of its own, ``directory/<host>``,
     holding the CA's certificate and only its own processes' keys, so that each host is given
     its own secrets and no other's; ``files_at`` is then where each host installs its directory.
+    ``ros2`` adds the ROS 2 view's rights and a ``ros2`` subject, whose config is a ROS 2
+    bridge's (zenoh-bridge-ros2dds ``-c``): its Zenoh ``namespace`` is the view's prefix, so
+    that the bridge's ROS topic /vessel_3/odom is the view's key (across hosts, its files are
+    in the coordinator's directory).
     Returns the credentials by subject.
     """
     directory.mkdir(mode=0o700, parents=False, exist_ok=False)
     os.chmod(directory, 0o700)  # whatever the umask
-    fleet_grants = access.grants(formation, fleet, observed, router)
+    fleet_grants = access.grants(formation, fleet, observed, router, ros2)
     addresses = placement.addresses() if placement is not None else (hosts or {})
     ca = Authority()
     homes: dict[str, tuple[Path, Path]] = {}  # subject: (its directory here, there)
@@ -193,6 +198,8 @@ def write_fleet(
             here.mkdir(mode=0o700)
             there = (files_at or here).absolute()
             homes |= dict.fromkeys(placement.subjects_on(host), (here, there))
+        if ros2:
+            homes[access.ROS2] = homes[access.LAUNCHER]  # the coordinator's
     for here in {h for h, _ in homes.values()}:
         (here / CA_FILE).write_bytes(_cert_pem(ca.cert))
     out = {}
@@ -208,7 +215,10 @@ def write_fleet(
         acl = access.access_control(
             fleet_grants, access.linked(formation, fleet_grants, g.subject)
         )
-        config.write_text(json.dumps(zenoh_config(there, g.subject, acl), indent=1) + "\n")
+        doc = zenoh_config(there, g.subject, acl)
+        if g.subject == access.ROS2:
+            doc["namespace"] = keys.ros2_prefix(fleet)
+        config.write_text(json.dumps(doc, indent=1) + "\n")
         os.chmod(config, 0o600)
         out[g.subject] = Credentials(g.subject, config)
     return out

@@ -63,6 +63,12 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--router", action="store_true", help="vessels are clients of a router (flotilla router)"
     )
+    p.add_argument(
+        "--ros2",
+        action="store_true",
+        help="the observer publishes the ROS 2 view (flotilla observe --ros2), and ros2.json5 "
+        "is the config of a zenoh-bridge-ros2dds that reads it",
+    )
     p.set_defaults(handler=run)
 
 
@@ -94,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--fleet: {exc}") from None
     observed = placement.observer if placement else not args.no_observer
     router = placement.zenoh == "router" if placement else args.router
-    grants = access.grants(scenario.formation, fleet, observed, router)
+    grants = access.grants(scenario.formation, fleet, observed, router, args.ros2)
     known = {g.subject for g in grants}
     hosts = _hosts(args.host, known)
     if args.out.exists():
@@ -103,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--out {args.out}: no directory {args.out.parent}")
     creds = write_fleet(
         args.out, scenario.formation, fleet, observed, router, hosts, args.install_dir,
-        placement,
+        placement, ros2=args.ros2,
     )
     if placement is not None:
         _print_hosts(args, placement, fleet)

@@ -29,6 +29,7 @@ from common.config import Scenario
 from common.graph import LEADER
 from common.messages import MessageError, decode_progress, encode_float
 from common.placement import ZENOH_MODES, Placement, one_host, peer_links
+from launch import ros2_live
 from launch.credentials import (
     Credentials,
     CredentialsError,
@@ -140,6 +141,7 @@ def add_parser(sub: Any) -> None:
     )
     add_schedule_argument(p)
     add_network_arguments(p)
+    ros2_live.add_argument(p)
     p.set_defaults(handler=run)
 
 
@@ -196,6 +198,7 @@ class Launch:
     recording: bool = True
     secure: bool = True
     credentials: dict[str, Credentials] = field(default_factory=dict)
+    ros2: bool = False
     placement: Placement | None = None  # None until _run: one host, ports drawn free
     host: str = "local"  # which host of the placement this launcher runs
 
@@ -217,7 +220,9 @@ class Launch:
         live viewer (the recording is made from the logs at the end)."""
         wants_view = self.viewer_kind != "none" or self.viewer_url is not None
         placed_here = self.coordinator and (self.placement is None or self.placement.observer)
-        return placed_here and self.recording and (self.clock == "realtime" or wants_view)
+        return placed_here and self.recording and (
+            self.clock == "realtime" or wants_view or self.ros2
+        )
     lock: threading.Lock = field(default_factory=threading.Lock)
     started: float = field(default_factory=time.time)
     stop_signal: int | None = None
@@ -340,6 +345,7 @@ def run(args: argparse.Namespace) -> int:
     if args.no_recording and (args.viewer not in (None, "none") or args.connect_viewer):
         raise UsageError("--no-recording runs no observer, so there is nothing to view: "
                          "leave out --viewer and --connect-viewer")
+    ros2_live.check(args)
     out: Path = args.out or Path("runs") / scenario.name
     # the vessels' logs append: an earlier run's are removed (with --force), never mixed in
     claim(out, RUN_FILES, args.force, vessels=True, source=resolve(args.scenario))
@@ -358,6 +364,7 @@ def run(args: argparse.Namespace) -> int:
     launch.secure = not args.insecure
     launch.host = host
     launch.placement = placement
+    launch.ros2 = args.ros2
     if args.insecure:
         print(
             "flotilla run: WARNING: --insecure: plain TCP, no authentication, no access "
@@ -388,12 +395,18 @@ def run(args: argparse.Namespace) -> int:
                 launch.credentials = host_credentials(args.keys, placement, host, fleet)
             except CredentialsError as exc:
                 raise UsageError(str(exc)) from None
+            if launch.ros2 and launch.coordinator and not (args.keys / "ros2.json5").exists():
+                raise UsageError(
+                    f"--ros2: {args.keys} has no ROS 2 view's credentials: make the keys with "
+                    "`flotilla keys --hosts FILE --ros2`"
+                )
         elif launch.secure:
             shutil.rmtree(secrets, ignore_errors=True)  # a killed run's: its CA is worthless
             made_secrets = True
             try:
                 launch.credentials = write_fleet(
-                    secrets, scenario.formation, fleet, launch.observed, zenoh_mode == "router"
+                    secrets, scenario.formation, fleet, launch.observed, zenoh_mode == "router",
+                    ros2=launch.ros2,
                 )
             except OSError as exc:  # e.g. a DIR/.secrets left that is not ours to remove
                 raise UsageError(
@@ -570,6 +583,12 @@ def _start_observer(launch: Launch, zenoh_argv: list[str]) -> None:
     ]
     if launch.viewer_url is not None:
         argv += ["--connect-viewer", launch.viewer_url]
+    if launch.ros2:
+        argv.append("--ros2")
+        # one host: DIR/.secrets; across hosts: the coordinator's --keys directory
+        secrets = launch.config_file(access.LAUNCHER)
+        secrets = secrets.parent if secrets is not None else None
+        print(ros2_live.notice(launch.fleet, zenoh_argv, secrets), file=sys.stderr, flush=True)
     child = launch.spawn("observer", None, argv)
     deadline = time.monotonic() + OBSERVER_UP_TIMEOUT_S
     while not launch.observer_up:
