@@ -33,6 +33,7 @@ import os
 import random
 import re
 import socket
+import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -266,7 +267,23 @@ def session_scope(opts: ZenohOptions) -> Iterator[zenoh.Session]:
     try:
         yield session
     finally:
+        close_session(session)
+
+
+def close_session(session: zenoh.Session) -> None:
+    """Close a session; one whose close times out is left to the process's exit.
+
+    Zenoh's close waits for each link's send task, and a task stuck writing to a TCP socket
+    whose peer is gone stays stuck until the kernel gives the connection up (tcp_retries2,
+    minutes by default; seen after 30 % loss both ways on a link, tests/fleet_lab.py). By then
+    the process's work is done and written: failing its exit on that would only turn a
+    finished vessel into a failed one.
+    """
+    try:
         session.close()
+    except zenoh.ZError as e:
+        print(f"warning: the Zenoh session did not close in time ({_clean(e)}); exiting anyway",
+              file=sys.stderr, flush=True)
 
 
 def ephemeral_ports() -> tuple[int, int]:

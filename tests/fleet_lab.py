@@ -174,6 +174,17 @@ def tune_tcp_for_loss(lab: Lab) -> None:
             )
 
 
+def tune_tcp_for_cuts(lab: Lab) -> None:
+    """What the README advises where links can be cut for longer than Zenoh's lease, on every
+    host: TCP gives a dead connection up after 5 retransmissions (`sysctl
+    net.ipv4.tcp_retries2=5`, about 6 s from the kernel's 200 ms minimum RTO; the default 15
+    takes some 15 minutes). A Zenoh peer whose send task is stuck on such a socket cannot end
+    the expired session, and merges the peer's reconnection into it (eclipse-zenoh/zenoh#1886,
+    #2806): nothing flows until TCP gives up or retransmits again."""
+    for h in lab.hosts.values():
+        lab.run(h.name, ["sysctl", "-qw", "net.ipv4.tcp_retries2=5"])
+
+
 Link = tuple[int, int]  # (follower, neighbour)
 Play = Callable[["LabFleet", float, dict[str, float]], None]
 
@@ -343,10 +354,14 @@ CASES = {
         *_delay_cases(),
         Case("cut host 1 for 3 s", 20.0, during=cut(host_name(1), 6.0, 3.0),
              watch=((1, 0), (2, 1))),
-        Case("cut host 1 for 15 s (lease 10 s)", 32.0, during=cut(host_name(1), 6.0, 15.0),
+        Case("cut host 1 for 15 s (lease 10 s)", 45.0, during=cut(host_name(1), 6.0, 15.0),
+             watch=((1, 0), (2, 1))),
+        Case("cut host 1 for 15 s (lease 10 s), tcp_retries2 5", 45.0,
+             before=tune_tcp_for_cuts, during=cut(host_name(1), 6.0, 15.0),
              watch=((1, 0), (2, 1))),
         Case("cut host 1 for 5 s, lease 2 s", 30.0, lease_ms=2000,
              during=cut(host_name(1), 6.0, 5.0), watch=((1, 0), (2, 1))),
+        Case("leader's host at 640 kbit/s", before=_thin(640)),
         Case("leader's host at 320 kbit/s", before=_thin(320)),
         Case("leader's host at 160 kbit/s", before=_thin(160)),
         Case("partition {0,1} | {2,3,4} for 3 s", 20.0,
