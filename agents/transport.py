@@ -114,30 +114,6 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--config", "-c", dest="config", metavar="FILE", type=str, help="A configuration file."
     )
-    parser.add_argument(
-        "--lease-ms",
-        dest="lease_ms",
-        type=lease_ms,
-        default=None,
-        metavar="MS",
-        help="Zenoh session lease: a link silent for this long is closed (and redialled); "
-        "default 10000",
-    )
-
-
-def lease_ms(text: str) -> int:
-    """A lease in ms, within common.placement's bounds (argparse type)."""
-    from common.placement import MAX_LEASE_MS, MIN_LEASE_MS
-
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected whole milliseconds, got {text!r}") from None
-    if not MIN_LEASE_MS <= value <= MAX_LEASE_MS:
-        raise argparse.ArgumentTypeError(
-            f"{value} is outside [{MIN_LEASE_MS}, {MAX_LEASE_MS}] ms"
-        )
-    return value
 
 
 def options_from_args(ns: argparse.Namespace) -> ZenohOptions:

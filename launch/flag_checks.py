@@ -120,3 +120,18 @@ def _path_type(problem_of: Callable[[Path], str | None]) -> Callable[[str], Path
 
 out_dir = _path_type(dir_problem)  # argparse types for --out
 out_file = _path_type(file_problem)
+
+
+def add_lease_argument(p: argparse.ArgumentParser) -> None:
+    """--lease-ms, for a process of a fleet file with `lease_ms` (the launcher passes it on)."""
+    from common.placement import MAX_LEASE_MS, MIN_LEASE_MS
+
+    p.add_argument(
+        "--lease-ms",
+        dest="lease_ms",
+        type=count(MIN_LEASE_MS, MAX_LEASE_MS),
+        default=None,
+        metavar="MS",
+        help="Zenoh session lease: a link silent for this long is closed (and redialled); "
+        "the same on every process of a fleet (default 10000)",
+    )

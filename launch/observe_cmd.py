@@ -9,7 +9,7 @@ from typing import Any
 
 from agents import transport
 from launch.errors import UsageError
-from launch.flag_checks import MAX_PID, count, out_dir
+from launch.flag_checks import MAX_PID, add_lease_argument, count, out_dir
 from launch.scenario_file import load_scenario
 
 
@@ -39,6 +39,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--exit-with-parent", type=count(1, MAX_PID), default=None,
                    help=argparse.SUPPRESS)
     transport.add_zenoh_arguments(p)
+    add_lease_argument(p)
     p.set_defaults(handler=run)
 
 

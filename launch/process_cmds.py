@@ -18,7 +18,7 @@ from common.graph import LEADER
 from common.schedule import SCHEDULES, phase
 from common.simulation import make_follower
 from launch.errors import UsageError
-from launch.flag_checks import MAX_PID, count, out_dir, start_time
+from launch.flag_checks import MAX_PID, add_lease_argument, count, out_dir, start_time
 from launch.network_args import add_network_arguments, apply_network_arguments
 from launch.run_dir import add_force_argument, claim_vessel_log
 from launch.scenario_file import load_scenario
@@ -66,6 +66,7 @@ def _common_arguments(p: argparse.ArgumentParser) -> None:
     add_force_argument(p)
     add_schedule_argument(p)
     transport.add_zenoh_arguments(p)
+    add_lease_argument(p)
     add_network_arguments(p)
 
 
@@ -108,6 +109,7 @@ def add_parsers(sub: Any) -> None:
         "endpoint> exchange state through it. Runs until interrupted.",
     )
     transport.add_zenoh_arguments(p)
+    add_lease_argument(p)
     p.set_defaults(handler=run_router)
 
 

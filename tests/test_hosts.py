@@ -11,8 +11,10 @@ from benchmarks/bench_netfaults.py, with the same harness (tests/fleet_lab.py).
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -30,8 +32,8 @@ def lab() -> Iterator[Lab]:
         yield lab
 
 
-def _case(lab: Lab, tmp: Path, name: str) -> Outcome:
-    outcome = run_case(lab, tmp, CASES[name])
+def _case(lab: Lab, tmp: Path, name: str, **changes: Any) -> Outcome:
+    outcome = run_case(lab, tmp, dataclasses.replace(CASES[name], **changes))
     print(f"{name}: {outcome.row()}")
     return outcome
 
@@ -102,6 +104,9 @@ def test_a_cut_longer_than_the_lease_reconnects(lab: Lab, tmp_path: Path) -> Non
     dial again, and the fleet recovers once the link is back."""
     o = _case(lab, tmp_path, "cut host 1 for 5 s, lease 2 s")
     assert o.converged, o.row()
+    # the sessions did close: what was queued during the cut never came (a surviving session
+    # delivers it when the cable is back, some 5 s old, as the 3 s cut's does)
+    assert o.age()["max_ms"] < 3000, o.row()
     # Zenoh redials at most every 2 s (agents/transport.py CONNECT_RETRY), then a TLS handshake
     assert o.recovered_s is not None and o.recovered_s < 4.0, o.row()
 
@@ -109,7 +114,8 @@ def test_a_cut_longer_than_the_lease_reconnects(lab: Lab, tmp_path: Path) -> Non
 def test_a_thin_link_ages_the_messages(lab: Lab, tmp_path: Path) -> None:
     """The leader's host sends through a 160 kbit/s tbf, less than its state streams need: the
     queue fills and its links' messages age, while the other links' do not."""
-    o = _case(lab, tmp_path, "leader's host at 160 kbit/s")
+    # ages only: 10 s of the benchmark's 20 s row are enough to see them
+    o = _case(lab, tmp_path, "leader's host at 160 kbit/s", duration=10.0)
     assert o.age()["p50_ms"] > 20, o.metrics["links"]
     assert o.age((4, 2))["p50_ms"] < 20, o.metrics["links"]
 

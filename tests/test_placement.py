@@ -159,3 +159,11 @@ def test_keys_per_host_prints_each_host_s_command(tmp_path: Path) -> None:
     assert "vessel-3 tls/10.0.0.2:17013" in r.stdout
     r = flotilla("keys", "paper", "--hosts", str(fleet), "--router", "--out", str(tmp_path / "j"))
     assert r.returncode == 2 and "the fleet file says it" in r.stderr
+
+
+def test_the_lease_reaches_zenoh_s_config() -> None:
+    from agents.transport import ZenohOptions, build_config
+
+    config = build_config(ZenohOptions(lease_ms=2000))
+    assert json.loads(config.get_json("transport/link/tx/lease")) == 2000
+    assert json.loads(build_config(ZenohOptions()).get_json("transport/link/tx/lease")) == 10000

@@ -72,15 +72,16 @@ def test_the_papers_hybrid_law_leaves_the_lateral_error_on_a_straight_line() -> 
     assert max(lateral) > 1.0
 
 
-def test_two_hundred_random_starts_on_a_straight_line_all_converge() -> None:
+def test_a_hundred_random_starts_on_a_straight_line_all_converge() -> None:
     """Monte Carlo on the straight leader path: positions anywhere in a 10 m box around the
-    slots, headings within +-1 rad of the path's."""
+    slots, headings within +-1 rad of the path's (a hundred draws: 200 all converged too, at
+    twice the minute of the suite's time)."""
     sc = parse_scenario(scenario_data("straight_line"))
     box = PoseBox(-5.0, 5.0, -5.0, 5.0, -1.0, 1.0)
-    draws = draw_initial_poses(sorted(sc.followers), box, seed=9, draws=200)
+    draws = draw_initial_poses(sorted(sc.followers), box, seed=9, draws=100)
     with ProcessPoolExecutor(max_workers=2) as pool:
         results = list(pool.map(_converges, [with_initial_poses(sc, d) for d in draws]))
-    assert sum(results) == 200
+    assert sum(results) == 100
 
 
 DISTURBANCES = [
