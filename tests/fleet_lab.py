@@ -39,6 +39,7 @@ class LabFleet:
     clock: str = "realtime"
     secure: bool = True
     lease_ms: int | None = None
+    zenoh: str = "peer"
     launchers: dict[str, subprocess.Popen[str]] = field(default_factory=dict)
     started_wall: float | None = None
 
@@ -53,6 +54,8 @@ class LabFleet:
         }
         if self.lease_ms is not None:
             doc["lease_ms"] = self.lease_ms
+        if self.zenoh != "peer":
+            doc["zenoh"] = self.zenoh
         self.fleet_file = self.work / "fleet.toml"
         self.fleet_file.write_text(to_toml(doc))
         self.keys = self.work / "keys"

@@ -38,9 +38,12 @@ def _case(lab: Lab, tmp: Path, name: str, **changes: Any) -> Outcome:
     return outcome
 
 
-def test_lockstep_across_hosts_equals_simulate(lab: Lab, tmp_path: Path) -> None:
+@pytest.mark.parametrize("zenoh", ["peer", "router"])
+def test_lockstep_across_hosts_equals_simulate(lab: Lab, tmp_path: Path, zenoh: str) -> None:
+    """Peer: the graph's links cross the hosts; router: every vessel a client of the router on
+    the coordinator, which the other hosts wait for."""
     scenario = variant(tmp_path, "paper", duration=4.0)
-    fleet = LabFleet(lab, scenario, VESSELS, tmp_path / "run", clock="lockstep")
+    fleet = LabFleet(lab, scenario, VESSELS, tmp_path / "run", clock="lockstep", zenoh=zenoh)
     fleet.start()
     codes = fleet.wait(timeout=120)
     assert all(c == 0 for c in codes.values()), f"{codes}\n{fleet.logs()}"
