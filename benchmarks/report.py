@@ -32,6 +32,7 @@ BENCHES: dict[str, tuple[list[str], str]] = {
     "results": (["bench_results.py"], "`simulate` with its results at 20, 100, 1,000 followers"),
     "observer": (["bench_observer.py", "--minutes", "2"], "the observer's cost per message"),
     "soak": (["bench_soak.py"], "ten minutes of realtime: memory and recording over time"),
+    "netfaults": (["bench_netfaults.py"], "real network faults between hosts (root: namespaces)"),
     "ros2": (["bench_ros2.py"], "the ROS 2 view and the MCAP export, per vessel-step"),
 }
 PACKAGES = ("eclipse-zenoh", "rerun-sdk", "numpy", "scipy", "msgpack", "pyarrow")

@@ -19,6 +19,7 @@ from typing import Any
 
 from launch.toml_text import to_toml
 from tests.cli_helpers import ROOT, flotilla, variant
+from tests.conftest import scenario_data
 from tests.netlab import Direction, Fault, Lab, interface_index
 
 PORT = 7447  # every host is its own network stack: the same port on each is no collision
@@ -205,6 +206,7 @@ class Case:
     name: str
     duration: float = 20.0  # settled by 11 s; the final error is the maximum of the last 5 s
     network: dict[str, Any] = field(default_factory=dict)  # the scenario's [network] changes
+    controller: dict[str, Any] = field(default_factory=dict)  # ... and [controller] changes
     lease_ms: int | None = None
     before: Callable[[Lab], None] | None = None
     during: Play | None = None
@@ -244,7 +246,9 @@ def run_case(lab: Lab, work: Path, case: Case) -> Outcome:
     """The paper's fleet across the lab's hosts (realtime, secure) under ``case``."""
     network: dict[str, Any] = {"compensate": False, **case.network}
     work.mkdir(parents=True, exist_ok=True)
-    scenario = variant(work, "paper", duration=case.duration, network=network)
+    controller = scenario_data("paper")["controller"] | case.controller
+    scenario = variant(work, "paper", duration=case.duration, network=network,
+                       controller=controller)
     fleet = LabFleet(lab, scenario, [0, 1, 2, 3, 4], work / "run", lease_ms=case.lease_ms)
     faults: list[Fault] = []
     if case.before is not None:
@@ -362,6 +366,9 @@ CASES = {
         Case("cut host 1 for 15 s (lease 10 s), tcp_retries2 5", 45.0,
              before=tune_tcp_for_cuts, during=cut(host_name(1), 6.0, 15.0),
              watch=((1, 0), (2, 1))),
+        Case("cut host 1 for 15 s (lease 10 s), tcp_retries2 5, headings wrapped", 45.0,
+             controller={"wrap_heading": True}, before=tune_tcp_for_cuts,
+             during=cut(host_name(1), 6.0, 15.0), watch=((1, 0), (2, 1))),
         Case("cut host 1 for 5 s, lease 2 s", 30.0, lease_ms=2000,
              during=cut(host_name(1), 6.0, 5.0), watch=((1, 0), (2, 1))),
         Case("leader's host at 640 kbit/s", before=_thin(640)),
