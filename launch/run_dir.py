@@ -38,7 +38,8 @@ RUN_FILES = (
     "processes.json",
     RUN_MCAP,  # made from the results by `export`: stale beside new ones
 )
-MERGE_FILES = (METRICS_JSON, TRAJECTORY_CSV, *FIGURES)  # and recording.rrd if it makes one
+# and recording.rrd if it makes one; an export of the results it replaces would be stale
+MERGE_FILES = (METRICS_JSON, TRAJECTORY_CSV, *FIGURES, RUN_MCAP)
 MONTE_CARLO_FILES = ("monte_carlo.json",)
 SWEEP_FILES = ("sweep.csv", "sweep.json", "sweep.md")
 VESSELS = "vessels"

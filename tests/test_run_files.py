@@ -412,3 +412,14 @@ def test_merge_never_crashes_on_any_bad_records(tmp_path_factory: pytest.TempPat
     pose = record.track.pose[record.track.present]
     assert np.all(np.isfinite(pose)) and np.all(np.abs(pose) <= ABSURD)
     assert record.present.sum() <= (sc.steps + 1) * len(sc.formation.vessels)
+
+
+def test_a_merge_removes_an_export_of_the_results_it_replaces(tmp_path: Path) -> None:
+    from launch.errors import UsageError
+    from launch.run_dir import MERGE_FILES, RUN_MCAP, claim
+
+    (tmp_path / RUN_MCAP).write_bytes(b"an export of an earlier merge")
+    with pytest.raises(UsageError, match=r"run\.mcap"):
+        claim(tmp_path, MERGE_FILES, force=False)
+    claim(tmp_path, MERGE_FILES, force=True)
+    assert not (tmp_path / RUN_MCAP).exists()
