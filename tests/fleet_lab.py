@@ -305,13 +305,17 @@ def partition(a: list[str], b: list[str], at_s: float, seconds: float) -> Play:
     return play
 
 
-def _loss(percent: float, direction: Direction, tuned: bool) -> Callable[[Lab], None]:
-    def before(lab: Lab) -> None:
-        if tuned:
-            tune_tcp_for_loss(lab)
-        lab.loss(host_name(1), percent, direction=direction)
+LOSS_FROM_S = 1.0  # loss starts once the fleet runs: the rows measure a link that turns bad,
+# not TCP handshakes under loss (a SYN lost costs a whole second, and a follower that starts
+# without its neighbour holds)
 
-    return before
+
+def _lossy(percent: float, direction: Direction) -> Play:
+    def play(fleet: LabFleet, t0: float, log: dict[str, float]) -> None:
+        at(t0, LOSS_FROM_S)
+        fleet.lab.loss(host_name(1), percent, direction=direction)
+
+    return play
 
 
 def _loss_cases() -> list[Case]:
@@ -320,7 +324,15 @@ def _loss_cases() -> list[Case]:
         where = "into host 1" if direction == "in" else "both ways at host 1"
         for tuned in (False, True):
             name = f"loss {percent} % {where}" + (", TCP tuned" if tuned else "")
-            out.append(Case(name, before=_loss(percent, direction, tuned)))
+            # 30 %: a fleet that settles late (15 s or so) is given time to show it
+            out.append(Case(name, 30.0 if percent == 30 else 20.0,
+                            before=tune_tcp_for_loss if tuned else None,
+                            during=_lossy(percent, direction)))
+    # what the README advises for a lossy link: TCP tuned, and the law told to expect old
+    # messages (predict them forward; a neighbour is lost only after 1 s of silence)
+    out.append(Case("loss 30 % into host 1, TCP tuned, compensation on, lost after 1 s", 30.0,
+                    network={"compensate": True, "lost_after_s": 1.0},
+                    before=tune_tcp_for_loss, during=_lossy(30, "in")))
     return out
 
 

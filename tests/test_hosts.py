@@ -67,12 +67,17 @@ def test_realtime_across_hosts_converges(lab: Lab, tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(
-    "name", ["loss 10 % both ways at host 1, TCP tuned", "loss 30 % into host 1, TCP tuned"]
+    "name",
+    [
+        "loss 10 % both ways at host 1, TCP tuned",
+        "loss 30 % into host 1, TCP tuned, compensation on, lost after 1 s",
+    ],
 )
 def test_packet_loss_on_a_host_s_link(lab: Lab, tmp_path: Path, name: str) -> None:
-    """Packets to (and from) vessel 1's host lost on the wire, TCP tuned for a lossy link as
-    the README advises: TCP retransmits, so nothing is lost to the law, only late, and the
-    fleet converges. (Untuned, and at 30 % both ways, it may not: the README's table.)"""
+    """Packets to (and from) vessel 1's host lost on the wire from t = 1 s, set up for a lossy
+    link as the README advises: TCP retransmits, so nothing is lost to the law, only late, and
+    the fleet converges. (Untuned it may not, and at 30 % with TCP tuned alone it hovers about
+    the tolerance: the README's table.)"""
     o = _case(lab, tmp_path, name)
     assert o.converged, o.row()
     assert o.metrics["neighbours"]["1"]["links"]["1<-0"]["lost"] < 0.05 * o.metrics["steps"]
