@@ -236,7 +236,8 @@ def host_credentials(
     for who in placement.subjects_on(host):
         config = directory / f"{who}.json5"
         try:
-            doc = json.loads(config.read_text())
+            text = config.read_text()
+            doc = json.loads(text)
         except FileNotFoundError:
             raise CredentialsError(
                 f"--keys {directory}: no {config.name}: these are not host {host!r}'s "
@@ -251,7 +252,7 @@ def host_credentials(
                     f"--keys {config}: names {tls.get(name)!r}, which is not on this host "
                     "(install the files where `flotilla keys --install-dir` said)"
                 )
-        if keys.start_key(fleet) not in config.read_text():
+        if keys.start_key(fleet) not in text:
             raise CredentialsError(
                 f"--keys {config}: made for another fleet than {fleet!r} (--fleet, or the "
                 "fleet file's fleet, must be the one `flotilla keys` was given)"
