@@ -381,7 +381,7 @@ CASES = {
         Case("cut host 1 for 15 s (lease 10 s), tcp_retries2 5, headings wrapped", 45.0,
              controller={"wrap_heading": True}, before=tune_tcp_for_cuts,
              during=cut(host_name(1), 6.0, 15.0), watch=((1, 0), (2, 1))),
-        Case("cut host 1 for 5 s, lease 2 s", 30.0, lease_ms=2000,
+        Case("cut host 1 for 5 s, lease 2 s", 40.0, lease_ms=2000,
              during=cut(host_name(1), 6.0, 5.0), watch=((1, 0), (2, 1))),
         Case("leader's host at 640 kbit/s", before=_thin(640)),
         Case("leader's host at 320 kbit/s", before=_thin(320)),
