@@ -89,8 +89,11 @@ def test_a_fixed_delay_agrees_with_the_in_process_delay(lab: Lab, tmp_path: Path
     """100 ms on the link 0 -> 1, held by the kernel (NFQUEUE) or in vessel 1's own inbox
     (`[[network.link]]`), with delay compensation: the law sees the same ages, and the fleet
     settles alike."""
-    real = _case(lab, tmp_path / "real", "delay 100 ms 0->1, real, compensation on")
-    ours = _case(lab, tmp_path / "ours", "delay 100 ms 0->1, in-process, compensation on")
+    # 15 s of the benchmark's 20 s rows: both settle by 11 s
+    real = _case(lab, tmp_path / "real", "delay 100 ms 0->1, real, compensation on",
+                 duration=15.0)
+    ours = _case(lab, tmp_path / "ours", "delay 100 ms 0->1, in-process, compensation on",
+                 duration=15.0)
     for o in (real, ours):
         assert o.converged, o.row()
         assert 95 < o.age()["p50_ms"] < 130, o.metrics["links"]

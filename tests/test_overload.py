@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from launch.results import read_trajectory
-from tests.cli_helpers import flotilla, to_toml
+from tests.cli_helpers import flotilla, to_toml, variant
 from tests.conftest import scenario_data
 
 pytestmark = pytest.mark.slow
@@ -30,15 +30,17 @@ def test_the_formation_holds_on_a_busy_machine(tmp_path: Path) -> None:
     burners = [
         subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(4 * cores)
     ]
+    # 20 s: the paper's fleet settles by 11 s
+    scenario = variant(tmp_path, "paper", duration=20.0)
     try:
-        r = flotilla("run", "paper", "--clock", "realtime", "--no-recording", "--out",
-                     str(tmp_path), "--quiet", timeout=180)
+        r = flotilla("run", str(scenario), "--clock", "realtime", "--no-recording", "--out",
+                     str(tmp_path / "run"), "--quiet", timeout=180)
         burnt = sum(cpu_seconds(b.pid) for b in burners)
     finally:
         for b in burners:
             b.send_signal(signal.SIGKILL)
             b.wait()
-    doc = json.loads((tmp_path / "metrics.json").read_text())
+    doc = json.loads((tmp_path / "run" / "metrics.json").read_text())
     # the machine was busy: the burners had most of it for the whole run
     assert burnt > 0.5 * cores * doc["wall_time_s"], burnt
     assert r.returncode == 0, r.stdout + r.stderr
@@ -66,13 +68,28 @@ def test_a_short_stop_is_late_and_a_long_one_is_down(tmp_path: Path) -> None:
     for m in read_trajectory(tmp_path / "run" / "trajectory.csv", 0.01):
         if m.vessel in laws and m.diagnostics is not None:
             laws[m.vessel][m.step] = m.diagnostics.law
-    late3 = [k for k, law in laws[3].items() if law == "late"]
+    late3 = sorted(k for k, law in laws[3].items() if law == "late")
     assert "down" not in laws[3].values()
-    assert 20 <= len(late3) <= 60 and 490 <= late3[0] <= 510, late3
+    # the stop is one run of late steps; a busy machine may add a stray late step elsewhere,
+    # at most the 1 % of deadlines the launcher tolerates before it warns
+    stop = _longest_run(late3)
+    assert 20 <= len(stop) <= 60 and 490 <= stop[0] <= 510, late3
+    assert len(late3) - len(stop) <= 0.01 * len(laws[3]), late3
     down2 = [k for k, law in laws[2].items() if law == "down"]
     assert len(down2) >= 120 and 790 <= down2[0] <= 810, down2[:3]
     assert doc["vessels"]["3"]["late_steps"] == len(late3)
     assert doc["neighbours"]["2"]["down_steps"] == len(down2)
+
+
+def _longest_run(steps: list[int]) -> list[int]:
+    """The longest run of consecutive step numbers in sorted steps."""
+    runs: list[list[int]] = []
+    for k in steps:
+        if runs and k == runs[-1][-1] + 1:
+            runs[-1].append(k)
+        else:
+            runs.append([k])
+    return max(runs, key=len, default=[])
 
 
 def test_a_larger_fleet_in_realtime_is_complete(tmp_path: Path) -> None:

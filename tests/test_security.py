@@ -293,11 +293,13 @@ def test_a_realtime_fleet_ignores_a_spoofed_leader_and_a_fake_start(tmp_path: Pa
     import sys
 
     from agents.vessel_log import read_stats
-    from tests.cli_helpers import ROOT
+    from tests.cli_helpers import ROOT, variant
 
     out = tmp_path / "run"
+    # 20 s: the fleet settles by 11 s, and every step under attack counts alike
+    scenario = variant(tmp_path, "paper", duration=20.0)
     run = subprocess.Popen(
-        [sys.executable, "-m", "launch", "run", "paper", "--clock", "realtime", "--out",
+        [sys.executable, "-m", "launch", "run", str(scenario), "--clock", "realtime", "--out",
          str(out), "--quiet", "--viewer", "none", "--no-recording", "--fleet", "attacked"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
