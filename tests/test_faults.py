@@ -75,8 +75,12 @@ def test_killed_follower_restarts_and_rejoins_and_a_frozen_one_recovers(tmp_path
     woken = next(f for f in doc["faults"] if f["what"] == "continue")
     assert any(s in ("stale", "lost") and freeze["t"] <= t <= freeze["t"] + LOST_AFTER_S + 0.1
                for s, t in ev4)
-    # fresh again once it was continued (the two clocks agree to a few milliseconds)
-    assert any(s == "fresh" and t >= woken["t"] - 0.02 for s, t in ev4)
+    # fresh again once it was continued, and not before: the follower's event time is its
+    # step's nominal time, behind the launcher's wall clock by its phase and by how late that
+    # step ran on a busy machine (measured 3-6 ms idle; a 20 ms bound failed once under load)
+    lost4 = next(t for s, t in ev4 if s == "lost" and t >= freeze["t"])
+    again = next(t for s, t in ev4 if s == "fresh" and t > lost4)
+    assert woken["t"] - 0.1 <= again <= woken["t"] + 1.0, (ev4, woken)
     # rejoined: every edge is back in formation by the end (its last second: the recovery from
     # a 3 s outage at 14 s and a 1.5 s one at 20 s takes most of the rest of the run)
     sc = parse_scenario(scenario_data("paper"))
