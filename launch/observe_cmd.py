@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from agents import transport
+from launch import ros2_live
 from launch.errors import UsageError
 from launch.flag_checks import MAX_PID, add_lease_argument, count, out_dir
 from launch.scenario_file import load_scenario
@@ -30,12 +31,7 @@ def add_parser(sub: Any) -> None:
         metavar="URL",
         help="a viewer's gRPC address, e.g. rerun+http://127.0.0.1:9876/proxy",
     )
-    p.add_argument(
-        "--ros2",
-        action="store_true",
-        help="also publish the fleet as ROS 2 messages (nav_msgs/Odometry, ...) on "
-        "flotilla/<fleet>/ros2/<topic>, for zenoh-bridge-ros2dds (README, With ROS 2)",
-    )
+    ros2_live.add_argument(p)
     p.add_argument("--exit-with-parent", type=count(1, MAX_PID), default=None,
                    help=argparse.SUPPRESS)
     transport.add_zenoh_arguments(p)

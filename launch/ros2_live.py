@@ -1,5 +1,6 @@
-"""`--ros2` of `flotilla run`: the observer publishes the ROS 2 view (observer/ros2_bridge.py);
-the flag, its check and the line that tells how a ROS 2 bridge joins the run."""
+"""`--ros2` of `flotilla run` and `flotilla observe`: the observer publishes the ROS 2 view
+(observer/ros2_bridge.py); the flag, run's check and the line that tells how a ROS 2 bridge
+joins the run."""
 
 from __future__ import annotations
 

@@ -395,7 +395,8 @@ def run(args: argparse.Namespace) -> int:
                 launch.credentials = host_credentials(args.keys, placement, host, fleet)
             except CredentialsError as exc:
                 raise UsageError(str(exc)) from None
-            if launch.ros2 and launch.coordinator and not (args.keys / "ros2.json5").exists():
+            bridge_config = args.keys / f"{access.ROS2}.json5"
+            if launch.ros2 and launch.coordinator and not bridge_config.exists():
                 raise UsageError(
                     f"--ros2: {args.keys} has no ROS 2 view's credentials: make the keys with "
                     "`flotilla keys --hosts FILE --ros2`"
