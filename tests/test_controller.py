@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 
+from flotilla.common.control import follower as follower_module
 from flotilla.common.control.controller import (
     ControllerParams,
     NeighbourInput,
@@ -16,12 +17,16 @@ from flotilla.common.control.controller import (
     control,
     saturate,
 )
-from flotilla.common.control.follower import relative_pose
+from flotilla.common.control.disturbance_estimate import DisturbanceEstimate
+from flotilla.common.control.follower import FollowerMemory, FollowerSetup, relative_pose
 from flotilla.common.formation.changes import FormationChange
-from flotilla.common.plant.model import VesselState, body_acceleration, rk4_step, rotate
+from flotilla.common.plant.current import Current
+from flotilla.common.plant.model import VesselState, rotate
+from flotilla.common.plant.plant import plant_motion
 from flotilla.common.scenario.parse import parse_scenario
 from flotilla.common.scenario.scenario import Scenario
 from flotilla.common.simulation.fleet import simulate
+from flotilla.common.simulation.vessels import follower_setup
 from flotilla.common.wire.messages import StateMessage
 from tests.conftest import scenario_data
 
@@ -41,13 +46,16 @@ def taylor(m: StateMessage, h: float) -> tuple[tuple[float, ...], tuple[float, .
 
 def controller_at(
     sc: Scenario,
-    gains: ControllerParams,
+    setup: FollowerSetup,
     vessel: int,
     own: VesselState,
     nbr_msgs: dict[int, StateMessage],
     h: float,
+    mem: FollowerMemory,
+    estimate: DisturbanceEstimate | None = None,
 ):
-    """z and s of `vessel` at t + h: own plant integrated with the step's inputs held."""
+    """The controller of `vessel` at t + h: own plant integrated with the step's inputs held,
+    its memory's target heading moved on by h (the estimate is held over a step)."""
     nbrs = []
     t = nbr_msgs[vessel].t + h
     for e in sc.formation.in_edges[vessel]:
@@ -61,7 +69,11 @@ def controller_at(
                 (a[0] + b[0], a[1] + b[1], a[2]) for a, b in zip((qd, qdd, qddd), ls, strict=True)
             )
         nbrs.append(NeighbourInput(e.weight, offset, relative_pose(own, q), qd, qdd, qddd))
-    return control(sc.model, gains, own.theta, (own.vx, own.vy, own.omega), nbrs, sc.dt), nbrs
+    est = mem.estimate if estimate is None else estimate
+    return control(
+        setup.model, setup.gains, own.theta, (own.vx, own.vy, own.omega), nbrs, sc.dt,
+        mem.prev_psi, est, mem.own_heading,
+    ), nbrs
 
 
 def samples(sc: Scenario, rows: list[StateMessage], every: int = 37):
@@ -73,27 +85,64 @@ def samples(sc: Scenario, rows: list[StateMessage], every: int = 37):
             yield by_step[k], v
 
 
-def finite_difference_check(sc: Scenario):
+def simulate_remembering(sc: Scenario, monkeypatch: pytest.MonkeyPatch):
+    """The run's messages and each follower's memory as each step began, (step, vessel) ->."""
+    memories: dict[tuple[int, int], FollowerMemory] = {}
+    decide = follower_module.follower_decide
+
+    def remembering(setup, mem, step, inbox, wall=0.0, edges=None):
+        memories[step, setup.vessel] = mem
+        return decide(setup, mem, step, inbox, wall, edges)
+
+    monkeypatch.setattr(follower_module, "follower_decide", remembering)
     rows = simulate(sc)
+    monkeypatch.setattr(follower_module, "follower_decide", decide)
+    return rows, memories
+
+
+def finite_difference_check(
+    sc: Scenario, monkeypatch: pytest.MonkeyPatch, exact_current: bool = False
+):
+    """eq. 9 and the reaching laws by central differences at states along a run, each with the
+    follower's own plant and memory (exact_current: the estimate replaced by the true current,
+    so that the controller's model is the plant's and psi = g2 holds exactly)."""
+    rows, memories = simulate_remembering(sc, monkeypatch)
     checked = {"eq9": 0, "yaw": 0, "sliding": 0, "hybrid": 0, "s3": 0, "blend": 0}
     for msgs, v in samples(sc, rows):
         m = msgs[v]
-        d = m.diagnostics
+        mem = memories.get((m.step, v))
+        if mem is None:
+            continue
         own = VesselState(*m.pose, *m.nu)
-        gains = sc.gains
-        fixed = dataclasses.replace(gains)  # inputs are held: evaluate z, s only
-        plus = rk4_step(sc.model, own, d.tau1, d.tau2, m.t, H)
-        minus = rk4_step(sc.model, own, d.tau1, d.tau2, m.t, -H)
-        out0, nbrs = controller_at(sc, fixed, v, own, msgs, 0.0)
-        outp, _ = controller_at(sc, fixed, v, plus, msgs, H)
-        outm, _ = controller_at(sc, fixed, v, minus, msgs, -H)
+        setup = follower_setup(sc, v)
+        gains = setup.gains
+        est = None
+        if exact_current:
+            est = DisturbanceEstimate(sc.sea.current.velocity(m.t))
+        out0, nbrs = controller_at(sc, setup, v, own, msgs, 0.0, mem, est)
+        target = out0.heading
+        plus = setup.plant.step(own, out0.tau1, out0.tau2, m.t, H)
+        minus = setup.plant.step(own, out0.tau1, out0.tau2, m.t, -H)
+        moved = []
+        for h in (H, -H):
+            held = mem
+            if mem.own_heading is not None:
+                # the target heading moves on at the rate the controller gave it at t
+                held = mem._replace(own_heading=mem.own_heading._replace(
+                    theta=target.theta + h * target.omega))
+            moved.append(held)
+        outp, _ = controller_at(sc, setup, v, plus, msgs, H, moved[0], est)
+        outm, _ = controller_at(sc, setup, v, minus, msgs, -H, moved[1], est)
         dz = (np.array(outp[2:5]) - np.array(outm[2:5])) / (2 * H)
         ds = (outp.s - outm.s) / (2 * H)
+        # what the yaw feed-forward misses of the target's acceleration (0 for the neighbours'
+        # heading, whose acceleration is measured; a backward difference for the own target)
+        missed = target.domega - (outp.heading.omega - outm.heading.omega) / (2 * H)
 
         # eq. 9: z' = [w z2 + g1, -w z1 + g2, g3], g = R^T (q~'' + Lambda q~')
         w = own.omega
-        a = body_acceleration(sc.model, own, d.tau1, d.tau2, (0.0, 0.0, 0.0))
-        qdd_i = np.array(rotate(own.theta, a))
+        _, acc = plant_motion(setup.plant, own, out0.tau1, out0.tau2, m.t)
+        qdd_i = np.array(acc)
         qdd_n = sum(n.weight * np.array(n.qdd) for n in nbrs)
         qd_i = np.array(rotate(own.theta, own[3:]))
         qd_n = sum(n.weight * np.array(n.qd) for n in nbrs)
@@ -101,10 +150,14 @@ def finite_difference_check(sc: Scenario):
         c, s = math.cos(own.theta), math.sin(own.theta)
         rt = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
         g = rt @ (qdd_i - qdd_n + lam * (qd_i - qd_n))
+        # q~_3 is taken against the target heading, whose acceleration is domega - missed
+        g[2] += qdd_n[2] - (target.domega - missed) + lam[2] * (qd_n[2] - target.omega)
         z1, z2 = out0.z1, out0.z2
         expected = np.array([w * z2 + g[0], -w * z1 + g[1], g[2]])
         assert dz == pytest.approx(expected, rel=1e-5, abs=1e-5)
-        assert out0.psi == pytest.approx(g[1], rel=1e-9, abs=1e-9)  # psi = g2 (eq. 12)
+        dz[2] -= missed  # the laws below hold for the target as the controller states it
+        if exact_current or sc.sea.current.speed_m_s == 0.0:
+            assert out0.psi == pytest.approx(g[1], rel=1e-9, abs=1e-9)  # psi = g2 (eq. 12)
         checked["eq9"] += 1
 
         # which law: the turn rate past the threshold, and the band where the laws are blended
@@ -112,6 +165,7 @@ def finite_difference_check(sc: Scenario):
         if 0.0 <= turn < gains.switch_blend:
             checked["blend"] += 1
             continue
+        d = out0
         tau2_free = abs(d.tau2) < gains.tau2_max - 1e-9
         if d.law == "sliding" and tau2_free:
             # yaw law (13): z3' = -k2 sat(z3)
@@ -142,38 +196,53 @@ def finite_difference_check(sc: Scenario):
     return checked
 
 
-def test_eq9_and_reaching_laws_along_the_paper_trajectory(paper: Scenario) -> None:
-    checked = finite_difference_check(paper)
+def test_eq9_and_reaching_laws_along_the_paper_trajectory(paper: Scenario, monkeypatch) -> None:
+    checked = finite_difference_check(paper, monkeypatch)
     assert checked["eq9"] > 300 and checked["yaw"] > 300 and checked["sliding"] > 200
 
 
 @pytest.mark.parametrize("name", ["straight_line", "large_fleet"])
-def test_lateral_law_and_the_blend_along_other_scenarios(name: str) -> None:
+def test_lateral_law_and_the_blend_along_other_scenarios(name: str, monkeypatch) -> None:
     """kappa > 0 switched on the reference's turn rate: s3' = -k2 sat(s3) on the hybrid
     branch (straight_line is hybrid throughout), the paper's laws elsewhere, blended between."""
     sc = parse_scenario(scenario_data(name), name)
     assert sc.gains.kappa > 0 and sc.gains.law_switch == "reference"
-    checked = finite_difference_check(sc)
+    checked = finite_difference_check(sc, monkeypatch)
     assert checked["eq9"] > 300 and checked["s3"] > 100 and checked["hybrid"] > 100
     if name == "large_fleet":
         assert checked["sliding"] > 100 and checked["yaw"] > 100 and checked["blend"] > 5
 
 
-def test_eq9_and_the_laws_hold_while_the_formation_changes(paper: Scenario) -> None:
+def test_eq9_and_the_laws_hold_while_the_formation_changes(paper: Scenario, monkeypatch) -> None:
     """With moving slots, z of eq. 5 is taken against q_j + l_ij(t): its finite differences
     still match eq. 9 with the offsets' derivatives in Q', Q'' and Q''', and the laws hold."""
     change = FormationChange(4.0, 6.0, {1: (0.0, 3.0), 2: (0.0, 6.0), 3: (0.0, -3.0),
                                          4: (0.0, -6.0)})
     sc = dataclasses.replace(paper, formation_changes=(change,), duration=12.0)
-    checked = finite_difference_check(sc)
+    checked = finite_difference_check(sc, monkeypatch)
     assert checked["eq9"] > 100 and checked["sliding"] > 50 and checked["yaw"] > 50
 
 
-def test_eq9_with_unequal_lambdas(paper: Scenario) -> None:
+def test_eq9_with_unequal_lambdas(paper: Scenario, monkeypatch) -> None:
     """(9)-(12) hold for any diagonal Lambda; the paper's expansion assumed lambda1 = lambda2."""
     gains = dataclasses.replace(paper.gains, lambdas=(1.5, 3.0, 2.0))
-    checked = finite_difference_check(dataclasses.replace(paper, gains=gains))
+    checked = finite_difference_check(dataclasses.replace(paper, gains=gains), monkeypatch)
     assert checked["eq9"] > 300 and checked["sliding"] > 200
+
+
+@pytest.mark.parametrize("towards_deg", [0.0, 135.0, 250.0])
+def test_the_default_law_reaches_its_surfaces_in_a_current(
+    paper: Scenario, towards_deg: float, monkeypatch
+) -> None:
+    """Flotilla's default law (own target heading, estimate) on the paper's fleet in a 0.1 m/s
+    current: eq. 9 and every reaching law by finite differences, with the true current in the
+    controller's model (its estimate converges to it, test_disturbance_estimate.py)."""
+    sc = dataclasses.replace(
+        paper, gains=ControllerParams(), duration=20.0,
+        sea=dataclasses.replace(paper.sea, current=Current(0.1, towards_deg)),
+    )
+    checked = finite_difference_check(sc, monkeypatch, exact_current=True)
+    assert checked["eq9"] > 200 and checked["sliding"] > 100 and checked["yaw"] > 100
 
 
 def test_hybrid_law_below_the_singularity_threshold(paper: Scenario) -> None:

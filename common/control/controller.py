@@ -12,10 +12,19 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal, NamedTuple
 
+from flotilla.common.control.disturbance_estimate import (
+    NO_ESTIMATE,
+    DisturbanceEstimate,
+    body_current,
+    drift_in_current,
+)
+from flotilla.common.control.reference import heading_rate
 from flotilla.common.plant.model import Vec3, VesselParams
 
 EquivalentControl = Literal["exact", "paper"]
 LawSwitch = Literal["own", "reference"]
+HeadingReference = Literal["neighbours", "own"]
+Vec2 = tuple[float, float]
 Law = Literal["sliding", "hybrid"]
 MIN_SURGE_AUTHORITY = 1e-9
 TAU = 2.0 * math.pi
@@ -45,6 +54,17 @@ class ControllerParams:
         "reference": the reference's turn rate |sum_j w_ij omega_j| < singularity_eps, which
         is what the formation does rather than what the vessel does while it corrects (it is
         zero at rest and swings through zero on every correction).
+    heading_reference: what the yaw law steers the heading to. "neighbours": the weighted
+        heading of the in-neighbours, the paper's q~_3 (5); "own": the vessel's own feasible
+        heading for its slot's motion through the water, eq. 3 integrated with the vessel's
+        own model and the current estimate (docs/method.md, section 7). The two agree for
+        identical vessels in still water; in a current, or for a vessel unlike its
+        neighbours, only "own" is a heading the vessel can hold on its slot.
+    estimate_time_constant_s: the low-pass of the current estimate
+        (common.control.current_estimate); 0: none, the model is eq. 1 in still water.
+    min_water_speed: below this speed of the slot through the water (m/s) eq. 3 is
+        ill-conditioned and "own" falls back to the neighbours' heading, blended back in
+        over one more min_water_speed.
     """
 
     lambdas: Vec3 = (2.0, 2.0, 2.0)
@@ -61,6 +81,9 @@ class ControllerParams:
     switch_blend: float = 0.2
     law_switch: LawSwitch = "reference"
     wrap_heading: bool = True
+    heading_reference: HeadingReference = "own"
+    estimate_time_constant_s: float = 1.0
+    min_water_speed: float = 0.05
 
 
 class NeighbourInput(NamedTuple):
@@ -74,6 +97,29 @@ class NeighbourInput(NamedTuple):
     qddd: Vec3
 
 
+class HeadingTarget(NamedTuple):
+    """The heading the yaw law steers to at this step and its first two derivatives."""
+
+    theta: float
+    omega: float
+    domega: float
+    offset_rate: float = 0.0  # omega less the neighbours' weighted turn rate
+
+    def advanced(self, dt: float) -> OwnHeading:
+        """What the vessel carries to the next step of heading_reference = "own": the target
+        heading there (second-order Taylor) and its rate's offset from the neighbours'."""
+        return OwnHeading(
+            self.theta + dt * self.omega + 0.5 * dt * dt * self.domega, self.offset_rate
+        )
+
+
+class OwnHeading(NamedTuple):
+    """The memory of heading_reference = "own" (own_heading_target)."""
+
+    theta: float
+    offset_rate: float
+
+
 class ControlOutput(NamedTuple):
     tau1: float
     tau2: float
@@ -83,6 +129,7 @@ class ControlOutput(NamedTuple):
     s: float
     law: Law
     psi: float
+    heading: HeadingTarget
 
 
 def saturate(x: float, phi: float) -> float:
@@ -107,14 +154,21 @@ def control(
     neighbours: Sequence[NeighbourInput],
     dt: float,
     prev_psi: float | None = None,
+    estimate: DisturbanceEstimate = NO_ESTIMATE,
+    own_heading: OwnHeading | None = None,
 ) -> ControlOutput:
     """tau1, tau2 for follower i (eqs. 5, 10-13, 15, 18-19) and its diagnostics.
 
     prev_psi is psi of the previous step, used only by the paper's equivalent control.
+    estimate is what the vessel has estimated of the current V and of the matched disturbances
+    (common.control.disturbance_estimate): the model's drift terms are eq. 1 in the velocity
+    through the water nu - R(theta)^T V, plus the matched disturbances.
+    own_heading is the vessel's own target heading (heading_reference = "own"), carried from
+    the previous step's output heading.advanced(dt); None: start at the neighbours'.
     """
     vx, vy, w = nu
     l1, l2, l3 = gains.lambdas
-    m11, m22, m33, d11, d22, d33 = model
+    m11, m22, _, _, d22, _ = model
     c = math.cos(theta)
     sn = math.sin(theta)
 
@@ -137,10 +191,19 @@ def control(
         qj1 += wt * qddd[0]
         qj2 += wt * qddd[1]
 
+    heading = HeadingTarget(theta - qt3, qd3, qa3)
+    if gains.heading_reference == "own":
+        heading = own_heading_target(
+            model, gains, own_heading, heading, (qd1, qd2), (qa1, qa2), estimate.current, dt
+        )
+        qt3 = theta - heading.theta
+        if wrap:
+            qt3 = math.remainder(qt3, TAU)
+
     # q~'_i = R(theta_i) nu_i - Q'
     et1 = c * vx - sn * vy - qd1
     et2 = sn * vx + c * vy - qd2
-    et3 = w - qd3
+    et3 = w - heading.omega
     # z_i = R^T (q~' + Lambda q~)   (5)
     e1 = et1 + l1 * qt1
     e2 = et2 + l2 * qt2
@@ -156,10 +219,14 @@ def control(
     rl1 = c * lq1 + sn * lq2
     rl2 = -sn * lq1 + c * lq2
 
-    # The model's drift terms: vx' = fx + tau1, vy' = fy (unactuated), w' = fw + tau2.
-    fx = (m22 / m11) * vy * w - (d11 / m11) * vx
-    fy = -(m11 / m22) * vx * w - (d22 / m22) * vy
-    fw = ((m11 - m22) / m33) * vx * vy - (d33 / m33) * w
+    # The model's drift terms: vx' = fx + tau1, vy' = fy (unactuated), w' = fw + tau2: eq. 1
+    # in the estimated current, with the estimated matched disturbances (docs/method.md,
+    # section 7; no estimate: eq. 1 as it stands).
+    fx, fy, fw = drift_in_current(model, theta, nu, estimate.current)
+    fx += estimate.surge
+    fw += estimate.yaw
+    uc, vc = body_current(theta, estimate.current)
+    ur = vx - uc
 
     # psi_i = g2, which no input reaches (12).
     psi = (fy + w * vx) - rq2 + rl2
@@ -167,11 +234,11 @@ def control(
     # tau1 realising a given u1 = g1 by the feedback transformation (10).
     tau1_offset = w * vy + rq1 - rl1 - fx
     # tau2 realising a given u2 = g3 by the feedback transformation (11).
-    tau2_offset = qa3 - l3 * et3 - fw
+    tau2_offset = heading.domega - l3 * et3 - fw
 
     turn = abs(w if gains.law_switch == "own" else qd3) - gains.singularity_eps
     if turn < 0.0:
-        return _hybrid(gains, tau1_offset, tau2_offset, w, z1, z2, z3, psi)
+        return _hybrid(gains, tau1_offset, tau2_offset, w, z1, z2, z3, psi, heading)
     # Yaw: u2 = -k2 sign(z3) (13).
     tau2 = clip(-gains.k2 * saturate(z3, gains.boundary_layer) + tau2_offset, gains.tau2_max)
     dw = fw + tau2
@@ -183,12 +250,18 @@ def control(
         alpha = -(m11 / m22) * w + (l2 - l1) * sn * c
         if not abs(alpha) > MIN_SURGE_AUTHORITY:
             # tau1 has no hold on s: the surge law is singular here as at w = 0.
-            return _hybrid(gains, tau1_offset, tau2_offset, w, z1, z2, z3, psi)
+            return _hybrid(gains, tau1_offset, tau2_offset, w, z1, z2, z3, psi, heading)
         # beta = s'(tau1 = 0) = -w' z1 - w z1' + psi' + c z2', with vx' = fx.
         a1 = fx - w * vy
         a2 = fy + w * vx
         u1 = a1 - rq1 + rl1
-        ddvy = -(m11 / m22) * (fx * w + vx * dw) - (d22 / m22) * fy
+        # vy'' from fy above, with ur' = vx' - w vc, vr' = vy' + w uc, uc' = w vc
+        ddvy = (
+            -(m11 / m22) * ((fx - w * vc) * w + ur * dw)
+            - (d22 / m22) * (fy + w * uc)
+            - dw * uc
+            - w * w * vc
+        )
         # third derivative of q_i in the body frame, 2nd component: a2' + w a1,
         # with a2' = vy'' + w' vx + w vx'
         jerk2 = ddvy + dw * vx + w * fx + w * a1
@@ -205,15 +278,17 @@ def control(
             # (19) divides by the vessel's own w: singular at w = 0 as the exact form is at
             # alpha = 0, which law_switch = "reference" reaches whenever the reference turns
             # and the vessel does not (at rest, at the start)
-            return _hybrid(gains, tau1_offset, tau2_offset, w, z1, z2, z3, psi)
+            return _hybrid(gains, tau1_offset, tau2_offset, w, z1, z2, z3, psi, heading)
         dpsi = 0.0 if prev_psi is None else (psi - prev_psi) / dt
         ds_dt = -dw * z1 + dpsi
         u1 = (target - gains.c * (-w * z1 + psi) - ds_dt) / (-w) - w * z2
         tau1 = u1 + tau1_offset
-    out = ControlOutput(clip(tau1, gains.tau1_max), tau2, z1, z2, z3, s, "sliding", psi)
+    out = ControlOutput(
+        clip(tau1, gains.tau1_max), tau2, z1, z2, z3, s, "sliding", psi, heading
+    )
     if turn < gains.switch_blend:
         # Past the threshold the sliding law takes over gradually: the inputs stay continuous.
-        h = _hybrid(gains, tau1_offset, tau2_offset, w, z1, z2, z3, psi)
+        h = _hybrid(gains, tau1_offset, tau2_offset, w, z1, z2, z3, psi, heading)
         r = turn / gains.switch_blend
         b = r * r * (3.0 - 2.0 * r)
         out = out._replace(
@@ -231,6 +306,7 @@ def _hybrid(
     z2: float,
     z3: float,
     psi: float,
+    heading: HeadingTarget,
 ) -> ControlOutput:
     """The hybrid law where the surge law is singular: s = z1, u1 = -k1 sign(z1) (the paper's),
     and yaw on s3 = z3 + kappa z2 (docs/method.md, 5.1): with z2' = -w z1 + psi (eq. 9),
@@ -239,7 +315,46 @@ def _hybrid(
     tau1 = -gains.k1 * saturate(z1, gains.boundary_layer) + tau1_offset
     u2 = -gains.k2 * saturate(z3 + k * z2, gains.boundary_layer) - k * (-w * z1 + psi)
     tau2 = clip(u2 + tau2_offset, gains.tau2_max)
-    return ControlOutput(clip(tau1, gains.tau1_max), tau2, z1, z2, z3, z1, "hybrid", psi)
+    return ControlOutput(clip(tau1, gains.tau1_max), tau2, z1, z2, z3, z1, "hybrid", psi, heading)
+
+
+def own_heading_target(
+    model: VesselParams,
+    gains: ControllerParams,
+    own: OwnHeading | None,
+    neighbours: HeadingTarget,
+    qd: Vec2,
+    qdd: Vec2,
+    current: Vec2,
+    dt: float,
+) -> HeadingTarget:
+    """The vessel's own feasible heading on its slot (docs/method.md, section 7).
+
+    The slot moves with Q' = sum_j w_ij q_j' over ground, Q' - V through the water. Eq. 3 with
+    that velocity, Q'' and the vessel's own model gives the heading rate at which the
+    unactuated sway equation holds on the slot: the leader's reference (eqs. 2-3), for the
+    vessel itself. Its derivative, the yaw feed-forward, is the neighbours' measured one plus
+    the rate of change of the offset from their heading: eq. 3's own derivative would need
+    the neighbours' jerk, whose published estimate lags (a backward difference), and eq. 3
+    amplifies it by 1 / ((1 - m11/m22) vx). Where the slot barely moves through the water
+    eq. 3 is singular and the target is the neighbours' heading, as the paper's."""
+    theta = neighbours.theta if own is None else own.theta
+    c, s = math.cos(theta), math.sin(theta)
+    water = (qd[0] - current[0], qd[1] - current[1])
+    speed = c * water[0] + s * water[1]
+    u0 = gains.min_water_speed
+    if not speed > u0:
+        return neighbours
+    rate = heading_rate(model, theta, water, qdd)
+    r = min(1.0, speed / u0 - 1.0)
+    offset_rate = r * r * (3.0 - 2.0 * r) * (rate - neighbours.omega)
+    last = offset_rate if own is None else own.offset_rate
+    return HeadingTarget(
+        theta,
+        neighbours.omega + offset_rate,
+        neighbours.domega + (offset_rate - last) / dt,
+        offset_rate,
+    )
 
 
 class JerkFilter(NamedTuple):

@@ -18,25 +18,31 @@ from flotilla.common.control.controller import (
     ControllerParams,
     JerkFilter,
     NeighbourInput,
+    OwnHeading,
     control,
     update_jerk,
+)
+from flotilla.common.control.disturbance_estimate import (
+    NO_ESTIMATE,
+    DisturbanceEstimate,
+    update_estimate,
 )
 from flotilla.common.formation.changes import FormationSchedule
 from flotilla.common.formation.graph import Edge
 from flotilla.common.link.neighbours import NeighbourView
-from flotilla.common.plant.disturbance import Disturbance
-from flotilla.common.plant.model import Vec3, VesselParams, VesselState, inertial_motion, rk4_step
+from flotilla.common.plant.model import Vec3, VesselParams, VesselState, motion_of
+from flotilla.common.plant.plant import Plant
 from flotilla.common.wire.messages import Diagnostics, StateMessage
 
 
 @dataclass(frozen=True, slots=True)
 class FollowerSetup:
     vessel: int
-    model: VesselParams
+    model: VesselParams  # the controller's: its nominal eq. 1 parameters
     gains: ControllerParams
     edges: tuple[Edge, ...]
     dt: float
-    disturbance: Disturbance
+    plant: Plant  # the world's: what the vessel really is, in the water it is in
     schedule: FormationSchedule | None = None  # None: the edges' offsets hold for the whole run
 
 
@@ -46,6 +52,8 @@ class FollowerMemory(NamedTuple):
     state: VesselState
     prev_psi: float | None
     jerk: JerkFilter
+    estimate: DisturbanceEstimate = NO_ESTIMATE  # of the current and matched disturbances
+    own_heading: OwnHeading | None = None  # the memory of heading_reference = "own"
 
 
 def start_memory(initial: VesselState) -> FollowerMemory:
@@ -93,11 +101,13 @@ def follower_decide(
             )
         )
     _, _, theta, vx, vy, w = s
-    tau1, tau2, z1, z2, z3, sv, law, psi = control(
-        setup.model, setup.gains, theta, (vx, vy, w), neighbours, setup.dt, mem.prev_psi
+    tau1, tau2, z1, z2, z3, sv, law, psi, heading = control(
+        setup.model, setup.gains, theta, (vx, vy, w), neighbours, setup.dt, mem.prev_psi,
+        mem.estimate, mem.own_heading,
     )
     diag = Diagnostics(tau1, tau2, z1, z2, z3, sv, law)
-    return _measured(setup, mem, step, wall, diag, psi)
+    own = heading.advanced(setup.dt) if setup.gains.heading_reference == "own" else None
+    return _measured(setup, mem._replace(own_heading=own), step, wall, diag, psi)
 
 
 def _measured(
@@ -109,16 +119,22 @@ def _measured(
     psi: float | None,
 ) -> tuple[StateMessage, FollowerMemory]:
     """The step's message: the vessel's own acceleration under the step's inputs (what an IMU
-    would measure, disturbance included) and its jerk estimate."""
+    would measure, disturbance included), its jerk estimate, and from that acceleration the
+    step's reading of the current (common.control.current_estimate)."""
     s = mem.state
     t = step * setup.dt
-    qd, qdd = inertial_motion(setup.model, s, diag.tau1, diag.tau2, setup.disturbance(t))
-    jerk = update_jerk(mem.jerk, qdd, setup.dt, setup.gains.jerk_filter_s)
+    d = setup.plant.derivative(s, diag.tau1, diag.tau2, t)
+    qd, qdd = motion_of(s, d)
+    gains = setup.gains
+    jerk = update_jerk(mem.jerk, qdd, setup.dt, gains.jerk_filter_s)
     x, y, theta, vx, vy, w = s
+    estimate = update_estimate(setup.model, mem.estimate, theta, (vx, vy, w),
+                               (diag.tau1, diag.tau2), (d[3], d[4], d[5]), setup.dt,
+                               gains.estimate_time_constant_s)
     msg = StateMessage(
         setup.vessel, step, t, wall, (x, y, theta), (vx, vy, w), qd, qdd, jerk.jerk, diag
     )
-    return msg, FollowerMemory(s, psi, jerk)
+    return msg, FollowerMemory(s, psi, jerk, estimate, mem.own_heading)
 
 
 def follower_hold(
@@ -146,8 +162,8 @@ def follower_advance(
     """Integrate the plant over [t_k, t_k + dt] with the step's inputs held."""
     d = msg.diagnostics
     assert d is not None
-    state = rk4_step(setup.model, mem.state, d.tau1, d.tau2, msg.t, setup.dt, setup.disturbance)
-    return FollowerMemory(state, mem.prev_psi, mem.jerk)
+    state = setup.plant.step(mem.state, d.tau1, d.tau2, msg.t, setup.dt)
+    return mem._replace(state=state)
 
 
 @dataclass

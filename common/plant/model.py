@@ -174,10 +174,18 @@ def inertial_velocity(s: VesselState) -> Vec3:
 def inertial_motion(
     p: VesselParams, s: VesselState, tau1: float, tau2: float, delta: Vec3
 ) -> tuple[Vec3, Vec3]:
-    """q' = R(theta) nu and q'' = R(theta) a: what a vessel publishes of its own motion each
-    step. The same numbers as inertial_velocity(s) and rotate(theta, body_acceleration(...)),
-    from one evaluation of eq. 1 (its first three components are q')."""
-    xd, yd, w, dvx, dvy, dw = derivative(p, s, tau1, tau2, delta)
+    """q' = R(theta) nu and q'' = R(theta) a under eq. 1: the same numbers as
+    inertial_velocity(s) and rotate(theta, body_acceleration(...))."""
+    return motion_of(s, derivative(p, s, tau1, tau2, delta))
+
+
+def motion_of(
+    s: VesselState, d: tuple[float, float, float, float, float, float]
+) -> tuple[Vec3, Vec3]:
+    """q' and q'' from a plant's d/dt [x, y, theta, vx, vy, omega] at s, from one evaluation
+    of the plant (its first three components are q'): what a vessel publishes of its own
+    motion each step."""
+    xd, yd, w, dvx, dvy, dw = d
     _, _, th, vx, vy, _ = s
     a1 = dvx - w * vy
     a2 = dvy + w * vx

@@ -83,6 +83,31 @@ FIELDS: dict[str, Bound] = {
     "tau2_max": Bound(0.0, 1e6, "N m", open_low=True),
     "jerk_filter_s": Bound(0.0, 10.0, "s"),
     "switch_blend": Bound(0.0, 10.0),
+    "estimate_time_constant_s": Bound(0.0, 1e3, "s"),
+    # [vessel_types.NAME]: a hull's fields (common.plant.hull.Hull), SI units
+    **{f"hull.{k}": Bound(0.01, 1e6, "kg or kg m^2") for k in ("m11", "m22", "m33")},
+    **{f"hull.{k}": Bound(0.0, 1e6, "kg/s or kg m^2/s", open_low=True)
+       for k in ("d11", "d22", "d33")},
+    **{f"hull.{k}": Bound(-1e6, 1e6) for k in (
+        "m23", "d23", "d32", "x_uu", "x_uuu", "y_vv", "y_rv", "y_vr", "y_rr", "n_vv", "n_rv",
+        "n_vr", "n_rr")},
+    "hull.length_m": Bound(0.0, 500.0, "m", open_low=True),
+    "hull.beam_m": Bound(0.0, 100.0, "m", open_low=True),
+    "hull.surge_force_max_n": Bound(0.0, 1e7, "N", open_low=True),
+    "hull.yaw_moment_max_nm": Bound(0.0, 1e8, "N m", open_low=True),
+    "hull.frontal_area_m2": Bound(0.0, 1e4, "m^2"),
+    "hull.lateral_area_m2": Bound(0.0, 1e4, "m^2"),
+    **{f"hull.wind_c{k}": Bound(0.0, 2.0) for k in "xyn"},
+    "hull.cruise_speed_m_s": Bound(0.0, SPEED_M_S, "m/s"),
+    # [plant], [current], [wind]
+    "plant.error": Bound(0.0, 0.9),
+    "current.speed": Bound(0.0, 10.0, "m/s"),
+    "towards_deg": Bound(-360.0, 360.0, "degrees"),
+    "current.period_s": Bound(0.0, TIME_S, "s", open_low=True),
+    "current.speed_fraction": Bound(0.0, 0.99),
+    "current.swing_deg": Bound(0.0, 179.0, "degrees"),
+    "wind.speed": Bound(0.0, 60.0, "m/s"),
+    "min_water_speed": Bound(0.0, SPEED_M_S, "m/s", open_low=True),
     # [metrics] (final_window_s is also held to the run's duration)
     "tolerance_m": Bound(0.0, POSITION_M, "m", open_low=True),
     "final_window_s": Bound(0.0, TIME_S, "s", open_low=True),
@@ -156,4 +181,5 @@ INTEGERS: dict[str, tuple[int, int]] = {
     "follower": (1, MAX_VESSEL_ID),
     "neighbour": (0, MAX_VESSEL_ID),
     "seed": (0, SEED),
+    "error_seed": (0, SEED),
 }

@@ -38,6 +38,7 @@ from flotilla.common.plant.disturbance import (
     RandomDisturbance,
     SinusoidalDisturbance,
 )
+from flotilla.common.plant.hull import Hull, nominal
 from flotilla.common.plant.model import VesselParams, VesselState
 from flotilla.common.scenario.bounds import (
     COUPLING,
@@ -61,6 +62,17 @@ from flotilla.common.scenario.scenario import (
     NetworkConfig,
     SafetyConfig,
     Scenario,
+)
+from flotilla.common.scenario.sea import (
+    Sea,
+    check_speeds,
+    check_types,
+    follower_type,
+    model_vessel,
+    parse_current,
+    parse_plant,
+    parse_vessel_types,
+    parse_wind,
 )
 from flotilla.common.scenario.table import (
     ScenarioError,
@@ -120,12 +132,21 @@ def parse_scenario(
         raise ScenarioError("duration", f"{duration} s is not a whole number of steps dt = {dt}")
 
     model = _parse_model(top.table("model", optional=True), dt)
-    gains = _parse_gains(top.table("controller", optional=True), model, dt)
+    controller = top.table("controller", optional=True)
+    gains = _parse_gains(controller, model, dt)
     metrics = _parse_metrics(top.table("metrics", optional=True), duration)
     safety = _parse_safety(top.table("safety", optional=True))
     fleet_disturbance = top.raw("disturbance", {})
     _parse_disturbance(Table(fleet_disturbance, "disturbance"), LEADER)
     leader = _parse_leader(top.table("leader"))
+    types = parse_vessel_types(top.raw("vessel_types", {}))
+    type_gains = _parse_type_gains(controller, gains, types, dt)
+    default_type = model_vessel(model, gains.tau1_max, gains.tau2_max)
+    sea = Sea(
+        parse_current(top.table("current", optional=True)),
+        parse_wind(top.table("wind", optional=True)),
+        parse_plant(top.table("plant", optional=True)),
+    )
 
     raw_network = top.raw("network", {})
     raw_faults = top.raw("fault", [])
@@ -173,8 +194,9 @@ def parse_scenario(
             if f.has("disturbance")
             else _parse_disturbance(Table(fleet_disturbance, "disturbance"), vid)
         )
+        hull = follower_type(f, types, default_type)
         f.done()
-        followers[vid] = FollowerConfig(vid, VesselState(*pose, *vel), dist)
+        followers[vid] = FollowerConfig(vid, VesselState(*pose, *vel), dist, hull)
     top.done()
 
     try:
@@ -184,12 +206,17 @@ def parse_scenario(
     network = _parse_network(Table(raw_network, "network"), formation)
     faults = _parse_faults(raw_faults, formation)
     changes = _parse_formation_changes(raw_changes, formation)
+    check_types(followers, sea, dt)
     if check_reference:
+        check_speeds(followers, sea, duration, leader.path)
         _check_waypoints(model, gains, leader)
         _check_reference(model, leader, dt, duration)
+        for v, cfg in followers.items():
+            if cfg.hull != default_type:
+                _check_type_waypoints(v, cfg.hull, leader)
     return Scenario(
         name, description, dt, duration, model, gains, leader, formation, followers, metrics,
-        network, faults, changes, safety,
+        network, faults, changes, safety, sea, type_gains,
     )
 
 
@@ -221,8 +248,11 @@ def _parse_model(t: Table, dt: float) -> VesselParams:
     return out
 
 
-def _parse_gains(t: Table, model: VesselParams, dt: float) -> ControllerParams:
-    d = ControllerParams()
+def _parse_gains(
+    t: Table, model: VesselParams, dt: float, d: ControllerParams | None = None
+) -> ControllerParams:
+    """[controller]; or, with the fleet's gains `d`, a [controller.TYPE] table of a type's own."""
+    d = d or ControllerParams()
     g = ControllerParams(
         lambdas=vec3(t.vector("lambda", 3, list(d.lambdas))),
         k1=t.number("k1", d.k1),
@@ -242,6 +272,13 @@ def _parse_gains(t: Table, model: VesselParams, dt: float) -> ControllerParams:
         ),
         wrap_heading=boolean(t, "wrap_heading", d.wrap_heading),
         switch_blend=t.number("switch_blend", d.switch_blend),
+        heading_reference=t.string(  # type: ignore[arg-type]
+            "heading_reference", d.heading_reference, ("neighbours", "own")
+        ),
+        estimate_time_constant_s=t.number(
+            "estimate_time_constant_s", d.estimate_time_constant_s
+        ),
+        min_water_speed=t.number("min_water_speed", d.min_water_speed),
     )
     for name, limit, inertia, most, unit in (
         ("tau1_max", g.tau1_max, model.m11, SPEED_M_S, "m/s"),
@@ -254,8 +291,29 @@ def _parse_gains(t: Table, model: VesselParams, dt: float) -> ControllerParams:
                 f"{dt * limit / inertia:.3g} {unit}, more than {most:g} {unit} (dt = {dt:g} s): "
                 "the controller would overshoot without end",
             )
+    for name in ("tau1_max", "tau2_max"):
+        if t.has(name) and t.path != "controller":
+            raise ScenarioError(t.key(name), "a vessel type's limits are its hull's (its "
+                                "surge_force_max_n and yaw_moment_max_nm)")
+    if t.path == "controller":
+        t.seen.update(k for k, v in t.data.items() if isinstance(v, Mapping))
     t.done()
     return g
+
+
+def _parse_type_gains(
+    t: Table, gains: ControllerParams, types: Mapping[str, Hull], dt: float
+) -> dict[str, ControllerParams]:
+    """The [controller.TYPE] sub-tables: a type's own gains over the fleet's."""
+    out = {}
+    for name, sub in t.data.items():
+        if not isinstance(sub, Mapping):
+            continue
+        if name not in types:
+            raise ScenarioError(t.key(name), f"unknown vessel type {name!r} (or key): the "
+                                f"types are {', '.join(sorted(types))}")
+        out[name] = _parse_gains(Table(sub, t.key(name)), nominal(types[name]), dt, gains)
+    return out
 
 
 def _parse_metrics(t: Table, duration: float) -> MetricsConfig:
@@ -506,6 +564,27 @@ def _check_waypoints(model: VesselParams, gains: ControllerParams, leader: Leade
             f"may take; the rest is left to the controller); the smallest feasible radius at "
             f"this speed is roughly {d.smallest_radius:.2g} m (spread the waypoints, or slow "
             f"down)",
+        )
+
+
+def _check_type_waypoints(vessel: int, hull: Hull, leader: LeaderConfig) -> None:
+    """A waypoint path's tightest turn, held steadily by a vessel of `hull` on its own limits
+    (the least agile type in the fleet decides)."""
+    path = leader.path
+    if not isinstance(path, WaypointPath):
+        return
+    model = nominal(hull)
+    limits = (hull.surge_force_max_n / model.m11, hull.yaw_moment_max_nm / model.m33)
+    d = turn_demand(model, path, *limits)
+    share = f"{REFERENCE_ACTUATOR_SHARE:.0%}"
+    if not d.feasible:
+        raise ScenarioError(
+            "leader.turn_radius",
+            f"{path.radius:.3g} m at {path.speed:g} m/s is too tight for vessel {vessel} "
+            f"({hull.name}): a steady turn at the path's curvature {d.curvature:.3g} 1/m takes "
+            f"{d.tau1 * model.m11:.3g} N and {d.tau2 * model.m33:.3g} N m, more than {share} "
+            f"of its limits {hull.surge_force_max_n:g} N and {hull.yaw_moment_max_nm:g} N m "
+            f"(roughly {d.smallest_radius:.2g} m would do; or slow down)",
         )
 
 

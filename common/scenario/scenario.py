@@ -18,10 +18,14 @@ from flotilla.common.formation.changes import FormationChange, FormationSchedule
 from flotilla.common.formation.graph import Formation
 from flotilla.common.link.impairments import NOMINAL, Jitter, LinkChannel, LinkImpairment
 from flotilla.common.link.neighbours import LinkPolicy
+from flotilla.common.plant.current import Current
 from flotilla.common.plant.disturbance import (
     Disturbance,
 )
+from flotilla.common.plant.hull import Hull
 from flotilla.common.plant.model import Vec3, VesselParams, VesselState
+from flotilla.common.plant.vessel_types import PAPER
+from flotilla.common.scenario.sea import Sea, model_vessel
 
 
 @dataclass(frozen=True, slots=True)
@@ -35,6 +39,7 @@ class FollowerConfig:
     vessel: int
     initial: VesselState
     disturbance: Disturbance
+    hull: Hull = PAPER  # the vessel's type (common.scenario.sea)
 
 
 @dataclass(frozen=True, slots=True)
@@ -117,6 +122,18 @@ class Scenario:
     faults: tuple[Fault, ...] = ()
     formation_changes: tuple[FormationChange, ...] = ()
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    sea: Sea = field(default_factory=Sea)
+    type_gains: Mapping[str, ControllerParams] = field(default_factory=dict)  # [controller.TYPE]
+
+    def gains_of(self, vessel: int) -> ControllerParams:
+        """The gains of follower `vessel`: its type's own, else the fleet's."""
+        return self.type_gains.get(self.followers[vessel].hull.name, self.gains)
+
+    @property
+    def model_vessel(self) -> Hull:
+        """The [model] vessel as a type: what a follower without a `type` is."""
+        g = self.gains
+        return model_vessel(self.model, g.tau1_max, g.tau2_max)
 
     @property
     def schedule(self) -> FormationSchedule:
@@ -168,7 +185,12 @@ def with_network(
 def with_initial_poses(scenario: Scenario, poses: Mapping[int, Vec3]) -> Scenario:
     """The same scenario with other initial poses (at rest), e.g. for a Monte-Carlo draw."""
     followers = {
-        v: FollowerConfig(v, VesselState(*poses[v], 0.0, 0.0, 0.0), f.disturbance)
+        v: replace(f, initial=VesselState(*poses[v], 0.0, 0.0, 0.0))
         for v, f in scenario.followers.items()
     }
     return replace(scenario, followers=followers)
+
+
+def with_current(scenario: Scenario, current: Current) -> Scenario:
+    """The same scenario in another current (e.g. `--current`, a sweep, a Monte-Carlo draw)."""
+    return replace(scenario, sea=replace(scenario.sea, current=current))

@@ -4,26 +4,41 @@ stepper and each follower at its initial state, with its links and its plausibil
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from flotilla.common.control.follower import Follower, FollowerSetup, start_memory
 from flotilla.common.control.leader import leader_message
 from flotilla.common.control.reference import advance_heading, leader_sample
 from flotilla.common.link.neighbours import NeighbourView
 from flotilla.common.link.plausibility import Bounds
+from flotilla.common.plant.environment import Environment
+from flotilla.common.plant.hull import nominal
+from flotilla.common.plant.plant import plant_for
 from flotilla.common.scenario.message_bounds import bounds_of
 from flotilla.common.scenario.scenario import Scenario
+from flotilla.common.scenario.sea import plant_hull
 from flotilla.common.wire.messages import StateMessage
 
 
 def follower_setup(scenario: Scenario, vessel: int) -> FollowerSetup:
+    """Follower `vessel`'s controller (its type's nominal model and limits) and its plant (what
+    the vessel really is, common.scenario.sea, in the scenario's sea)."""
+    f = scenario.followers[vessel]
+    sea = scenario.sea
+    model = nominal(f.hull)
+    gains = scenario.gains_of(vessel)
+    if f.hull != scenario.model_vessel:  # [controller]'s limits are the [model] vessel's
+        gains = replace(gains, tau1_max=f.hull.surge_force_max_n / model.m11,
+                        tau2_max=f.hull.yaw_moment_max_nm / model.m33)
+    wind = None if sea.wind is None else sea.wind.for_vessel(vessel)
+    environment = Environment(sea.current, wind, f.disturbance)
     return FollowerSetup(
         vessel,
-        scenario.model,
-        scenario.gains,
+        model,
+        gains,
         scenario.formation.in_edges[vessel],
         scenario.dt,
-        scenario.followers[vessel].disturbance,
+        plant_for(plant_hull(f.hull, sea.plant, vessel), model, environment),
         None if scenario.schedule.static else scenario.schedule,
     )
 
