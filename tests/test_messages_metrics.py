@@ -6,6 +6,7 @@ import pytest
 
 from flotilla.common.results.metrics import EdgeSeries, edge_metrics, settle_time
 from flotilla.common.wire.messages import (
+    SCHEMA_VERSION,
     Diagnostics,
     MessageError,
     RuntimeInfo,
@@ -26,7 +27,7 @@ MSG = StateMessage(
     (0.1, 0.2, 0.3),
     (0.0, 0.1, 0.0),
     (0.0, 0.0, 0.01),
-    Diagnostics(0.5, -0.1, 0.01, 0.02, 0.0, 0.03, "sliding"),
+    Diagnostics(0.5, -0.1, 0.01, 0.02, 0.0, 0.03, "sliding", 0.05, -0.02, 0.1),
 )
 
 
@@ -64,7 +65,8 @@ def test_bad_batches_are_rejected(payload: bytes, match: str) -> None:
         (b"\xc1garbage", "not msgpack"),
         (msgpack.packb({"a": 1}), "expected an array"),
         (msgpack.packb([99, *msgpack.unpackb(encode(MSG))[1:]]), "schema version 99"),
-        (msgpack.packb([1, -1, *msgpack.unpackb(encode(MSG))[2:]]), "vessel"),
+        (msgpack.packb([SCHEMA_VERSION, -1, *msgpack.unpackb(encode(MSG))[2:]]), "vessel"),
+        (msgpack.packb([1, *msgpack.unpackb(encode(MSG))[1:]]), "schema version 1, expected"),
         (encode(MSG._replace(pose=(math.nan, 0.0, 0.0))), "pose: expected a finite number"),
         (encode(MSG._replace(diagnostics=MSG.diagnostics._replace(law="warp"))), "unknown law"),
     ],

@@ -104,6 +104,7 @@ class HeadingTarget(NamedTuple):
     omega: float
     domega: float
     offset_rate: float = 0.0  # omega less the neighbours' weighted turn rate
+    offset: float = 0.0  # theta less the neighbours' weighted heading: the crab angle
 
     def advanced(self, dt: float) -> OwnHeading:
         """What the vessel carries to the next step of heading_reference = "own": the target
@@ -354,6 +355,7 @@ def own_heading_target(
         neighbours.omega + offset_rate,
         neighbours.domega + (offset_rate - last) / dt,
         offset_rate,
+        math.remainder(theta - neighbours.theta, 2.0 * math.pi),
     )
 
 

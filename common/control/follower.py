@@ -105,7 +105,8 @@ def follower_decide(
         setup.model, setup.gains, theta, (vx, vy, w), neighbours, setup.dt, mem.prev_psi,
         mem.estimate, mem.own_heading,
     )
-    diag = Diagnostics(tau1, tau2, z1, z2, z3, sv, law)
+    current = mem.estimate.current
+    diag = Diagnostics(tau1, tau2, z1, z2, z3, sv, law, *current, heading.offset)
     own = heading.advanced(setup.dt) if setup.gains.heading_reference == "own" else None
     return _measured(setup, mem._replace(own_heading=own), step, wall, diag, psi)
 
@@ -141,9 +142,9 @@ def follower_hold(
     setup: FollowerSetup, mem: FollowerMemory, step: int, wall: float = 0.0
 ) -> tuple[StateMessage, FollowerMemory]:
     """A step with no usable neighbour data: no thrust, the vessel drifts (law "hold")."""
-    return _measured(
-        setup, mem, step, wall, Diagnostics(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, "hold"), None
-    )
+    current = mem.estimate.current
+    diag = Diagnostics(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, "hold", *current)
+    return _measured(setup, mem, step, wall, diag, None)
 
 
 def follower_late(

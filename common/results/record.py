@@ -26,7 +26,9 @@ from flotilla.common.wire.messages import LAWS, Diagnostics, RuntimeInfo, StateM
 # message without controller diagnostics (the leader's)
 LAW_CODE = {law: i for i, law in enumerate(LAWS)}
 NO_LAW = -1
-DIAGNOSTICS = ("tau1", "tau2", "z1", "z2", "z3", "s")
+# the floats of messages.Diagnostics, in its order (its law is a column of its own)
+DIAGNOSTICS = ("tau1", "tau2", "z1", "z2", "z3", "s", "current_x", "current_y", "crab")
+_ND = len(DIAGNOSTICS)
 _NO_DIAGNOSTICS = (np.nan,) * len(DIAGNOSTICS)
 
 
@@ -71,7 +73,7 @@ class Runtime:
 class RunRecord:
     track: Track
     nu: np.ndarray  # (S, V, 3) vx, vy, omega
-    diagnostics: np.ndarray  # (S, V, 6) DIAGNOSTICS, NaN where the message had none
+    diagnostics: np.ndarray  # (S, V, 9) DIAGNOSTICS, NaN where the message had none
     law: np.ndarray  # (S, V) int8 law code, NO_LAW where the message had no diagnostics
     runtime: Runtime | None = None
 
@@ -97,7 +99,7 @@ class RunRecord:
         return cls(
             Track.empty(vessels),
             np.zeros((*shape, 3)),
-            np.zeros((*shape, 6)),
+            np.zeros((*shape, _ND)),
             np.zeros(shape, dtype=np.int8),
         )
 
@@ -111,7 +113,7 @@ class Columns:
     t: np.ndarray  # (n,)
     pose: np.ndarray  # (n, 3)
     nu: np.ndarray  # (n, 3)
-    diagnostics: np.ndarray  # (n, 6)
+    diagnostics: np.ndarray  # (n, 9) DIAGNOSTICS
     law: np.ndarray  # (n,) int8
     deadline_misses: np.ndarray | None = None  # (n,) int64, -1 where absent
     link_age_s: np.ndarray | None = None  # (n, L), NaN where absent
@@ -132,14 +134,14 @@ def message_columns(msgs: Sequence[StateMessage], links: Links | None = None) ->
         )
 
     diags = list(map(_FIELD["diagnostics"], msgs))
-    diag = np.full((n, 6), np.nan)
+    diag = np.full((n, _ND), np.nan)
     law = np.full(n, NO_LAW, dtype=np.int8)
     given = [i for i, d in enumerate(diags) if d is not None]
     if given:
         ds = [diags[i] for i in given]
         diag[given] = np.fromiter(
-            chain.from_iterable(d[:6] for d in ds), float, 6 * len(ds)
-        ).reshape(-1, 6)
+            chain.from_iterable((*d[:6], *d[7:]) for d in ds), float, _ND * len(ds)
+        ).reshape(-1, _ND)
         law[given] = [LAW_CODE[d[6]] for d in ds]
     misses = ages = None
     if links is not None:
@@ -275,7 +277,7 @@ class RecordBuilder:
         pose[rows, cols] = c.pose[src]
         nu = np.full((*shape, 3), np.nan)
         nu[rows, cols] = c.nu[src]
-        diag = np.full((*shape, 6), np.nan)
+        diag = np.full((*shape, _ND), np.nan)
         diag[rows, cols] = c.diagnostics[src]
         law = np.full(shape, NO_LAW, dtype=np.int8)
         law[rows, cols] = c.law[src]
@@ -360,7 +362,7 @@ def merge(records: Sequence[RunRecord]) -> RunRecord:
     placed = _union([r.steps for r in records])[1]
     shape = track.present.shape
     nu = np.full((*shape, 3), np.nan)
-    diag = np.full((*shape, 6), np.nan)
+    diag = np.full((*shape, _ND), np.nan)
     law = np.full(shape, NO_LAW, dtype=np.int8)
     for rec, rows in zip(records, placed, strict=True):
         r, c = np.nonzero(rec.present)
@@ -392,8 +394,8 @@ def messages(record: RunRecord) -> list[StateMessage]:
     def diagnostics(i: int) -> Diagnostics | None:
         if law[i] == NO_LAW:
             return None
-        tau1, tau2, z1, z2, z3, s = diag[i]
-        return Diagnostics(tau1, tau2, z1, z2, z3, s, LAWS[law[i]])
+        tau1, tau2, z1, z2, z3, s, cx, cy, crab = diag[i]
+        return Diagnostics(tau1, tau2, z1, z2, z3, s, LAWS[law[i]], cx, cy, crab)
 
     return [
         StateMessage(

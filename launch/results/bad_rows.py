@@ -54,7 +54,7 @@ def _why_bad(scenario: Scenario, vessel: int, m: StateMessage) -> str | None:
         return WRONG_TIME
     values: tuple[float, ...] = m.pose + m.nu + m.qd + m.qdd + m.qddd
     if m.diagnostics is not None:
-        values += tuple(m.diagnostics[:6])
+        values += tuple(m.diagnostics[:6]) + tuple(m.diagnostics[7:])
     # one sum and a min and max per row (a merge screens every row of every vessel): a NaN or
     # an infinity makes the sum non-finite, and so do only absurd finite values
     if not math.isfinite(sum(values)) and not all(map(math.isfinite, values)):

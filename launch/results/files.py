@@ -16,6 +16,7 @@ from flotilla.agents import atomic_file
 from flotilla.common.results.metrics import FleetMetrics, as_track, fleet_metrics
 from flotilla.common.results.proximity import ClosestApproach, closest_approach
 from flotilla.common.results.record import (
+    DIAGNOSTICS,
     LAW_CODE,
     NO_LAW,
     Columns,
@@ -46,8 +47,13 @@ COLUMNS = (
     "z2",
     "z3",
     "s",
+    "current_x",
+    "current_y",
+    "crab",
     "law",
 )
+_FIRST_DIAGNOSTIC = COLUMNS.index("tau1")
+_LAW = COLUMNS.index("law")
 
 
 def write_trajectory(path: Path, rows: RunRecord | Iterable[StateMessage]) -> None:
@@ -118,7 +124,8 @@ def _lines(record: RunRecord, r: np.ndarray, c: np.ndarray) -> str:
         diag = record.diagnostics[r[has], c[has]]
         laws = np.array(LAWS, dtype=object)[law[has]].tolist()
         tail[has] = list(
-            map(",".join, zip(*(reprs(diag[:, k]) for k in range(6)), laws, strict=True))
+            map(",".join, zip(*(reprs(diag[:, k]) for k in range(len(DIAGNOSTICS))), laws,
+                              strict=True))
         )
     return "".join(map("{},{}\r\n".format, head, tail.tolist()))
 
@@ -154,14 +161,14 @@ def _parse(rows: list[list[str]], index: list[int], dt: float) -> Columns:
         return np.array(list(map(float, cols[k])), dtype=float)
 
     t = floats(0)
-    laws = cols[14]
+    laws = cols[_LAW]
     has = np.array([bool(x) for x in laws], dtype=bool)
-    diag = np.full((len(rows), 6), np.nan)
+    diag = np.full((len(rows), len(DIAGNOSTICS)), np.nan)
     law = np.full(len(rows), NO_LAW, dtype=np.int8)
     sel = np.nonzero(has)[0].tolist()
     if sel:
-        for k in range(6):
-            diag[sel, k] = [float(cols[8 + k][i]) for i in sel]
+        for k in range(len(DIAGNOSTICS)):
+            diag[sel, k] = [float(cols[_FIRST_DIAGNOSTIC + k][i]) for i in sel]
         try:
             law[sel] = [LAW_CODE[laws[i]] for i in sel]
         except KeyError as exc:
