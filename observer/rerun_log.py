@@ -3,13 +3,19 @@ as it goes (the observer process) or a block at a time from `flotilla simulate`.
 
 Entities (2D, metres, the inertial frame):
     map/reference          the leader's reference path (static)
-    map/vessels/<id>       hull-shaped marker at the vessel's pose, pointing along its heading
+    map/vessels/<id>       the hull's outline at the vessel's pose, to the scale of its type
+                           (length and beam), labelled with its id and type
     map/trails/<id>        the path so far: a segment every TRAIL_EVERY steps, shown from the
                            start of the run up to the time cursor (the blueprint's visible time
                            range for these entities), so no row repeats an earlier one
     map/slots              desired formation slots around the leader  (every SHAPE_EVERY steps
     map/formation          the formation polygon (followers in slot order)   at which every
     map/graph              communication graph: arrows neighbour -> follower  vessel is known)
+    map/current, map/wind  the current (CURRENT_ARROW_S of drift) and the mean wind
+                           (WIND_ARROW_S of it) as arrows from the leader, every SHAPE_EVERY steps
+    sea/current            the true current, x and y (m/s), every SHAPE_EVERY steps
+    sea/estimate/<id>      each follower's estimate of it (m/s): beside the truth
+    vessels/<id>/crab      the heading offset it holds from its neighbours' (rad)
     errors/position/<i>_from_<j>   |(q~_ij)_xy| (m), and errors/heading/... (rad): Fig. 3
     vessels/<id>/z         z1, z2, z3;  vessels/<id>/s;  vessels/<id>/tau  tau1, tau2
     vessels/<id>/law       0 sliding, 1 hybrid, 2 hold, 3 down, 4 late
@@ -57,8 +63,11 @@ from flotilla.common.scenario.scenario import Scenario
 from flotilla.common.simulation.vessels import LeaderStepper
 
 APP_ID = "flotilla"
-# Hull outline in the body frame (bow along +x), metres: about a fifth of the paper's 6 m square.
-HULL = np.array([(0.7, 0.0), (0.35, 0.3), (-0.55, 0.3), (-0.55, -0.3), (0.35, -0.3), (0.7, 0.0)])
+# Hull outline in the body frame (bow along +x), per unit of length and of beam: scaled to each
+# vessel's type (common.plant.hull.Hull length_m, beam_m)
+HULL = np.array([(0.56, 0.0), (0.28, 0.5), (-0.44, 0.5), (-0.44, -0.5), (0.28, -0.5), (0.56, 0.0)])
+CURRENT_ARROW_S = 10.0  # the current's arrow: how far it carries the water in this time
+WIND_ARROW_S = 0.5  # the wind's arrow: how far the air moves in this time
 TRAIL_EVERY = 10  # steps between trail points
 SHAPE_EVERY = 10  # steps between formation polygon / graph rows
 MISSES_EVERY = 10  # steps between deadline-miss rows (besides the steps it changes)
@@ -88,10 +97,10 @@ def rgb(vessel: int) -> tuple[int, int, int]:
     return (int(h[0:2], 16), int(h[2:4], 16), int(h[4:6], 16))
 
 
-def hulls(pose: np.ndarray) -> np.ndarray:
-    """(n, 3) poses -> (n, 6, 2) hull outlines in the inertial frame."""
+def hulls(pose: np.ndarray, size: np.ndarray) -> np.ndarray:
+    """(n, 3) poses, (n, 2) hull lengths and beams -> (n, 6, 2) outlines, inertial frame."""
     c, s = np.cos(pose[:, 2])[:, None], np.sin(pose[:, 2])[:, None]
-    x, y = HULL[:, 0][None, :], HULL[:, 1][None, :]
+    x, y = HULL[None, :, 0] * size[:, 0:1], HULL[None, :, 1] * size[:, 1:2]
     out = np.empty((len(pose), len(HULL), 2), dtype=np.float32)
     out[:, :, 0] = pose[:, 0:1] + c * x - s * y
     out[:, :, 1] = pose[:, 1:2] + s * x + c * y
@@ -134,8 +143,9 @@ def blueprint(scenario: Scenario) -> rrb.Blueprint:
                 series("/errors/position", "position error |q~_ij| (m)"),
                 series("/errors/heading", "heading error (rad)"),
                 series("/proximity", "closest pair distance (m)"),
+                series("/sea", "current: true and estimated (m/s)"),
                 per_vessel,
-                row_shares=[2, 1, 1, 2],
+                row_shares=[2, 1, 1, 1, 2],
             ),
             column_shares=[3, 2],
         ),
@@ -318,6 +328,10 @@ class FleetLogger:
             "tau": _Kind(tuple(f"vessels/{v}/tau" for v in followers), scalars),
             "s": _Kind(tuple(f"vessels/{v}/s" for v in followers), scalars),
             "law": _Kind(tuple(f"vessels/{v}/law" for v in followers), scalars),
+            "crab": _Kind(tuple(f"vessels/{v}/crab" for v in followers), scalars),
+            "estimate": _Kind(tuple(f"sea/estimate/{v}" for v in followers), scalars),
+            "current": _Kind(("sea/current",), scalars),
+            "sea": _Kind(("map/current", "map/wind"), c["arrows"]),
             "position": _Kind(tuple(f"errors/position/{p}" for p in epaths), scalars),
             "heading": _Kind(tuple(f"errors/heading/{p}" for p in epaths), scalars),
             "age": _Kind(tuple(f"links/{p}/age_ms" for p in epaths), scalars),
@@ -337,6 +351,10 @@ class FleetLogger:
         self._trail_xy = np.full((nv, 2), np.nan)
         self._misses = np.full(nv, -1, dtype=np.int64)
         self._pending = _Pending.empty(nv, len(edges))
+        hull = {v: sc.followers[v].hull if v in sc.followers else sc.model_vessel
+                for v in self.vessels}
+        self.hull_size = np.array([(hull[v].length_m, hull[v].beam_m) for v in self.vessels])
+        self.type_names = {v: hull[v].name for v in self.vessels}
 
     def logged_by_vessel(self) -> dict[int, int]:
         """Messages logged per vessel (rows of map/vessels/<id>), vessels seen only."""
@@ -363,7 +381,7 @@ class FleetLogger:
             static=True,
         )
         for v in sc.formation.vessels:
-            label = "leader" if v == LEADER else str(v)
+            label = "leader" if v == LEADER else f"{v} {self.type_names[v]}"
             rec.log(
                 f"map/vessels/{v}",
                 rr.LineStrips2D.from_fields(
@@ -434,6 +452,29 @@ class FleetLogger:
             rec.log(f"vessels/{v}/tau", rr.SeriesLines(names=["tau1", "tau2"]), static=True)
             rec.log(f"vessels/{v}/s", rr.SeriesLines(names=["s"]), static=True)
             rec.log(f"vessels/{v}/law", rr.SeriesPoints(names=[LAW_LABEL]), static=True)
+            rec.log(f"vessels/{v}/crab", rr.SeriesLines(names=["crab (rad)"]), static=True)
+            rec.log(
+                f"sea/estimate/{v}",
+                rr.SeriesLines(colors=[rgb(v)] * 2, names=[f"{v}: x", f"{v}: y"]),
+                static=True,
+            )
+        self._static_sea(rec)
+
+    def _static_sea(self, rec: rr.RecordingStream) -> None:
+        sea = self.scenario.sea
+        current = sea.current
+        rec.log("sea/current", rr.SeriesLines(colors=[(0, 0, 0)] * 2, widths=[3.0] * 2,
+                                              names=["true x", "true y"]), static=True)
+        rec.log("map/current", rr.Arrows2D.from_fields(
+            radii=0.04, colors=[(30, 110, 220)], show_labels=True,
+            labels=[f"current {current.speed_m_s:g} m/s towards {current.towards_deg:g} deg"],
+        ), static=True)
+        if sea.wind is not None:
+            w = sea.wind
+            rec.log("map/wind", rr.Arrows2D.from_fields(
+                radii=0.03, colors=[(120, 120, 120)], show_labels=True,
+                labels=[f"wind {w.speed_m_s:g} m/s towards {w.towards_deg:g} deg"],
+            ), static=True)
 
     # --- rows ---------------------------------------------------------------------------------
 
@@ -447,7 +488,7 @@ class FleetLogger:
         steps = tr.steps[r]
         pose = tr.pose[r, c]
         self.logged += np.bincount(c, minlength=len(self.vessels))
-        self._emit("hull", c, steps, hulls(pose))
+        self._emit("hull", c, steps, hulls(pose, self.hull_size[c]))
         self._trails(c, steps, pose)
         f = self.follower_index[c]
         has = (block.law[r, c] != NO_LAW) & (f >= 0)
@@ -457,6 +498,8 @@ class FleetLogger:
         self._emit("tau", fi, sd, diag[:, 0:2])
         self._emit("s", fi, sd, diag[:, 5])
         self._emit("law", fi, sd, block.law[r[has], c[has]].astype(float))
+        self._emit("estimate", fi, sd, diag[:, 6:8])
+        self._emit("crab", fi, sd, diag[:, 8])
         if block.runtime is not None:
             self._runtime(block, c, r, steps)
         self._pairs(block)
@@ -568,6 +611,23 @@ class FleetLogger:
         fi, ni = self.edge_ends
         arrows = np.stack([xy[:, ni], xy[:, fi] - xy[:, ni]], axis=2).astype(np.float32)
         self._emit("graph", one, steps, arrows)
+        self._sea(steps, leader)
+
+    def _sea(self, steps: np.ndarray, leader: np.ndarray) -> None:
+        """The current (true, and as an arrow) and the mean wind, from the leader's position."""
+        sea = self.scenario.sea
+        t = steps * self.scenario.dt
+        one = np.zeros(len(steps), dtype=np.int64)
+        current = np.array([sea.current.velocity(float(x)) for x in t]).reshape(-1, 2)
+        self._emit("current", one, steps, current)
+        if sea.current.speed_m_s > 0.0:
+            arrow = np.stack([leader, current * CURRENT_ARROW_S], axis=1)[:, None]
+            self._emit("sea", one, steps, arrow.astype(np.float32))
+        if sea.wind is not None:
+            w = sea.wind.for_vessel(LEADER)
+            wind = np.array([w.velocity(float(x)) for x in t]).reshape(-1, 2)
+            arrow = np.stack([leader, wind * WIND_ARROW_S], axis=1)[:, None]
+            self._emit("sea", one + 1, steps, arrow.astype(np.float32))
 
     def _proximity(self, steps: np.ndarray, pose: np.ndarray) -> None:
         """The closest pair of each complete step (ascending, each checked once): its distance,

@@ -33,7 +33,8 @@ def expected_entities(sc: Scenario) -> set[str]:
     names |= {f"/errors/position/{e.follower}_from_{e.neighbour}" for e in sc.formation.edges}
     names |= {f"/errors/heading/{e.follower}_from_{e.neighbour}" for e in sc.formation.edges}
     for v in sc.formation.followers:
-        names |= {f"/vessels/{v}/{k}" for k in ("z", "s", "tau", "law")}
+        names |= {f"/vessels/{v}/{k}" for k in ("z", "s", "tau", "law", "crab")}
+        names.add(f"/sea/estimate/{v}")
     return names
 
 
@@ -53,8 +54,9 @@ def expected_rows(sc: Scenario, sent: list[StateMessage]) -> Counter[str]:
         for m in ms:
             at[m.step][v] = m
             if m.diagnostics is not None:
-                for k in ("z", "s", "tau", "law"):
+                for k in ("z", "s", "tau", "law", "crab"):
                     rows[f"/vessels/{v}/{k}"] += 1
+                rows[f"/sea/estimate/{v}"] += 1
             if m.runtime is not None:
                 if m.step % MISSES_EVERY == 0 or m.runtime.deadline_misses != misses:
                     rows[f"/vessels/{v}/deadline_misses"] += 1
@@ -70,6 +72,11 @@ def expected_rows(sc: Scenario, sent: list[StateMessage]) -> Counter[str]:
         if len(known) == len(sc.formation.vessels) and k % SHAPE_EVERY == 0:
             for shape in ("slots", "formation", "graph"):
                 rows[f"/map/{shape}"] += 1
+            rows["/sea/current"] += 1  # the true current, and its arrow and the wind's:
+            if sc.sea.current.speed_m_s > 0.0:
+                rows["/map/current"] += 1
+            if sc.sea.wind is not None:
+                rows["/map/wind"] += 1
         if len(known) == len(sc.formation.vessels):
             # the closest pair: its distance, a segment while too close, a clear after
             rows["/proximity/min_distance"] += 1
@@ -132,9 +139,13 @@ def test_recorded_values_are_the_runs(
         got = temporal_values(rrd, f"/errors/position/{path}", "Scalars:scalars")
         assert [v[0] for _, v in got] == pytest.approx(series.position.tolist(), abs=1e-12)
     hull = dict(temporal_values(rrd, "/map/vessels/2", "LineStrips2D:strips"))[paper.steps]
-    bow = hull[0][0]  # the hull's first point is its bow, 0.7 m ahead of the pose
+    bow = hull[0][0]  # the first point is the bow: 0.56 of the hull's 0.4 m ahead of the pose
     x, y, th = last[2]
-    assert bow == pytest.approx((x + 0.7 * math.cos(th), y + 0.7 * math.sin(th)), abs=1e-5)
+    ahead = 0.56 * paper.followers[2].hull.length_m
+    assert bow == pytest.approx((x + ahead * math.cos(th), y + ahead * math.sin(th)), abs=1e-5)
+    beam = dict(temporal_values(rrd, "/map/vessels/2", "LineStrips2D:strips"))[paper.steps]
+    (bx, by), (px, py) = beam[0][2], beam[0][3]  # the stern's corners: a beam apart
+    assert math.hypot(bx - px, by - py) == pytest.approx(paper.followers[2].hull.beam_m, 1e-5)
 
 
 def test_trails_are_segments_never_relogged(simulated: Path, paper: Scenario) -> None:
