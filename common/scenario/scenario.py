@@ -25,7 +25,7 @@ from flotilla.common.plant.disturbance import (
 from flotilla.common.plant.hull import Hull
 from flotilla.common.plant.model import Vec3, VesselParams, VesselState
 from flotilla.common.plant.vessel_types import PAPER
-from flotilla.common.scenario.sea import Sea, model_vessel
+from flotilla.common.scenario.sea import PlantConfig, Sea, model_vessel
 
 
 @dataclass(frozen=True, slots=True)
@@ -194,3 +194,8 @@ def with_initial_poses(scenario: Scenario, poses: Mapping[int, Vec3]) -> Scenari
 def with_current(scenario: Scenario, current: Current) -> Scenario:
     """The same scenario in another current (e.g. `--current`, a sweep, a Monte-Carlo draw)."""
     return replace(scenario, sea=replace(scenario.sea, current=current))
+
+
+def with_plant(scenario: Scenario, plant: PlantConfig) -> Scenario:
+    """The same scenario with another [plant] (e.g. a Monte-Carlo draw of the model error)."""
+    return replace(scenario, sea=replace(scenario.sea, plant=plant))
