@@ -31,6 +31,7 @@ from flotilla.common.results.record import (
 from flotilla.common.scenario.scenario import Scenario
 from flotilla.common.simulation.fleet import simulate_steps
 from flotilla.common.wire.messages import LAWS, StateMessage
+from flotilla.launch.results.sea_summary import sea_document, sea_line
 
 COLUMNS = (
     "t",
@@ -274,6 +275,7 @@ def metrics_document(
             }
             for name, e in m.edges.items()
         },
+        **sea_document(scenario),
     }
     if approach is not None:
         doc["closest_approach"] = approach_document(approach)
@@ -310,6 +312,7 @@ def summary_table(doc: Mapping[str, Any]) -> str:
     lines = [
         f"{doc['scenario']} ({doc['mode']}): {doc['steps']} steps of {doc['dt']} s, "
         f"wall {doc['wall_time_s']:.2f} s",
+        *filter(None, [sea_line(doc)]),
         f"{'edge':>8}  {'settle':>10}  {'final':>11}  {'max':>9}",
     ]
     for name, e in doc["edges"].items():
