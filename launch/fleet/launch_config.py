@@ -18,6 +18,7 @@ from flotilla.launch.fleet import ros2_live
 from flotilla.launch.inputs.hosts_file import check_host, load_placement
 from flotilla.launch.inputs.network_flags import apply_network_arguments, network_argv
 from flotilla.launch.inputs.scenario_file import keep_with_run, load_scenario, resolve
+from flotilla.launch.inputs.sea_flags import apply_sea_arguments, sea_argv
 from flotilla.launch.results.run_dir import RUN_FILES, claim
 from flotilla.launch.viewing.viewer import default_viewer
 
@@ -26,7 +27,7 @@ from flotilla.launch.viewing.viewer import default_viewer
 class LaunchConfig:
     """Everything about a launch that is decided before any process starts."""
 
-    scenario: Scenario  # with the network flags applied
+    scenario: Scenario  # with the network and sea flags applied
     scenario_path: Path  # absolute: every process reads the scenario from there
     clock: str  # "lockstep" or "realtime"
     out: Path
@@ -45,6 +46,7 @@ class LaunchConfig:
     ros2: bool
     schedule: str
     network_argv: tuple[str, ...]  # the network flags, handed on to every vessel
+    sea_argv: tuple[str, ...] = ()  # the sea flags, likewise
 
     @property
     def coordinator(self) -> bool:
@@ -79,6 +81,7 @@ def launch_config(args: argparse.Namespace) -> LaunchConfig:
     directory claimed (an earlier run's files removed with --force, refused without) and, on
     one host, the ports drawn."""
     scenario = apply_network_arguments(load_scenario(args.scenario), args)
+    scenario = apply_sea_arguments(scenario, args)
     placement, host = _placement_from_args(args, scenario)
     fleet = args.fleet or (placement.fleet if placement else None)
     # one host: a fleet name of its own, so that two runs on one machine never mix; across
@@ -134,6 +137,7 @@ def launch_config(args: argparse.Namespace) -> LaunchConfig:
         ros2=args.ros2,
         schedule=args.schedule,
         network_argv=tuple(network_argv(args)),
+        sea_argv=tuple(sea_argv(args)),
     )
 
 

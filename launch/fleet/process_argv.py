@@ -60,6 +60,7 @@ def vessel_argv(launch: LaunchConfig, vessel: int, zenoh: list[str]) -> list[str
         *(["--await-start"] if launch.clock == "lockstep" else []),
         *zenoh,
         *launch.network_argv,
+        *launch.sea_argv,
     ]
 
 

@@ -22,6 +22,7 @@ from flotilla.launch.errors import UsageError
 from flotilla.launch.inputs.flags import MAX_PID, add_lease_argument, count, out_dir, start_time
 from flotilla.launch.inputs.network_flags import add_network_arguments, apply_network_arguments
 from flotilla.launch.inputs.scenario_file import load_scenario
+from flotilla.launch.inputs.sea_flags import add_sea_arguments, apply_sea_arguments
 from flotilla.launch.results.run_dir import add_force_argument, claim_vessel_log
 from flotilla.leader.virtual import VirtualLeader
 
@@ -69,6 +70,7 @@ def _common_arguments(p: argparse.ArgumentParser) -> None:
     transport.add_zenoh_arguments(p)
     add_lease_argument(p)
     add_network_arguments(p)
+    add_sea_arguments(p)
 
 
 def add_schedule_argument(p: argparse.ArgumentParser) -> None:
@@ -156,7 +158,7 @@ def _run(opts: ProcessOptions, stepper: Stepper) -> int:
 
 def run_vessel(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario, check_reference=False)  # the leader's business
-    scenario = apply_network_arguments(scenario, args)
+    scenario = apply_sea_arguments(apply_network_arguments(scenario, args), args)
     if args.id == LEADER:
         raise UsageError("--id 0 is the leader: run `flotilla leader` for it")
     if args.id not in scenario.followers:
@@ -169,7 +171,7 @@ def run_vessel(args: argparse.Namespace) -> int:
 
 
 def run_leader(args: argparse.Namespace) -> int:
-    scenario = load_scenario(args.scenario)
+    scenario = apply_sea_arguments(load_scenario(args.scenario), args)
     return _run(_options(args, scenario, LEADER), VirtualLeader.from_scenario(scenario))
 
 

@@ -46,6 +46,7 @@ from flotilla.launch.fleet.process_argv import (
 from flotilla.launch.fleet.process_cmds import add_schedule_argument
 from flotilla.launch.fleet.watch import UP_TIMEOUT_S, Watch
 from flotilla.launch.inputs.network_flags import add_network_arguments
+from flotilla.launch.inputs.sea_flags import add_sea_arguments
 from flotilla.launch.results.merge import merge_run, report
 from flotilla.launch.results.run_dir import add_force_argument
 from flotilla.launch.security.credentials import (
@@ -143,6 +144,7 @@ def add_parser(sub: Any) -> None:
     )
     add_schedule_argument(p)
     add_network_arguments(p)
+    add_sea_arguments(p)
     ros2_live.add_argument(p)
     p.set_defaults(handler=run)
 
@@ -338,7 +340,8 @@ def _host_done(launch: LaunchConfig, missing: list[int], partial: bool) -> int:
     print(
         f"host {launch.host}: vessels {here} done; their logs are in {launch.out / 'vessels'}. "
         f"Gather every host's DIR/vessels/ into one DIR (vessels {', '.join(map(str, missing))} "
-        f"ran elsewhere), then: flotilla merge {launch.scenario_path} DIR",
+        f"ran elsewhere), then: flotilla merge {launch.scenario_path} DIR"
+        + "".join(f" {a}" for a in (*launch.network_argv, *launch.sea_argv)),
         file=sys.stderr,
     )
     return 3 if partial else 0

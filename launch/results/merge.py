@@ -17,6 +17,7 @@ from flotilla.common.scenario.scenario import Scenario
 from flotilla.launch.errors import UsageError
 from flotilla.launch.inputs.network_flags import add_network_arguments, apply_network_arguments
 from flotilla.launch.inputs.scenario_file import keep_with_run, load_scenario
+from flotilla.launch.inputs.sea_flags import add_sea_arguments, apply_sea_arguments
 from flotilla.launch.results.bad_rows import UNUSABLE_STATS, screen, usable_stats
 from flotilla.launch.results.files import (
     metrics_document,
@@ -45,6 +46,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--plot", action="store_true", help="write DIR/errors.png and DIR/paths.png")
     add_force_argument(p)
     add_network_arguments(p)
+    add_sea_arguments(p)
     p.set_defaults(handler=run)
 
 
@@ -197,6 +199,7 @@ def report(doc: dict[str, Any], out: Path, plot: bool, f: TextIO | None = None) 
 
 def run(args: argparse.Namespace) -> int:
     scenario = apply_network_arguments(load_scenario(args.scenario, check_reference=False), args)
+    scenario = apply_sea_arguments(scenario, args)
     if not (args.run_dir / "vessels").is_dir():
         raise UsageError(f"{args.run_dir}: no vessels/ directory of vessel logs")
     # a recording too, unless an observer made one of the run as it went
