@@ -8,22 +8,33 @@ import math
 import os
 import statistics
 import time
+from collections import Counter
 from collections.abc import Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
+import numpy as np
+
 from flotilla.agents import atomic_file
 from flotilla.common.results.record import merge_tracks, record_blocks
 from flotilla.common.scenario.bounds import HEADING_RAD, POSITION_M, SEED, Bound
-from flotilla.common.scenario.montecarlo import PoseBox, draw_initial_poses
-from flotilla.common.scenario.scenario import Scenario, with_initial_poses
+from flotilla.common.scenario.montecarlo import Draw, DrawPlan, PoseBox, draw_scenarios
+from flotilla.common.scenario.scenario import Scenario
+from flotilla.common.scenario.sea import check_types
+from flotilla.common.scenario.table import ScenarioError
 from flotilla.common.simulation.fleet import simulate_steps
 from flotilla.launch.errors import UsageError
-from flotilla.launch.inputs.flags import bounded, count
+from flotilla.launch.inputs.flags import bounded, count, field_flag
 from flotilla.launch.inputs.network_flags import add_network_arguments, apply_network_arguments
 from flotilla.launch.inputs.scenario_file import keep_with_run, load_scenario, resolve
+from flotilla.launch.inputs.sea_flags import (
+    add_sea_arguments,
+    apply_sea_arguments,
+    check_sea,
+    in_current,
+)
 from flotilla.launch.results.files import (
     TrajectoryWriter,
     metrics_document,
@@ -34,6 +45,7 @@ from flotilla.launch.results.files import (
 )
 from flotilla.launch.results.merge import report
 from flotilla.launch.results.run_dir import MONTE_CARLO_FILES, RUN_FILES, add_force_argument, claim
+from flotilla.launch.results.sea_summary import current_document, plus_minus
 
 MAX_DRAWS = 100_000  # --monte-carlo
 MAX_JOBS = 256  # --jobs: processes at once
@@ -51,13 +63,15 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--plot", action="store_true", help="write DIR/errors.png and DIR/paths.png")
     add_force_argument(p)
     add_network_arguments(p)
+    add_sea_arguments(p)
     mc = p.add_argument_group("Monte Carlo")
     mc.add_argument(
         "--monte-carlo",
         type=count(0, MAX_DRAWS),
         metavar="N",
         default=0,
-        help="run N draws of random initial poses instead of the scenario's",
+        help="run N draws of random initial poses instead of the scenario's (and of what "
+        "--model-error and --current-max draw)",
     )
     mc.add_argument("--seed", type=count(0, SEED), default=0, help="seed of the draws (default 0)")
     mc.add_argument(
@@ -75,6 +89,27 @@ def add_parser(sub: Any) -> None:
         metavar=("LO", "HI"),
         default=(-math.pi, math.pi),
         help="range of initial headings, rad",
+    )
+    mc.add_argument(
+        "--keep-poses",
+        action="store_true",
+        help="keep the scenario's initial poses instead of drawing them",
+    )
+    mc.add_argument(
+        "--model-error",
+        type=field_flag("plant.error"),
+        default=None,
+        metavar="X",
+        help="each draw's plant off its model by up to X (0.3: each coefficient within "
+        "+-30 %%), under a seed of its own from --seed (0: none; default: the scenario's [plant])",
+    )
+    mc.add_argument(
+        "--current-max",
+        type=field_flag("current.speed"),
+        default=None,
+        metavar="SPEED",
+        help="each draw a current of a speed uniform in [0, SPEED] m/s towards a direction "
+        "uniform in [0, 360) degrees (default: the scenario's [current])",
     )
     mc.add_argument(
         "--jobs",
@@ -95,28 +130,46 @@ def output_dir(args: argparse.Namespace, scenario: Scenario, names: tuple[str, .
 
 def run(args: argparse.Namespace) -> int:
     scenario = apply_network_arguments(load_scenario(args.scenario), args)
+    scenario = apply_sea_arguments(scenario, args)
     if args.monte_carlo < 0:
         raise UsageError(f"--monte-carlo {args.monte_carlo}: must be a positive count")
     if args.jobs < 1:
         raise UsageError(f"--jobs {args.jobs}: must be at least 1")
     if args.monte_carlo:
-        try:
-            box = PoseBox(*args.box, *args.heading_range)
-        except ValueError as exc:
-            raise UsageError(f"--box/--heading-range: {exc}") from None
-        return monte_carlo(
-            scenario,
-            output_dir(args, scenario, MONTE_CARLO_FILES),
-            box,
-            args.seed,
-            args.monte_carlo,
-            args.jobs,
-        )
+        plan = draw_plan(args, scenario)
+        return monte_carlo(scenario, output_dir(args, scenario, MONTE_CARLO_FILES), plan, args.jobs)
+    for flag, dest in DRAW_FLAGS:
+        if getattr(args, dest) not in (None, False):
+            raise UsageError(f"{flag} says what Monte Carlo draws: give --monte-carlo N too")
     out = output_dir(args, scenario, RUN_FILES)
     keep_with_run(args.scenario, out)
     doc = simulate_to(scenario, out).doc
     report(doc, out, args.plot)
     return 0 if doc["converged"] else 1
+
+
+DRAW_FLAGS = (("--model-error", "model_error"), ("--current-max", "current_max"),
+              ("--keep-poses", "keep_poses"))
+
+
+def draw_plan(args: argparse.Namespace, scenario: Scenario) -> DrawPlan:
+    """What each Monte Carlo draw changes, every flag checked: the fastest current drawn
+    against the vessel types, as --current is."""
+    box = None
+    if not args.keep_poses:
+        try:
+            box = PoseBox(*args.box, *args.heading_range)
+        except ValueError as exc:
+            raise UsageError(f"--box/--heading-range: {exc}") from None
+    if args.current_max is not None:
+        if args.current is not None:
+            raise UsageError("--current-max draws each run's current: leave out --current")
+        fastest = in_current(scenario, args.current_max, 0.0)
+        check_sea(fastest, f"--current-max {args.current_max:g}")
+    if box is None and args.model_error is None and args.current_max is None:
+        raise UsageError("--keep-poses: then nothing is drawn and every run is the same: "
+                         "give --model-error or --current-max")
+    return DrawPlan(args.monte_carlo, args.seed, box, args.model_error, args.current_max)
 
 
 @dataclass
@@ -202,54 +255,95 @@ def _timed(items: Iterable[_T], times: Timings, name: str) -> Iterator[_T]:
 
 
 def _one_draw(scenario: Scenario) -> dict[str, Any]:
+    """One draw's outcome; a draw whose model error makes a plant that cannot be (or cannot
+    be stepped at dt) fails, with its reason, rather than stopping the study."""
+    try:
+        check_types(scenario.followers, scenario.sea, scenario.dt)
+    except ScenarioError as exc:
+        return {"converged": False, "settle_time_s": None, "final_error_m": None,
+                "max_error_m": None, "failed": str(exc)}
     m = run_metrics(scenario, simulated_track(scenario))
     return {
         "converged": m.converged,
         "settle_time_s": m.settle_time_s,
         "final_error_m": m.final_error_m,
         "max_error_m": m.max_error_m,
+        "failed": None,
     }
 
 
-def monte_carlo(
-    scenario: Scenario, out: Path, box: PoseBox, seed: int, draws: int, jobs: int
-) -> int:
-    poses = draw_initial_poses(sorted(scenario.followers), box, seed, draws)
-    scenarios = [with_initial_poses(scenario, p) for p in poses]
+def monte_carlo(scenario: Scenario, out: Path, plan: DrawPlan, jobs: int) -> int:
+    draws = draw_scenarios(scenario, plan)
     start = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=min(jobs, draws)) as pool:
-        results = list(pool.map(_one_draw, scenarios))
+    with ProcessPoolExecutor(max_workers=min(jobs, plan.draws)) as pool:
+        results = list(pool.map(_one_draw, [d.scenario for d in draws]))
     wall = time.perf_counter() - start
     settles = [r["settle_time_s"] for r in results if r["converged"]]
-    rate = len(settles) / draws
-    spread = (
-        {"min": min(settles), "median": statistics.median(settles), "max": max(settles)}
-        if settles
-        else None
-    )
+    rate = len(settles) / plan.draws
+    spread = settle_spread(settles)
+    failures = Counter(r["failed"] for r in results if r["failed"])
     doc = {
         "scenario": scenario.name,
         "mode": "monte-carlo",
-        "draws": draws,
-        "seed": seed,
-        "box": asdict(box),
+        "draws": plan.draws,
+        "seed": plan.seed,
+        "box": None if plan.box is None else asdict(plan.box),
+        "keep_poses": plan.box is None,
+        "model_error": plan.model_error,
+        "current_max": plan.current_max,
         "convergence_rate": rate,
+        "failed": sum(failures.values()),
         "settle_time_s": spread,
         "wall_time_s": wall,
-        "runs": [
-            {"initial_poses": {str(v): list(p) for v, p in ps.items()}, **r}
-            for ps, r in zip(poses, results, strict=True)
-        ],
+        "runs": [_drawn_run(d, r) for d, r in zip(draws, results, strict=True)],
     }
     atomic_file.write_text(out / "monte_carlo.json", json.dumps(doc, indent=2) + "\n")
     print(
-        f"{scenario.name}: {draws} random initial conditions (seed {seed}), "
+        f"{scenario.name}: {plan.draws} draws ({drawn_text(plan)}), "
         f"{len(settles)} converged ({rate:.0%}) in {wall:.1f} s"
     )
+    for reason, n in failures.items():
+        print(f"{n} draw{'s' if n > 1 else ''} failed: {reason}")
     if spread:
         print(
             f"settle time: min {spread['min']:.2f} s, median {spread['median']:.2f} s, "
-            f"max {spread['max']:.2f} s"
+            f"90th percentile {spread['p90']:.2f} s, max {spread['max']:.2f} s"
         )
     print(f"wrote {out / 'monte_carlo.json'}")
     return 0 if rate == 1.0 else 1
+
+
+def settle_spread(settles: list[float]) -> dict[str, float] | None:
+    """The settle times' min, median, 90th percentile and max; None if none settled."""
+    if not settles:
+        return None
+    return {"min": min(settles), "median": statistics.median(settles),
+            "p90": float(np.percentile(settles, 90)), "max": max(settles)}
+
+
+def drawn_text(plan: DrawPlan) -> str:
+    """What the draws change, for the summary: "model error ±30 %, current 0-0.15 m/s,
+    scenario poses; seed 0"."""
+    parts = []
+    if plan.model_error is not None:
+        parts.append(f"model error {plus_minus(plan.model_error)}" if plan.model_error
+                     else "no model error")
+    if plan.current_max is not None:
+        parts.append(f"current 0-{plan.current_max:g} m/s")
+    parts.append("scenario poses" if plan.box is None else "random poses")
+    return f"{', '.join(parts)}; seed {plan.seed}"
+
+
+def _drawn_run(d: Draw, result: dict[str, Any]) -> dict[str, Any]:
+    """A run of monte_carlo.json: what it was drawn (its poses, if drawn; its current and
+    plant error, drawn or the scenario's) and its outcome."""
+    sea = d.scenario.sea
+    poses = {} if d.poses is None else {
+        "initial_poses": {str(v): list(p) for v, p in d.poses.items()}
+    }
+    return {
+        **poses,
+        "current": current_document(sea.current),
+        "plant_error": {"fraction": sea.plant.error, "seed": sea.plant.error_seed},
+        **result,
+    }
