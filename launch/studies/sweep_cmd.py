@@ -1,4 +1,5 @@
-"""`flotilla sweep`: the formation under a grid of network conditions, in parallel."""
+"""`flotilla sweep`: the formation under a grid of network conditions and currents, in
+parallel."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import sys
 import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +23,7 @@ from flotilla.common.scenario.scenario import Scenario, with_network
 from flotilla.launch.errors import UsageError
 from flotilla.launch.inputs.flags import count
 from flotilla.launch.inputs.scenario_file import load_scenario, resolve
+from flotilla.launch.inputs.sea_flags import check_sea, in_current
 from flotilla.launch.results.files import run_metrics, simulated_track
 from flotilla.launch.results.run_dir import SWEEP_FILES, add_force_argument, claim
 from flotilla.launch.studies.simulate_cmd import MAX_JOBS
@@ -33,6 +35,8 @@ class Condition:
     loss: float
     jitter_ms: float
     compensate: bool
+    current_m_s: float  # the current's speed and where it flows: the scenario's own unless
+    towards_deg: float  # swept (--current-speed, --current-towards)
 
 
 @dataclass(frozen=True)
@@ -47,10 +51,10 @@ class Outcome:
 def add_parser(sub: Any) -> None:
     p = sub.add_parser(
         "sweep",
-        help="run the formation over a grid of network conditions",
-        description="Run the scenario under every combination of delay, loss, jitter and "
-        "compensation (lockstep semantics, deterministic, in parallel up to the cores) and print "
-        "and write a table: settle time, final and maximum error, converged.",
+        help="run the formation over a grid of network conditions and currents",
+        description="Run the scenario under every combination of delay, loss, jitter, "
+        "compensation and current (lockstep semantics, deterministic, in parallel up to the "
+        "cores) and print and write a table: settle time, final and maximum error, converged.",
     )
     p.add_argument("scenario", help="scenario file, or the name of a bundled one")
     p.add_argument("--delay", default="0", metavar="MS,...", help="delays, ms (default 0)")
@@ -63,6 +67,19 @@ def add_parser(sub: Any) -> None:
         default="off",
         metavar="on,off",
         help="with and/or without delay compensation (default off)",
+    )
+    p.add_argument(
+        "--current-speed",
+        default=None,
+        metavar="S,...",
+        help="current speeds, m/s (default: the scenario's [current])",
+    )
+    p.add_argument(
+        "--current-towards",
+        default=None,
+        metavar="DEG,...",
+        help="directions the current flows towards, degrees counter-clockwise from +x "
+        "(default: the scenario's [current])",
     )
     p.add_argument(
         "--seed", type=count(0, SEED), default=0, help="seed of the impairments (default 0)"
@@ -103,6 +120,21 @@ def _floats(flag: str, text: str, field: str) -> list[float]:
     return values
 
 
+def _currents(scenario: Scenario, args: argparse.Namespace) -> tuple[list[float], list[float]]:
+    """The current speeds and directions swept (the scenario's own where a flag is left out),
+    each speed checked against the vessel types as --current is."""
+    own = scenario.sea.current
+    speeds = [own.speed_m_s]
+    if args.current_speed is not None:
+        speeds = _floats("--current-speed", args.current_speed, "current.speed")
+        for s in sorted(set(speeds)):
+            check_sea(in_current(scenario, s, own.towards_deg), f"--current-speed {s:g}")
+    towards = [own.towards_deg]
+    if args.current_towards is not None:
+        towards = _floats("--current-towards", args.current_towards, "towards_deg")
+    return speeds, towards
+
+
 def _switches(text: str) -> list[bool]:
     out = []
     for x in text.split(","):
@@ -115,12 +147,14 @@ def _switches(text: str) -> list[bool]:
 def _simulate(args: tuple[Scenario, Condition, int]) -> Outcome:
     scenario, c, seed = args
     sc = with_network(scenario, c.delay_ms, c.jitter_ms, c.loss, c.compensate, seed)
+    sc = in_current(sc, c.current_m_s, c.towards_deg)
     m = run_metrics(sc, simulated_track(sc))
     return Outcome(c, m.settle_time_s, m.final_error_m, m.max_error_m, m.converged)
 
 
 def _lockstep(path: Path, c: Condition, seed: int, tmp: Path) -> Outcome:
-    out = tmp / f"d{c.delay_ms}-l{c.loss}-j{c.jitter_ms}-c{int(c.compensate)}"
+    out = tmp / (f"d{c.delay_ms}-l{c.loss}-j{c.jitter_ms}-c{int(c.compensate)}"
+                 f"-s{c.current_m_s}-t{c.towards_deg}")
     subprocess.run(
         [
             sys.executable,
@@ -143,6 +177,9 @@ def _lockstep(path: Path, c: Condition, seed: int, tmp: Path) -> Outcome:
             "on" if c.compensate else "off",
             "--net-seed",
             str(seed),
+            "--current",
+            repr(c.current_m_s),
+            repr(c.towards_deg),
         ],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
@@ -162,13 +199,16 @@ def _lockstep(path: Path, c: Condition, seed: int, tmp: Path) -> Outcome:
 
 def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
+    speeds, towards = _currents(scenario, args)
     grid = [
-        Condition(d, lo, j, comp)
-        for comp, d, lo, j in itertools.product(
+        Condition(d, lo, j, comp, sp, tw)
+        for comp, d, lo, j, sp, tw in itertools.product(
             _switches(args.compensate),
             _floats("--delay", args.delay, "delay_ms"),
             _floats("--loss", args.loss, "loss"),
             _floats("--jitter", args.jitter, "jitter_ms"),
+            speeds,
+            towards,
         )
     ]
     if args.jobs < 1:
@@ -202,19 +242,29 @@ def _mm(x: float | None) -> str:
 
 def markdown_table(outcomes: list[Outcome]) -> str:
     lines = [
-        "| delay (ms) | loss | jitter (ms) | compensation | settle (s) | final (mm) | max (m) "
-        "| converged |",
-        "|---:|---:|---:|:---:|---:|---:|---:|:---:|",
+        "| delay (ms) | loss | jitter (ms) | compensation | current (m/s) | towards (deg) "
+        "| settle (s) | final (mm) | max (m) | converged |",
+        "|---:|---:|---:|:---:|---:|---:|---:|---:|---:|:---:|",
     ]
     for o in outcomes:
         c = o.condition
         settle = "never" if o.settle_time_s is None else f"{o.settle_time_s:.2f}"
         lines.append(
             f"| {c.delay_ms:g} | {c.loss:.0%} | {c.jitter_ms:g} | "
-            f"{'on' if c.compensate else 'off'} | {settle} | {_mm(o.final_error_m)} | "
-            f"{o.max_error_m:.2f} | {'yes' if o.converged else 'no'} |"
+            f"{'on' if c.compensate else 'off'} | {c.current_m_s:g} | {c.towards_deg:g} | "
+            f"{settle} | {_mm(o.final_error_m)} | {o.max_error_m:.2f} | "
+            f"{'yes' if o.converged else 'no'} |"
         )
     return "\n".join(lines)
+
+
+def _row(o: Outcome) -> dict[str, Any]:
+    """One condition and its outcome, as sweep.csv and sweep.json hold it."""
+    return {**asdict(o.condition), **{k: v for k, v in asdict(o).items() if k != "condition"}}
+
+
+COLUMNS = (*(f.name for f in fields(Condition)),
+           *(f.name for f in fields(Outcome) if f.name != "condition"))
 
 
 def _write(
@@ -222,32 +272,10 @@ def _write(
 ) -> None:
     with atomic_file.writing(out / "sweep.csv") as partial, partial.open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(
-            [
-                "delay_ms",
-                "loss",
-                "jitter_ms",
-                "compensate",
-                "settle_time_s",
-                "final_error_m",
-                "max_error_m",
-                "converged",
-            ]
-        )
+        w.writerow(COLUMNS)
         for o in outcomes:
-            c = o.condition
-            w.writerow(
-                [
-                    c.delay_ms,
-                    c.loss,
-                    c.jitter_ms,
-                    c.compensate,
-                    o.settle_time_s,
-                    o.final_error_m,
-                    o.max_error_m,
-                    o.converged,
-                ]
-            )
+            row = _row(o)
+            w.writerow([row[k] for k in COLUMNS])
     atomic_file.write_text(
         out / "sweep.json",
         json.dumps(
@@ -255,13 +283,7 @@ def _write(
                 "scenario": scenario.name,
                 "engine": args.engine,
                 "seed": args.seed,
-                "conditions": [
-                    {
-                        **asdict(o.condition),
-                        **{k: v for k, v in asdict(o).items() if k != "condition"},
-                    }
-                    for o in outcomes
-                ],
+                "conditions": [_row(o) for o in outcomes],
             },
             indent=2,
         )
