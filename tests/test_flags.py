@@ -28,6 +28,18 @@ CASES = [
     (["sweep", "paper", "--jitter", "inf"], "--jitter inf is out of range"),
     (["generate", "1001"], f"must be within [1, {MAX_FOLLOWERS}]"),
     (["simulate", "paper", "--net-seed", "1" + "0" * 30], "an integer of 31 digits"),
+    (["simulate", "paper", "--current", "nan", "0"], "argument --current: SPEED nan is not a"),
+    (["run", "paper", "--current", "0.1", "400"],
+     "argument --current: DIRECTION_DEG 400 is out of range: must be within [-360, 360]"),
+    (["run", "paper", "--current", "6", "0"], "--current 6 0: 6 m/s is faster than vessel 1"),
+    (["vessel", "paper", "--id", "1", "--current", "6", "0"], "--current 6 0: 6 m/s is faster"),
+    (["leader", "paper", "--current", "5", "0"], "--current 5 0: the leader's 0.875 m/s"),
+    (["sweep", "paper", "--current-towards", "0,nan"], "--current-towards nan is not a number"),
+    (["sweep", "paper", "--current-speed", "11"], "--current-speed 11 is out of range"),
+    (["simulate", "paper", "--monte-carlo", "2", "--model-error", "1"],
+     "argument --model-error: 1 is out of range: must be within [0, 0.9]"),
+    (["simulate", "paper", "--monte-carlo", "2", "--current-max", "-1"],
+     "argument --current-max: -1 is out of range"),
 ]
 
 
