@@ -28,7 +28,7 @@ from flotilla.common.scenario.sea import PlantConfig, check_types
 from flotilla.common.scenario.table import ScenarioError
 from flotilla.launch.cli import build_parser
 from flotilla.launch.fleet.launch_config import launch_config
-from flotilla.launch.fleet.process_argv import vessel_argv
+from flotilla.launch.fleet.process_argv import observer_argv, vessel_argv
 from flotilla.launch.inputs.scenario_file import load_scenario
 from flotilla.launch.inputs.sea_flags import apply_sea_arguments
 from flotilla.launch.results.sea_summary import sea_document, sea_line
@@ -56,6 +56,10 @@ def test_run_hands_the_current_on_to_every_vessel(tmp_path: Path) -> None:
         args = build_parser(child[0]).parse_args(child)
         sea = apply_sea_arguments(load_scenario(args.scenario), args).sea
         assert sea == launch.scenario.sea
+    # and the observer, whose recording draws the current
+    assert observer_argv(launch, [], None)[-3:] == ["--current", "0.1", "-90.0"]
+    args = build_parser("observe").parse_args(observer_argv(launch, [], None))
+    assert apply_sea_arguments(load_scenario(args.scenario), args).sea == launch.scenario.sea
 
 
 def test_without_the_flag_the_scenario_keeps_its_sea(tmp_path: Path) -> None:

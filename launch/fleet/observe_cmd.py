@@ -12,6 +12,7 @@ from flotilla.launch.errors import UsageError
 from flotilla.launch.fleet import ros2_live
 from flotilla.launch.inputs.flags import MAX_PID, add_lease_argument, count, out_dir
 from flotilla.launch.inputs.scenario_file import load_scenario
+from flotilla.launch.inputs.sea_flags import add_sea_arguments, apply_sea_arguments
 
 
 def add_parser(sub: Any) -> None:
@@ -36,11 +37,12 @@ def add_parser(sub: Any) -> None:
                    help=argparse.SUPPRESS)
     transport.add_zenoh_arguments(p)
     add_lease_argument(p)
+    add_sea_arguments(p)  # the recording shows the run's sea
     p.set_defaults(handler=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    scenario = load_scenario(args.scenario, check_reference=False)
+    scenario = apply_sea_arguments(load_scenario(args.scenario, check_reference=False), args)
     # here, not at module level: every `flotilla` process imports this module, and vessel
     # processes must not pay for rerun (about 0.8 s and 90 MB)
     from flotilla.observer.process import ObserverOptions, observe

@@ -72,6 +72,7 @@ def observer_argv(launch: LaunchConfig, zenoh: list[str], viewer_url: str | None
         *zenoh,
         *([] if viewer_url is None else ["--connect-viewer", viewer_url]),
         *(["--ros2"] if launch.ros2 else []),
+        *launch.sea_argv,
     ]
 
 

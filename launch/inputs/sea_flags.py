@@ -1,8 +1,10 @@
-"""Sea flags shared by `simulate`, `run`, `vessel`, `leader`, `merge` and `sweep`.
+"""Sea flags shared by `simulate`, `run`, `vessel`, `leader`, `observe` and `merge` (`sweep`
+sweeps the same override: --current-speed, --current-towards).
 
 `--current SPEED DIRECTION_DEG` overrides the scenario's [current]: its speed and the direction
 it flows towards (the scenario's own slow variation, if any, is kept). `run` hands the flag on
-to every vessel process, as it does the network flags, so that each sees the same sea. A current
+to every vessel process, as it does the network flags, so that each sees the same sea, and to
+the observer, whose recording draws it. A current
 that a vessel type cannot make way against is refused as the scenario's [current] would be.
 """
 
