@@ -1,5 +1,5 @@
 """The sea a scenario's fleet sails in, and its vessels' types: [vessel_types.NAME], [plant],
-[current] and [wind], parsed strictly (docs/scenarios.md, "Vessel types and the sea").
+[current] and [wind], parsed strictly (docs/sea.md).
 
 A follower names its type (`type = "cybership2"`, a bundled one or one of the scenario's
 [vessel_types]); without one it is the scenario's [model] vessel, eq. 1 with [controller]'s
