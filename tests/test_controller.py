@@ -13,12 +13,18 @@ from flotilla.common.control import follower as follower_module
 from flotilla.common.control.controller import (
     ControllerParams,
     NeighbourInput,
+    OwnHeading,
     clip,
     control,
     saturate,
 )
 from flotilla.common.control.disturbance_estimate import DisturbanceEstimate
-from flotilla.common.control.follower import FollowerMemory, FollowerSetup, relative_pose
+from flotilla.common.control.follower import (
+    FollowerMemory,
+    FollowerSetup,
+    base_heading,
+    relative_pose,
+)
 from flotilla.common.formation.changes import FormationChange
 from flotilla.common.plant.current import Current
 from flotilla.common.plant.model import VesselState, rotate
@@ -68,7 +74,10 @@ def controller_at(
             qd, qdd, qddd = (
                 (a[0] + b[0], a[1] + b[1], a[2]) for a, b in zip((qd, qdd, qddd), ls, strict=True)
             )
-        nbrs.append(NeighbourInput(e.weight, offset, relative_pose(own, q), qd, qdd, qddd))
+        b, br, ba = base_heading(nbr_msgs[e.neighbour])  # the base it hands on, moved on by h
+        base = (b + h * br + h * h / 2 * ba, br + h * ba, ba)
+        nbrs.append(NeighbourInput(e.weight, offset, relative_pose(own, q), qd, qdd, qddd,
+                                   0.0, base))
     est = mem.estimate if estimate is None else estimate
     return control(
         setup.model, setup.gains, own.theta, (own.vx, own.vy, own.omega), nbrs, sc.dt,
@@ -123,13 +132,16 @@ def finite_difference_check(
         target = out0.heading
         plus = setup.plant.step(own, out0.tau1, out0.tau2, m.t, H)
         minus = setup.plant.step(own, out0.tau1, out0.tau2, m.t, -H)
+        if 0.0 < target.blend < 1.0:
+            continue  # the crab blended in by the slot's speed: not a law's surface
         moved = []
         for h in (H, -H):
             held = mem
             if mem.own_heading is not None:
-                # the target heading moves on at the rate the controller gave it at t
-                held = mem._replace(own_heading=mem.own_heading._replace(
-                    theta=target.theta + h * target.omega))
+                # its two integrations of eq. 3 move on at the rates they had at t
+                gv, g0 = mem.own_heading
+                held = mem._replace(own_heading=OwnHeading(gv + h * target.rates[0],
+                                                           g0 + h * target.rates[1]))
             moved.append(held)
         outp, _ = controller_at(sc, setup, v, plus, msgs, H, moved[0], est)
         outm, _ = controller_at(sc, setup, v, minus, msgs, -H, moved[1], est)

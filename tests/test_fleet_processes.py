@@ -31,9 +31,10 @@ pytestmark = pytest.mark.slow
 def _table(rows: list[StateMessage]) -> tuple[np.ndarray, np.ndarray, list[str]]:
     ordered = sorted(rows, key=lambda m: (m.step, m.vessel))
     ids = np.array([(m.step, m.vessel) for m in ordered])
-    nan6 = (np.nan,) * 6
+    nan9 = (np.nan,) * 9  # the diagnostics' floats: tau, z, s, the current estimate, crab
     values = np.array(
-        [(*m.pose, *m.nu, *(m.diagnostics[:6] if m.diagnostics else nan6)) for m in ordered]
+        [(*m.pose, *m.nu, *((*m.diagnostics[:6], *m.diagnostics[7:]) if m.diagnostics else nan9))
+         for m in ordered]
     )
     laws = [m.diagnostics.law if m.diagnostics else "" for m in ordered]
     return ids, values, laws
@@ -85,10 +86,24 @@ def test_router_mode_lockstep_equals_the_reference(tmp_path: Path) -> None:
     assert_equal_to_reference(tmp_path / "run", simulate(sc), sc.dt)
 
 
+def test_lockstep_in_a_current_and_wind_equals_the_reference(tmp_path: Path) -> None:
+    """paper_current (the default law, current, gusts) and the mixed fleet (three hull types,
+    CyberShip II's full plant), shortened: every process feels the same sea as the reference."""
+    for name, duration in (("paper_current", 30.0), ("mixed_fleet", 20.0)):
+        sc = parse_scenario(scenario_data(name) | {"duration": duration})
+        path = variant(tmp_path, name, duration=duration)
+        out = tmp_path / name
+        r = flotilla("run", str(path), "--out", str(out), "--quiet", "--viewer", "none",
+                     timeout=300)
+        assert r.returncode in (0, 1), r.stderr
+        assert_equal_to_reference(out, simulate(sc), sc.dt)
+
+
 @pytest.mark.serial
-def test_realtime_paper_converges(tmp_path: Path) -> None:
-    r = flotilla("run", "paper", "--clock", "realtime", "--out", str(tmp_path), "--quiet",
-                 "--viewer", "none")
+def test_realtime_paper_current_converges(tmp_path: Path) -> None:
+    """The paper's fleet in realtime, in a current and gusty wind, under the default law."""
+    r = flotilla("run", "paper_current", "--clock", "realtime", "--out", str(tmp_path),
+                 "--quiet", "--viewer", "none")
     assert r.returncode == 0, r.stdout + r.stderr
     doc = json.loads((tmp_path / "metrics.json").read_text())
     assert doc["mode"] == "realtime" and doc["converged"] and doc["complete"]

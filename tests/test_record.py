@@ -144,7 +144,7 @@ def old_trajectory_csv(path: Path, rows: list[StateMessage]) -> None:
         w.writerow(COLUMNS)
         for m in by_step(rows):
             d = m.diagnostics
-            diag = ([""] * 10 if d is None
+            diag = ([""] * (len(COLUMNS) - 8) if d is None
                     else [*map(repr, d[:6]), *map(repr, d[7:]), d.law])
             w.writerow([repr(m.t), str(m.vessel), *map(repr, m.pose), *map(repr, m.nu), *diag])
 

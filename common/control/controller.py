@@ -18,7 +18,7 @@ from flotilla.common.control.disturbance_estimate import (
     body_current,
     drift_in_current,
 )
-from flotilla.common.control.reference import heading_rate
+from flotilla.common.control.reference import PathDerivatives, heading_rates
 from flotilla.common.plant.model import Vec3, VesselParams
 
 EquivalentControl = Literal["exact", "paper"]
@@ -55,13 +55,14 @@ class ControllerParams:
         is what the formation does rather than what the vessel does while it corrects (it is
         zero at rest and swings through zero on every correction).
     heading_reference: what the yaw law steers the heading to. "neighbours": the weighted
-        heading of the in-neighbours, the paper's q~_3 (5); "own": the vessel's own feasible
-        heading for its slot's motion through the water, eq. 3 integrated with the vessel's
-        own model and the current estimate (docs/method.md, section 7). The two agree for
-        identical vessels in still water; in a current, or for a vessel unlike its
-        neighbours, only "own" is a heading the vessel can hold on its slot.
-    estimate_time_constant_s: the low-pass of the current estimate
-        (common.control.current_estimate); 0: none, the model is eq. 1 in still water.
+        heading of the in-neighbours, the paper's q~_3 (5); "own": the leader's heading,
+        handed on, plus the crab the estimated current asks of the vessel's own model
+        (own_heading_target; docs/method.md, section 7.5). In a current only "own" is a
+        heading the vessel can hold on its slot.
+    estimate_current: whether the estimate includes the current (False: the matched
+        disturbances alone, for a hull whose sway regressor is too weak to read a current).
+    estimate_time_constant_s: the low-pass of the estimate
+        (common.control.disturbance_estimate); 0: none, the model is eq. 1 in still water.
     min_water_speed: below this speed of the slot through the water (m/s) eq. 3 is
         ill-conditioned and "own" falls back to the neighbours' heading, blended back in
         over one more min_water_speed.
@@ -83,6 +84,7 @@ class ControllerParams:
     wrap_heading: bool = True
     heading_reference: HeadingReference = "own"
     estimate_time_constant_s: float = 1.0
+    estimate_current: bool = True
     min_water_speed: float = 0.05
 
 
@@ -95,30 +97,31 @@ class NeighbourInput(NamedTuple):
     qd: Vec3
     qdd: Vec3
     qddd: Vec3
+    age: float = 0.0  # of j's message (s): in realtime, or over a delayed link
+    base: Vec3 = (0.0, 0.0, 0.0)  # j's base heading and its two rates (heading_reference
+    # "own": the leader's heading, handed on from vessel to vessel; the leader's own heading)
 
 
 class HeadingTarget(NamedTuple):
-    """The heading the yaw law steers to at this step and its first two derivatives."""
+    """The heading the yaw law steers to at this step, its first two derivatives, and the crab
+    in it (heading_reference = "own"; docs/method.md, section 7.5)."""
 
     theta: float
     omega: float
     domega: float
-    offset_rate: float = 0.0  # omega less the neighbours' weighted turn rate
-    offset: float = 0.0  # theta less the neighbours' weighted heading: the crab angle
-
-    def advanced(self, dt: float) -> OwnHeading:
-        """What the vessel carries to the next step of heading_reference = "own": the target
-        heading there (second-order Taylor) and its rate's offset from the neighbours'."""
-        return OwnHeading(
-            self.theta + dt * self.omega + 0.5 * dt * dt * self.domega, self.offset_rate
-        )
+    crab: float = 0.0  # gamma: the vessel's feasible heading in the current less in still water
+    base: Vec3 = (0.0, 0.0, 0.0)  # the base heading and its rates the target adds gamma to
+    blend: float = 0.0  # how much of the crab applies (0 where the slot barely moves)
+    rates: Vec2 = (0.0, 0.0)  # the generators' heading rates, in the current and in still water
+    own: OwnHeading | None = None  # the memory for the next step
 
 
 class OwnHeading(NamedTuple):
-    """The memory of heading_reference = "own" (own_heading_target)."""
+    """The memory of heading_reference = "own": eq. 3's feasible heading for the slot through
+    the estimated current, and the same through still water, both with the vessel's model."""
 
-    theta: float
-    offset_rate: float
+    in_current: float
+    in_still_water: float
 
 
 class ControlOutput(NamedTuple):
@@ -178,8 +181,11 @@ def control(
     qd1 = qd2 = qd3 = 0.0
     qa1 = qa2 = qa3 = 0.0
     qj1 = qj2 = 0.0
+    # Q' and Q'' as of now, each message moved on by its age (the own heading target's inputs)
+    nd1 = nd2 = nd3 = na1 = na2 = 0.0
+    b1 = b2 = b3 = 0.0
     wrap = gains.wrap_heading
-    for wt, off, rel, qd, qdd, qddd in neighbours:
+    for wt, off, rel, qd, qdd, qddd, age, base in neighbours:
         qt1 += wt * (rel[0] - off[0])
         qt2 += wt * (rel[1] - off[1])
         qt3 += wt * (math.remainder(rel[2] - off[2], TAU) if wrap else rel[2] - off[2])
@@ -191,11 +197,21 @@ def control(
         qa3 += wt * qdd[2]
         qj1 += wt * qddd[0]
         qj2 += wt * qddd[1]
+        a2 = 0.5 * age * age
+        nd1 += wt * (qd[0] + age * qdd[0] + a2 * qddd[0])
+        nd2 += wt * (qd[1] + age * qdd[1] + a2 * qddd[1])
+        nd3 += wt * (qd[2] + age * qdd[2] + a2 * qddd[2])
+        na1 += wt * (qdd[0] + age * qddd[0])
+        na2 += wt * (qdd[1] + age * qddd[1])
+        b1 += wt * (base[0] + age * base[1] + a2 * base[2])
+        b2 += wt * (base[1] + age * base[2])
+        b3 += wt * base[2]
 
     heading = HeadingTarget(theta - qt3, qd3, qa3)
     if gains.heading_reference == "own":
         heading = own_heading_target(
-            model, gains, own_heading, heading, (qd1, qd2), (qa1, qa2), estimate.current, dt
+            model, gains, own_heading, HeadingTarget(b1, b2, b3), (nd1, nd2), (na1, na2),
+            (qj1, qj2), estimate.current, dt,
         )
         qt3 = theta - heading.theta
         if wrap:
@@ -323,40 +339,66 @@ def own_heading_target(
     model: VesselParams,
     gains: ControllerParams,
     own: OwnHeading | None,
-    neighbours: HeadingTarget,
+    base: HeadingTarget,
     qd: Vec2,
     qdd: Vec2,
+    qjerk: Vec2,
     current: Vec2,
     dt: float,
 ) -> HeadingTarget:
-    """The vessel's own feasible heading on its slot (docs/method.md, section 7).
+    """The vessel's target heading in the current (docs/method.md, section 7.5).
 
-    The slot moves with Q' = sum_j w_ij q_j' over ground, Q' - V through the water. Eq. 3 with
-    that velocity, Q'' and the vessel's own model gives the heading rate at which the
-    unactuated sway equation holds on the slot: the leader's reference (eqs. 2-3), for the
-    vessel itself. Its derivative, the yaw feed-forward, is the neighbours' measured one plus
-    the rate of change of the offset from their heading: eq. 3's own derivative would need
-    the neighbours' jerk, whose published estimate lags (a backward difference), and eq. 3
-    amplifies it by 1 / ((1 - m11/m22) vx). Where the slot barely moves through the water
-    eq. 3 is singular and the target is the neighbours' heading, as the paper's."""
-    theta = neighbours.theta if own is None else own.theta
-    c, s = math.cos(theta), math.sin(theta)
+    base is the leader's heading handed on from vessel to vessel (the weighted base of the
+    in-neighbours, each moved on by its message's age; the leader's is its own heading): a
+    heading feasible for the slot's motion over ground in still water. The slot moves with
+    Q' = sum_j w_ij q_j' over ground, Q' - V through the water. Eq. 3 with the vessel's own
+    model gives the heading at which its unactuated sway equation holds on the slot, integrated
+    twice from the same inputs: through the estimated current, and through still water (C3).
+    Their difference gamma is the crab the current asks for, and the target is base + gamma.
+    In still water gamma is zero and the target is the leader's heading. The two integrations
+    see the same neighbour data, so what that data's delay, loss or jitter does to eq. 3
+    (which amplifies Q'' by 1 / ((1 - m11/m22) vx)) cancels in gamma, as does the lag of the
+    published jerk in gamma''. Where the slot barely moves through the water eq. 3 is
+    singular: gamma is blended out, and the integrations restart from the base."""
+    still = base._replace(base=(base.theta, base.omega, base.domega))
+    if own is None:
+        own = OwnHeading(still.theta, still.theta)
     water = (qd[0] - current[0], qd[1] - current[1])
-    speed = c * water[0] + s * water[1]
+    over_ground = qd
     u0 = gains.min_water_speed
+    speed = min(_forward(own.in_current, water), _forward(own.in_still_water, over_ground))
     if not speed > u0:
-        return neighbours
-    rate = heading_rate(model, theta, water, qdd)
-    r = min(1.0, speed / u0 - 1.0)
-    offset_rate = r * r * (3.0 - 2.0 * r) * (rate - neighbours.omega)
-    last = offset_rate if own is None else own.offset_rate
-    return HeadingTarget(
-        theta,
-        neighbours.omega + offset_rate,
-        neighbours.domega + (offset_rate - last) / dt,
-        offset_rate,
-        math.remainder(theta - neighbours.theta, 2.0 * math.pi),
+        restart = still.theta + dt * still.omega
+        return still._replace(own=OwnHeading(restart, restart))
+    rv = heading_rates(model, own.in_current, PathDerivatives(_ZERO, water, qdd, qjerk, _ZERO))
+    r0 = heading_rates(
+        model, own.in_still_water, PathDerivatives(_ZERO, over_ground, qdd, qjerk, _ZERO)
     )
+    r = min(1.0, speed / u0 - 1.0)
+    blend = r * r * (3.0 - 2.0 * r)
+    crab = blend * (own.in_current - own.in_still_water)
+    crab_rate = blend * (rv.w - r0.w)
+    crab_accel = blend * (rv.dw - r0.dw)
+    h = 0.5 * dt * dt
+    return HeadingTarget(
+        still.theta + crab,
+        still.omega + crab_rate,
+        still.domega + crab_accel,
+        crab,
+        still.base,
+        blend,
+        (rv.w, r0.w),
+        OwnHeading(own.in_current + dt * rv.w + h * rv.dw,
+                   own.in_still_water + dt * r0.w + h * r0.dw),
+    )
+
+
+_ZERO: Vec2 = (0.0, 0.0)
+
+
+def _forward(theta: float, v: Vec2) -> float:
+    """The component of v along the heading theta."""
+    return math.cos(theta) * v[0] + math.sin(theta) * v[1]
 
 
 class JerkFilter(NamedTuple):

@@ -88,15 +88,17 @@ def update_estimate(
     accel: Vec3,
     dt: float,
     time_constant: float,
+    current: bool = True,
 ) -> DisturbanceEstimate:
     """The estimate after one step, from the step's measured nu' = accel under the applied
-    inputs tau (time_constant 0: no estimate, the controller's model is eq. 1 in still water)."""
+    inputs tau (time_constant 0: no estimate, the controller's model is eq. 1 in still water;
+    current False: the matched disturbances alone, the water taken as still)."""
     if time_constant <= 0.0:
         return NO_ESTIMATE
     g = dt / (time_constant + dt)
     fx, fy, fw = drift_in_current(model, theta, nu, est.current)
     p1, p2 = sway_regressor(model, theta, nu[2])
-    step = g * (accel[1] - fy) / (p1 * p1 + p2 * p2)  # fy holds phi . V of the estimate
+    step = g * (accel[1] - fy) / (p1 * p1 + p2 * p2) if current else 0.0  # fy: phi . V
     return DisturbanceEstimate(
         (est.current[0] + step * p1, est.current[1] + step * p2),
         est.surge + g * (accel[0] - fx - tau[0] - est.surge),

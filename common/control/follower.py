@@ -60,6 +60,15 @@ def start_memory(initial: VesselState) -> FollowerMemory:
     return FollowerMemory(initial, None, JERK_FILTER_START)
 
 
+def base_heading(m: StateMessage) -> Vec3:
+    """The base heading a neighbour hands on (heading_reference = "own"): a follower's from
+    its diagnostics; the leader's is its own heading, turn rate and turn acceleration."""
+    d = m.diagnostics
+    if d is None:
+        return (m.pose[2], m.qd[2], m.qdd[2])
+    return (d.base_theta, d.base_rate, d.base_accel)
+
+
 def relative_pose(own: VesselState, other: Vec3) -> Vec3:
     """q_i - q_j as a relative-position sensor on vessel i would measure it."""
     return (own.x - other[0], own.y - other[1], own.theta - other[2])
@@ -78,12 +87,15 @@ def follower_decide(
     s = mem.state
     neighbours = []
     schedule = setup.schedule
+    t = step * setup.dt
     for e in setup.edges if edges is None else edges:
         m = inbox[e.neighbour]
+        age = t - m.t
+        base = base_heading(m)
         if schedule is None:
-            neighbours.append(
-                NeighbourInput(e.weight, e.offset, relative_pose(s, m.pose), m.qd, m.qdd, m.qddd)
-            )
+            neighbours.append(NeighbourInput(
+                e.weight, e.offset, relative_pose(s, m.pose), m.qd, m.qdd, m.qddd, age, base
+            ))
             continue
         # a moving slot: the neighbour's slot trajectory q_j + l_ij(t) (common.formation.changes)
         (l1, l2), (v1, v2), (a1, a2), (j1, j2) = schedule.offset(
@@ -98,6 +110,8 @@ def follower_decide(
                 (qd[0] + v1, qd[1] + v2, qd[2]),
                 (qdd[0] + a1, qdd[1] + a2, qdd[2]),
                 (qddd[0] + j1, qddd[1] + j2, qddd[2]),
+                age,
+                base,
             )
         )
     _, _, theta, vx, vy, w = s
@@ -106,8 +120,9 @@ def follower_decide(
         mem.estimate, mem.own_heading,
     )
     current = mem.estimate.current
-    diag = Diagnostics(tau1, tau2, z1, z2, z3, sv, law, *current, heading.offset)
-    own = heading.advanced(setup.dt) if setup.gains.heading_reference == "own" else None
+    base = heading.base if setup.gains.heading_reference == "own" else (theta, w, 0.0)
+    diag = Diagnostics(tau1, tau2, z1, z2, z3, sv, law, *current, heading.crab, *base)
+    own = heading.own
     return _measured(setup, mem._replace(own_heading=own), step, wall, diag, psi)
 
 
@@ -131,7 +146,7 @@ def _measured(
     x, y, theta, vx, vy, w = s
     estimate = update_estimate(setup.model, mem.estimate, theta, (vx, vy, w),
                                (diag.tau1, diag.tau2), (d[3], d[4], d[5]), setup.dt,
-                               gains.estimate_time_constant_s)
+                               gains.estimate_time_constant_s, gains.estimate_current)
     msg = StateMessage(
         setup.vessel, step, t, wall, (x, y, theta), (vx, vy, w), qd, qdd, jerk.jerk, diag
     )
@@ -143,7 +158,9 @@ def follower_hold(
 ) -> tuple[StateMessage, FollowerMemory]:
     """A step with no usable neighbour data: no thrust, the vessel drifts (law "hold")."""
     current = mem.estimate.current
-    diag = Diagnostics(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, "hold", *current)
+    # with no neighbour to hand it on, its own heading is the best base it has
+    s = mem.state
+    diag = Diagnostics(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, "hold", *current, 0.0, s.theta, s.omega)
     return _measured(setup, mem, step, wall, diag, None)
 
 

@@ -38,7 +38,8 @@ class LinkPolicy:
 
 
 def predict(m: StateMessage, h: float) -> StateMessage:
-    """The neighbour h seconds after its message, by a cubic Taylor expansion of q."""
+    """The neighbour h seconds after its message, by a cubic Taylor expansion of q: as of its
+    message's t + h."""
     if h == 0.0:
         return m
     h2, h3 = h * h / 2.0, h * h * h / 6.0
@@ -46,7 +47,7 @@ def predict(m: StateMessage, h: float) -> StateMessage:
                                                                  strict=True))
     qd = tuple(v + h * a + h2 * j for v, a, j in zip(m.qd, m.qdd, m.qddd, strict=True))
     qdd = tuple(a + h * j for a, j in zip(m.qdd, m.qddd, strict=True))
-    return m._replace(pose=_v3(q), qd=_v3(qd), qdd=_v3(qdd))
+    return m._replace(t=m.t + h, pose=_v3(q), qd=_v3(qd), qdd=_v3(qdd))
 
 
 def _v3(t: tuple[float, ...]) -> Vec3:

@@ -279,6 +279,7 @@ def _parse_gains(
             "estimate_time_constant_s", d.estimate_time_constant_s
         ),
         min_water_speed=t.number("min_water_speed", d.min_water_speed),
+        estimate_current=boolean(t, "estimate_current", d.estimate_current),
     )
     for name, limit, inertia, most, unit in (
         ("tau1_max", g.tau1_max, model.m11, SPEED_M_S, "m/s"),

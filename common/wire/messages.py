@@ -15,7 +15,7 @@ import msgpack
 
 from flotilla.common.plant.model import Vec3
 
-SCHEMA_VERSION = 2  # 2: diagnostics carry the current estimate and the crab angle
+SCHEMA_VERSION = 2  # 2: diagnostics carry the current estimate and the crab
 # sliding, hybrid: the controller's laws; hold: no live neighbour, no thrust; down: the process was
 # down (killed, or frozen beyond the lost threshold), its plant drifted with no thrust; late: the
 # process was late for this step, its plant moved on with the previous step's command held
@@ -28,8 +28,9 @@ class MessageError(ValueError):
 
 class Diagnostics(NamedTuple):
     """The controller's inputs and surfaces, its law, and what it estimated of the sea: the
-    current (map frame, m/s) and the heading offset it holds from its neighbours' (crab, rad;
-    common.control.disturbance_estimate, docs/method.md section 7)."""
+    current (map frame, m/s) and the crab it holds for it (rad): its feasible heading in the
+    estimated current less in still water; and the base heading it adds the crab to, with its
+    rate and acceleration, which its followers take as theirs (docs/method.md, 7.5)."""
 
     tau1: float
     tau2: float
@@ -41,6 +42,9 @@ class Diagnostics(NamedTuple):
     current_x: float = 0.0
     current_y: float = 0.0
     crab: float = 0.0
+    base_theta: float = 0.0
+    base_rate: float = 0.0
+    base_accel: float = 0.0
 
 
 class RuntimeInfo(NamedTuple):
@@ -80,7 +84,8 @@ def encode(msg: StateMessage) -> bytes:
             msg.qdd,
             msg.qddd,
             None if d is None else [
-                d.tau1, d.tau2, d.z1, d.z2, d.z3, d.s, d.law, d.current_x, d.current_y, d.crab
+                d.tau1, d.tau2, d.z1, d.z2, d.z3, d.s, d.law, d.current_x, d.current_y, d.crab,
+                d.base_theta, d.base_rate, d.base_accel,
             ],
             None
             if msg.runtime is None
@@ -153,8 +158,8 @@ def _well_formed(raw: Any) -> StateMessage | None:
         return None
     total = t + sent + sum(pose) + sum(nu) + sum(qd) + sum(qdd) + sum(qddd)
     if diag is not None:
-        if not (type(diag) is tuple and len(diag) == 10 and diag[6] in LAWS
-                and _is_vec3(diag[:3]) and _is_vec3(diag[3:6]) and _is_vec3(diag[7:])):
+        if not (type(diag) is tuple and len(diag) == 13 and diag[6] in LAWS and _is_vec3(diag[:3])
+                and _is_vec3(diag[3:6]) and _is_vec3(diag[7:10]) and _is_vec3(diag[10:])):
             return None
         total += sum(diag[:6]) + sum(diag[7:])
         diag = Diagnostics(*diag)
@@ -180,13 +185,13 @@ def _checked(raw: Any) -> StateMessage:
     vessel, step = _int(raw[1], "vessel"), _int(raw[2], "step")
     diag = raw[10]
     if diag is not None:
-        if not isinstance(diag, tuple) or len(diag) != 10:
-            raise MessageError("diagnostics: expected 10 fields")
+        if not isinstance(diag, tuple) or len(diag) != 13:
+            raise MessageError("diagnostics: expected 13 fields")
         if diag[6] not in LAWS:
             raise MessageError(f"diagnostics.law: unknown law {diag[6]!r}")
         tau1, tau2, z1, z2, z3, s = (_float(v, "diagnostics") for v in diag[:6])
-        cx, cy, crab = (_float(v, "diagnostics") for v in diag[7:])
-        diag = Diagnostics(tau1, tau2, z1, z2, z3, s, diag[6], cx, cy, crab)
+        cx, cy, crab, base, rate, accel = (_float(v, "diagnostics") for v in diag[7:])
+        diag = Diagnostics(tau1, tau2, z1, z2, z3, s, diag[6], cx, cy, crab, base, rate, accel)
     runtime = raw[11]
     if runtime is not None:
         if not isinstance(runtime, tuple) or len(runtime) != 2 or not isinstance(runtime[1], tuple):

@@ -51,6 +51,9 @@ COLUMNS = (
     "current_x",
     "current_y",
     "crab",
+    "base_theta",
+    "base_rate",
+    "base_accel",
     "law",
 )
 _FIRST_DIAGNOSTIC = COLUMNS.index("tau1")
