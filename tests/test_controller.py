@@ -22,7 +22,6 @@ from flotilla.common.control.disturbance_estimate import DisturbanceEstimate
 from flotilla.common.control.follower import (
     FollowerMemory,
     FollowerSetup,
-    base_heading,
     relative_pose,
 )
 from flotilla.common.formation.changes import FormationChange
@@ -74,10 +73,11 @@ def controller_at(
             qd, qdd, qddd = (
                 (a[0] + b[0], a[1] + b[1], a[2]) for a, b in zip((qd, qdd, qddd), ls, strict=True)
             )
-        b, br, ba = base_heading(nbr_msgs[e.neighbour])  # the base it hands on, moved on by h
-        base = (b + h * br + h * h / 2 * ba, br + h * ba, ba)
+        d = nbr_msgs[e.neighbour].diagnostics  # the crab it hands on, moved on by h
+        c, cr, ca = (0.0, 0.0, 0.0) if d is None else (d.crab, d.crab_rate, d.crab_accel)
+        crab = (c + h * cr + h * h / 2 * ca, cr + h * ca, ca)
         nbrs.append(NeighbourInput(e.weight, offset, relative_pose(own, q), qd, qdd, qddd,
-                                   0.0, base))
+                                   0.0, crab))
     est = mem.estimate if estimate is None else estimate
     return control(
         setup.model, setup.gains, own.theta, (own.vx, own.vy, own.omega), nbrs, sc.dt,

@@ -98,8 +98,7 @@ class NeighbourInput(NamedTuple):
     qdd: Vec3
     qddd: Vec3
     age: float = 0.0  # of j's message (s): in realtime, or over a delayed link
-    base: Vec3 = (0.0, 0.0, 0.0)  # j's base heading and its two rates (heading_reference
-    # "own": the leader's heading, handed on from vessel to vessel; the leader's own heading)
+    crab: Vec3 = (0.0, 0.0, 0.0)  # j's own crab and its two rates (0 for the leader)
 
 
 class HeadingTarget(NamedTuple):
@@ -109,8 +108,8 @@ class HeadingTarget(NamedTuple):
     theta: float
     omega: float
     domega: float
-    crab: float = 0.0  # gamma: the vessel's feasible heading in the current less in still water
-    base: Vec3 = (0.0, 0.0, 0.0)  # the base heading and its rates the target adds gamma to
+    crab: Vec3 = (0.0, 0.0, 0.0)  # gamma, gamma', gamma'': the vessel's feasible heading in
+    # the current less in still water (of the neighbours: their weighted crab)
     blend: float = 0.0  # how much of the crab applies (0 where the slot barely moves)
     rates: Vec2 = (0.0, 0.0)  # the generators' heading rates, in the current and in still water
     own: OwnHeading | None = None  # the memory for the next step
@@ -183,9 +182,9 @@ def control(
     qj1 = qj2 = 0.0
     # Q' and Q'' as of now, each message moved on by its age (the own heading target's inputs)
     nd1 = nd2 = nd3 = na1 = na2 = 0.0
-    b1 = b2 = b3 = 0.0
+    c1 = c2 = c3 = 0.0
     wrap = gains.wrap_heading
-    for wt, off, rel, qd, qdd, qddd, age, base in neighbours:
+    for wt, off, rel, qd, qdd, qddd, age, crab in neighbours:
         qt1 += wt * (rel[0] - off[0])
         qt2 += wt * (rel[1] - off[1])
         qt3 += wt * (math.remainder(rel[2] - off[2], TAU) if wrap else rel[2] - off[2])
@@ -203,15 +202,15 @@ def control(
         nd3 += wt * (qd[2] + age * qdd[2] + a2 * qddd[2])
         na1 += wt * (qdd[0] + age * qddd[0])
         na2 += wt * (qdd[1] + age * qddd[1])
-        b1 += wt * (base[0] + age * base[1] + a2 * base[2])
-        b2 += wt * (base[1] + age * base[2])
-        b3 += wt * base[2]
+        c1 += wt * (crab[0] + age * crab[1] + a2 * crab[2])
+        c2 += wt * (crab[1] + age * crab[2])
+        c3 += wt * crab[2]
 
     heading = HeadingTarget(theta - qt3, qd3, qa3)
     if gains.heading_reference == "own":
         heading = own_heading_target(
-            model, gains, own_heading, HeadingTarget(b1, b2, b3), (nd1, nd2), (na1, na2),
-            (qj1, qj2), estimate.current, dt,
+            model, gains, own_heading, heading._replace(crab=(c1, c2, c3)), (nd1, nd2),
+            (na1, na2), (qj1, qj2), estimate.current, dt,
         )
         qt3 = theta - heading.theta
         if wrap:
@@ -339,7 +338,7 @@ def own_heading_target(
     model: VesselParams,
     gains: ControllerParams,
     own: OwnHeading | None,
-    base: HeadingTarget,
+    neighbours: HeadingTarget,
     qd: Vec2,
     qdd: Vec2,
     qjerk: Vec2,
@@ -348,19 +347,21 @@ def own_heading_target(
 ) -> HeadingTarget:
     """The vessel's target heading in the current (docs/method.md, section 7.5).
 
-    base is the leader's heading handed on from vessel to vessel (the weighted base of the
-    in-neighbours, each moved on by its message's age; the leader's is its own heading): a
-    heading feasible for the slot's motion over ground in still water. The slot moves with
-    Q' = sum_j w_ij q_j' over ground, Q' - V through the water. Eq. 3 with the vessel's own
-    model gives the heading at which its unactuated sway equation holds on the slot, integrated
-    twice from the same inputs: through the estimated current, and through still water (C3).
-    Their difference gamma is the crab the current asks for, and the target is base + gamma.
-    In still water gamma is zero and the target is the leader's heading. The two integrations
-    see the same neighbour data, so what that data's delay, loss or jitter does to eq. 3
-    (which amplifies Q'' by 1 / ((1 - m11/m22) vx)) cancels in gamma, as does the lag of the
-    published jerk in gamma''. Where the slot barely moves through the water eq. 3 is
-    singular: gamma is blended out, and the integrations restart from the base."""
-    still = base._replace(base=(base.theta, base.omega, base.domega))
+    The slot moves with Q' = sum_j w_ij q_j' over ground, Q' - V through the water. Eq. 3 with
+    the vessel's own model gives the heading at which its unactuated sway equation holds on the
+    slot, integrated twice from the same inputs: through the estimated current, and through
+    still water (C3). Their difference gamma is the crab the current asks for. The target is
+    the neighbours' heading less their own crab (they hand it on, moved on here by their
+    message's age), plus gamma. In still water every crab is zero and the target is the
+    paper's. The two integrations see the same neighbour data, so what that data's delay, loss
+    or jitter does to eq. 3 (which amplifies Q'' by 1 / ((1 - m11/m22) vx)) cancels in gamma,
+    as does the lag of the published jerk in gamma''. Where the slot barely moves through the
+    water eq. 3 is singular: gamma is blended out, and the integrations restart from the
+    neighbours' heading less their crab."""
+    c = neighbours.crab
+    still = HeadingTarget(
+        neighbours.theta - c[0], neighbours.omega - c[1], neighbours.domega - c[2]
+    )
     if own is None:
         own = OwnHeading(still.theta, still.theta)
     water = (qd[0] - current[0], qd[1] - current[1])
@@ -384,8 +385,7 @@ def own_heading_target(
         still.theta + crab,
         still.omega + crab_rate,
         still.domega + crab_accel,
-        crab,
-        still.base,
+        (crab, crab_rate, crab_accel),
         blend,
         (rv.w, r0.w),
         OwnHeading(own.in_current + dt * rv.w + h * rv.dw,

@@ -60,15 +60,6 @@ def start_memory(initial: VesselState) -> FollowerMemory:
     return FollowerMemory(initial, None, JERK_FILTER_START)
 
 
-def base_heading(m: StateMessage) -> Vec3:
-    """The base heading a neighbour hands on (heading_reference = "own"): a follower's from
-    its diagnostics; the leader's is its own heading, turn rate and turn acceleration."""
-    d = m.diagnostics
-    if d is None:
-        return (m.pose[2], m.qd[2], m.qdd[2])
-    return (d.base_theta, d.base_rate, d.base_accel)
-
-
 def relative_pose(own: VesselState, other: Vec3) -> Vec3:
     """q_i - q_j as a relative-position sensor on vessel i would measure it."""
     return (own.x - other[0], own.y - other[1], own.theta - other[2])
@@ -91,10 +82,11 @@ def follower_decide(
     for e in setup.edges if edges is None else edges:
         m = inbox[e.neighbour]
         age = t - m.t
-        base = base_heading(m)
+        d = m.diagnostics
+        crab = (0.0, 0.0, 0.0) if d is None else (d.crab, d.crab_rate, d.crab_accel)
         if schedule is None:
             neighbours.append(NeighbourInput(
-                e.weight, e.offset, relative_pose(s, m.pose), m.qd, m.qdd, m.qddd, age, base
+                e.weight, e.offset, relative_pose(s, m.pose), m.qd, m.qdd, m.qddd, age, crab
             ))
             continue
         # a moving slot: the neighbour's slot trajectory q_j + l_ij(t) (common.formation.changes)
@@ -111,7 +103,7 @@ def follower_decide(
                 (qdd[0] + a1, qdd[1] + a2, qdd[2]),
                 (qddd[0] + j1, qddd[1] + j2, qddd[2]),
                 age,
-                base,
+                crab,
             )
         )
     _, _, theta, vx, vy, w = s
@@ -120,8 +112,7 @@ def follower_decide(
         mem.estimate, mem.own_heading,
     )
     current = mem.estimate.current
-    base = heading.base if setup.gains.heading_reference == "own" else (theta, w, 0.0)
-    diag = Diagnostics(tau1, tau2, z1, z2, z3, sv, law, *current, heading.crab, *base)
+    diag = Diagnostics(tau1, tau2, z1, z2, z3, sv, law, *current, *heading.crab)
     own = heading.own
     return _measured(setup, mem._replace(own_heading=own), step, wall, diag, psi)
 
@@ -158,9 +149,7 @@ def follower_hold(
 ) -> tuple[StateMessage, FollowerMemory]:
     """A step with no usable neighbour data: no thrust, the vessel drifts (law "hold")."""
     current = mem.estimate.current
-    # with no neighbour to hand it on, its own heading is the best base it has
-    s = mem.state
-    diag = Diagnostics(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, "hold", *current, 0.0, s.theta, s.omega)
+    diag = Diagnostics(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, "hold", *current)
     return _measured(setup, mem, step, wall, diag, None)
 
 

@@ -28,8 +28,8 @@ LAW_CODE = {law: i for i, law in enumerate(LAWS)}
 NO_LAW = -1
 # the floats of messages.Diagnostics, in its order (its law is a column of its own)
 DIAGNOSTICS = (
-    "tau1", "tau2", "z1", "z2", "z3", "s", "current_x", "current_y", "crab", "base_theta",
-    "base_rate", "base_accel",
+    "tau1", "tau2", "z1", "z2", "z3", "s", "current_x", "current_y", "crab", "crab_rate",
+    "crab_accel",
 )
 _ND = len(DIAGNOSTICS)
 _NO_DIAGNOSTICS = (np.nan,) * len(DIAGNOSTICS)
@@ -76,7 +76,7 @@ class Runtime:
 class RunRecord:
     track: Track
     nu: np.ndarray  # (S, V, 3) vx, vy, omega
-    diagnostics: np.ndarray  # (S, V, 12) DIAGNOSTICS, NaN where the message had none
+    diagnostics: np.ndarray  # (S, V, 11) DIAGNOSTICS, NaN where the message had none
     law: np.ndarray  # (S, V) int8 law code, NO_LAW where the message had no diagnostics
     runtime: Runtime | None = None
 
@@ -116,7 +116,7 @@ class Columns:
     t: np.ndarray  # (n,)
     pose: np.ndarray  # (n, 3)
     nu: np.ndarray  # (n, 3)
-    diagnostics: np.ndarray  # (n, 12) DIAGNOSTICS
+    diagnostics: np.ndarray  # (n, 11) DIAGNOSTICS
     law: np.ndarray  # (n,) int8
     deadline_misses: np.ndarray | None = None  # (n,) int64, -1 where absent
     link_age_s: np.ndarray | None = None  # (n, L), NaN where absent
@@ -397,10 +397,8 @@ def messages(record: RunRecord) -> list[StateMessage]:
     def diagnostics(i: int) -> Diagnostics | None:
         if law[i] == NO_LAW:
             return None
-        tau1, tau2, z1, z2, z3, s, cx, cy, crab, base, rate, accel = diag[i]
-        return Diagnostics(
-            tau1, tau2, z1, z2, z3, s, LAWS[law[i]], cx, cy, crab, base, rate, accel
-        )
+        tau1, tau2, z1, z2, z3, s, cx, cy, crab, rate, accel = diag[i]
+        return Diagnostics(tau1, tau2, z1, z2, z3, s, LAWS[law[i]], cx, cy, crab, rate, accel)
 
     return [
         StateMessage(

@@ -28,9 +28,10 @@ class MessageError(ValueError):
 
 class Diagnostics(NamedTuple):
     """The controller's inputs and surfaces, its law, and what it estimated of the sea: the
-    current (map frame, m/s) and the crab it holds for it (rad): its feasible heading in the
-    estimated current less in still water; and the base heading it adds the crab to, with its
-    rate and acceleration, which its followers take as theirs (docs/method.md, 7.5)."""
+    current (map frame, m/s) and the crab it holds for it (rad), with its rate and
+    acceleration: its feasible heading in the estimated current less in still water. Its
+    followers take its heading less its crab as the still-water heading they add their own
+    crab to (docs/method.md, 7.5)."""
 
     tau1: float
     tau2: float
@@ -42,9 +43,8 @@ class Diagnostics(NamedTuple):
     current_x: float = 0.0
     current_y: float = 0.0
     crab: float = 0.0
-    base_theta: float = 0.0
-    base_rate: float = 0.0
-    base_accel: float = 0.0
+    crab_rate: float = 0.0
+    crab_accel: float = 0.0
 
 
 class RuntimeInfo(NamedTuple):
@@ -85,7 +85,7 @@ def encode(msg: StateMessage) -> bytes:
             msg.qddd,
             None if d is None else [
                 d.tau1, d.tau2, d.z1, d.z2, d.z3, d.s, d.law, d.current_x, d.current_y, d.crab,
-                d.base_theta, d.base_rate, d.base_accel,
+                d.crab_rate, d.crab_accel,
             ],
             None
             if msg.runtime is None
@@ -158,8 +158,9 @@ def _well_formed(raw: Any) -> StateMessage | None:
         return None
     total = t + sent + sum(pose) + sum(nu) + sum(qd) + sum(qdd) + sum(qddd)
     if diag is not None:
-        if not (type(diag) is tuple and len(diag) == 13 and diag[6] in LAWS and _is_vec3(diag[:3])
-                and _is_vec3(diag[3:6]) and _is_vec3(diag[7:10]) and _is_vec3(diag[10:])):
+        if not (type(diag) is tuple and len(diag) == 12 and diag[6] in LAWS and _is_vec3(diag[:3])
+                and _is_vec3(diag[3:6]) and _is_vec3(diag[7:10])
+                and type(diag[10]) is float and type(diag[11]) is float):
             return None
         total += sum(diag[:6]) + sum(diag[7:])
         diag = Diagnostics(*diag)
@@ -185,13 +186,13 @@ def _checked(raw: Any) -> StateMessage:
     vessel, step = _int(raw[1], "vessel"), _int(raw[2], "step")
     diag = raw[10]
     if diag is not None:
-        if not isinstance(diag, tuple) or len(diag) != 13:
-            raise MessageError("diagnostics: expected 13 fields")
+        if not isinstance(diag, tuple) or len(diag) != 12:
+            raise MessageError("diagnostics: expected 12 fields")
         if diag[6] not in LAWS:
             raise MessageError(f"diagnostics.law: unknown law {diag[6]!r}")
         tau1, tau2, z1, z2, z3, s = (_float(v, "diagnostics") for v in diag[:6])
-        cx, cy, crab, base, rate, accel = (_float(v, "diagnostics") for v in diag[7:])
-        diag = Diagnostics(tau1, tau2, z1, z2, z3, s, diag[6], cx, cy, crab, base, rate, accel)
+        cx, cy, crab, rate, accel = (_float(v, "diagnostics") for v in diag[7:])
+        diag = Diagnostics(tau1, tau2, z1, z2, z3, s, diag[6], cx, cy, crab, rate, accel)
     runtime = raw[11]
     if runtime is not None:
         if not isinstance(runtime, tuple) or len(runtime) != 2 or not isinstance(runtime[1], tuple):

@@ -51,9 +51,8 @@ COLUMNS = (
     "current_x",
     "current_y",
     "crab",
-    "base_theta",
-    "base_rate",
-    "base_accel",
+    "crab_rate",
+    "crab_accel",
     "law",
 )
 _FIRST_DIAGNOSTIC = COLUMNS.index("tau1")
