@@ -1,1 +1,2 @@
-"""The vessel and its sea: the model of eq. 1, its RK4 integrator, the disturbances on it."""
+"""The vessel and its sea: eq. 1 and its RK4 integrator, Fossen's 3-DOF hull in a current and
+wind, the bundled vessel types, seeded parameter errors, and a plant as a vessel steps it."""
