@@ -9,7 +9,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from flotilla.common.plant.current import NO_CURRENT
 from flotilla.common.plant.disturbance import Disturbance, NoDisturbance
 from flotilla.common.plant.environment import Environment
 from flotilla.common.plant.hull import Hull, from_params, hull_derivative, hull_rk4_step
@@ -91,7 +90,7 @@ def plant_for(hull: Hull, model: VesselParams, environment: Environment) -> Plan
     """The plant of a vessel of `hull` whose controller's model is `model`: eq. 1 itself where
     the hull is that model in still water (the paper's case, on the fast hand-written path),
     else the hull in its surroundings."""
-    calm = environment.current == NO_CURRENT and environment.wind is None
+    calm = environment.current.peak_speed_m_s == 0.0 and environment.wind is None
     if calm and hull == from_params(model, **_dressing(hull)):
         return Eq1Plant(model, environment.disturbance)
     return HullPlant(hull, environment, model.m11, model.m33)
