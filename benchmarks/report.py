@@ -34,6 +34,7 @@ BENCHES: dict[str, tuple[list[str], str]] = {
     "soak": (["bench_soak.py"], "ten minutes of realtime: memory and recording over time"),
     "netfaults": (["bench_netfaults.py"], "real network faults between hosts (root: namespaces)"),
     "ros2": (["bench_ros2.py"], "the ROS 2 view and the MCAP export, per vessel-step"),
+    "sea": (["bench_sea.py"], "types, currents, model error: the figures of docs/sea.md"),
 }
 PACKAGES = ("eclipse-zenoh", "rerun-sdk", "numpy", "scipy", "msgpack", "pyarrow")
 
