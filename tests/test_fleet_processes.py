@@ -20,7 +20,7 @@ from flotilla.common.scenario.parse import parse_scenario
 from flotilla.common.scenario.scenario import Scenario
 from flotilla.common.simulation.fleet import simulate
 from flotilla.common.wire import keys
-from flotilla.common.wire.messages import StateMessage
+from flotilla.common.wire.messages import Diagnostics, StateMessage
 from flotilla.launch.results.files import read_trajectory
 from tests.cli_helpers import ROOT, flotilla, to_toml, variant
 from tests.conftest import scenario_data
@@ -31,9 +31,9 @@ pytestmark = pytest.mark.slow
 def _table(rows: list[StateMessage]) -> tuple[np.ndarray, np.ndarray, list[str]]:
     ordered = sorted(rows, key=lambda m: (m.step, m.vessel))
     ids = np.array([(m.step, m.vessel) for m in ordered])
-    nan9 = (np.nan,) * 9  # the diagnostics' floats: tau, z, s, the current estimate, crab
+    nan = (np.nan,) * (len(Diagnostics._fields) - 1)  # every float: tau, z, s, estimate, crab
     values = np.array(
-        [(*m.pose, *m.nu, *((*m.diagnostics[:6], *m.diagnostics[7:]) if m.diagnostics else nan9))
+        [(*m.pose, *m.nu, *((*m.diagnostics[:6], *m.diagnostics[7:]) if m.diagnostics else nan))
          for m in ordered]
     )
     laws = [m.diagnostics.law if m.diagnostics else "" for m in ordered]
