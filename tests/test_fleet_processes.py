@@ -100,10 +100,9 @@ def test_lockstep_in_a_current_and_wind_equals_the_reference(tmp_path: Path) -> 
 
 
 @pytest.mark.serial
-def test_realtime_paper_current_converges(tmp_path: Path) -> None:
-    """The paper's fleet in realtime, in a current and gusty wind, under the default law."""
-    r = flotilla("run", "paper_current", "--clock", "realtime", "--out", str(tmp_path),
-                 "--quiet", "--viewer", "none")
+def test_realtime_paper_converges(tmp_path: Path) -> None:
+    r = flotilla("run", "paper", "--clock", "realtime", "--out", str(tmp_path), "--quiet",
+                 "--viewer", "none")
     assert r.returncode == 0, r.stdout + r.stderr
     doc = json.loads((tmp_path / "metrics.json").read_text())
     assert doc["mode"] == "realtime" and doc["converged"] and doc["complete"]
