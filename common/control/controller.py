@@ -181,7 +181,7 @@ def control(
     qa1 = qa2 = qa3 = 0.0
     qj1 = qj2 = 0.0
     # Q' and Q'' as of now, each message moved on by its age (the own heading target's inputs)
-    nd1 = nd2 = nd3 = na1 = na2 = 0.0
+    nd1 = nd2 = na1 = na2 = 0.0
     c1 = c2 = c3 = 0.0
     wrap = gains.wrap_heading
     for wt, off, rel, qd, qdd, qddd, age, crab in neighbours:
@@ -199,7 +199,6 @@ def control(
         a2 = 0.5 * age * age
         nd1 += wt * (qd[0] + age * qdd[0] + a2 * qddd[0])
         nd2 += wt * (qd[1] + age * qdd[1] + a2 * qddd[1])
-        nd3 += wt * (qd[2] + age * qdd[2] + a2 * qddd[2])
         na1 += wt * (qdd[0] + age * qddd[0])
         na2 += wt * (qdd[1] + age * qddd[1])
         c1 += wt * (crab[0] + age * crab[1] + a2 * crab[2])

@@ -40,7 +40,7 @@ no current and no wind, this is eq. 1 with tau1 = force / m11 and tau2 = moment 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Protocol
 
 from flotilla.common.plant.current import Vec2
@@ -192,6 +192,16 @@ def hull_problems(h: Hull) -> list[str]:
 def nominal(h: Hull) -> VesselParams:
     """The diagonal eq. 1 parameters a controller uses: the diagonals of M and D_L."""
     return VesselParams(h.m11, h.m22, h.m33, h.d11, h.d22, h.d33)
+
+
+def as_eq1(h: Hull) -> Hull:
+    """The hull with its couplings and nonlinear damping taken out: eq. 1 of its diagonal
+    parameters, with its size, limits and windage."""
+    return replace(h, **dict.fromkeys(_BEYOND_EQ1, 0.0))  # type: ignore[arg-type]
+
+
+_BEYOND_EQ1 = ("m23", "d23", "d32", "x_uu", "x_uuu", "y_vv", "y_rv", "y_vr", "y_rr", "n_vv",
+               "n_rv", "n_vr", "n_rr")
 
 
 def from_params(

@@ -7,11 +7,11 @@ sensors measure. The plant is the world's side, and may be richer than that mode
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Protocol
 
 from flotilla.common.plant.disturbance import Disturbance, NoDisturbance
 from flotilla.common.plant.environment import Environment
-from flotilla.common.plant.hull import Hull, from_params, hull_derivative, hull_rk4_step
+from flotilla.common.plant.hull import Hull, as_eq1, hull_derivative, hull_rk4_step, nominal
 from flotilla.common.plant.model import (
     Vec3,
     VesselParams,
@@ -91,16 +91,6 @@ def plant_for(hull: Hull, model: VesselParams, environment: Environment) -> Plan
     the hull is that model in still water (the paper's case, on the fast hand-written path),
     else the hull in its surroundings."""
     calm = environment.current.peak_speed_m_s == 0.0 and environment.wind is None
-    if calm and hull == from_params(model, **_dressing(hull)):
+    if calm and nominal(hull) == model and hull == as_eq1(hull):
         return Eq1Plant(model, environment.disturbance)
     return HullPlant(hull, environment, model.m11, model.m33)
-
-
-def _dressing(hull: Hull) -> dict[str, Any]:
-    """What a hull has besides eq. 1's parameters (name, size, limits, windage)."""
-    return {
-        "name": hull.name, "length_m": hull.length_m, "beam_m": hull.beam_m,
-        "surge_force_max_n": hull.surge_force_max_n, "yaw_moment_max_nm": hull.yaw_moment_max_nm,
-        "frontal_area_m2": hull.frontal_area_m2, "lateral_area_m2": hull.lateral_area_m2,
-        "cruise_speed_m_s": hull.cruise_speed_m_s,
-    }

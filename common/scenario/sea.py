@@ -18,7 +18,7 @@ from typing import Any, Literal, Protocol
 from flotilla.common.control.reference import Path
 from flotilla.common.plant.current import NO_CURRENT, Current, CurrentVariation
 from flotilla.common.plant.disturbance import Disturbance
-from flotilla.common.plant.hull import Hull, from_params, nominal, top_speed
+from flotilla.common.plant.hull import Hull, as_eq1, from_params, top_speed
 from flotilla.common.plant.model import PAPER_PARAMS, VesselParams
 from flotilla.common.plant.plant_error import perturbed
 from flotilla.common.plant.vessel_types import PAPER, VESSEL_TYPES
@@ -178,15 +178,7 @@ def parse_plant(t: Table) -> PlantConfig:
 def plant_hull(hull: Hull, plant: PlantConfig, vessel: int) -> Hull:
     """What vessel `vessel` of type `hull` really is under [plant]."""
     if plant.model == "nominal":
-        hull = replace(
-            from_params(nominal(hull), name=hull.name, length_m=hull.length_m,
-                        beam_m=hull.beam_m, surge_force_max_n=hull.surge_force_max_n,
-                        yaw_moment_max_nm=hull.yaw_moment_max_nm,
-                        frontal_area_m2=hull.frontal_area_m2,
-                        lateral_area_m2=hull.lateral_area_m2,
-                        cruise_speed_m_s=hull.cruise_speed_m_s),
-            wind_cx=hull.wind_cx, wind_cy=hull.wind_cy, wind_cn=hull.wind_cn,
-        )
+        hull = as_eq1(hull)
     return perturbed(hull, plant.error, plant.error_seed, vessel)
 
 
