@@ -40,6 +40,8 @@ is ever re-logged, so a recording grows linearly with the run.
 
 from __future__ import annotations
 
+import sys
+import threading
 import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -82,6 +84,9 @@ MAP_KINDS = frozenset({"hull", "trail", "slots", "formation", "graph", "too_clos
 # chunk of FILE_CHUNK_S would hold half a million vessel-steps
 MAX_ROWS = 2 << 20
 LIVE_FLUSH_TIMEOUT_S = 2.0  # a live viewer's time to take the last of the stream
+# a live viewer's time to take the connection and the blueprint: Rerun's set_sinks can block
+# until a viewer that accepted the connection reads (rerun-io/rerun#12620)
+LIVE_CONNECT_TIMEOUT_S = 5.0
 LAW_LABEL = "law (0 sliding, 1 hybrid, 2 hold, 3 down, 4 late)"
 TOO_CLOSE_PATH = "map/too_close"
 TOO_CLOSE_RGB = (255, 26, 26)  # brighter than any vessel's red, as in paths.png
@@ -299,6 +304,9 @@ class FleetLogger:
         self.scenario = sc = scenario
         self.streams = list(streams)
         self.path: Path | None = None  # the file the first stream writes, if it writes one
+        # live streams whose viewer never took the connection: kept, never logged to, as
+        # dropping one would block until that viewer reads
+        self.abandoned: list[rr.RecordingStream] = []
         fm = sc.formation
         self.vessels = tuple(sorted(fm.vessels))
         nv = len(self.vessels)
@@ -790,16 +798,39 @@ def open_recording(
     file.save(atomic_file.partial_path(path), default_blueprint=bp)
     steps = _steps(scenario, file_chunk_s)
     streams = [Stream(file, steps, steps)]
+    abandoned: list[rr.RecordingStream] = []
     if viewer_url is not None:
         live = rr.RecordingStream(APP_ID, recording_id=recording_id)
-        live.set_sinks(rr.GrpcSink(viewer_url), default_blueprint=bp)
-        streams.append(
-            Stream(live, _steps(scenario, live_chunk_s), _steps(scenario, live_series_chunk_s))
-        )
+        if _connect_live(live, viewer_url, bp):
+            streams.append(
+                Stream(live, _steps(scenario, live_chunk_s), _steps(scenario, live_series_chunk_s))
+            )
+        else:
+            print(
+                f"observer: the viewer at {viewer_url} took no data in "
+                f"{LIVE_CONNECT_TIMEOUT_S:.0f} s; recording to the file only",
+                file=sys.stderr,
+                flush=True,
+            )
+            abandoned.append(live)
     logger = FleetLogger(scenario, streams)
+    logger.abandoned = abandoned
     logger.path = path
     logger.static()
     return logger
+
+
+def _connect_live(live: rr.RecordingStream, url: str, bp: rrb.Blueprint) -> bool:
+    """Point ``live`` at the viewer at ``url``, waiting at most LIVE_CONNECT_TIMEOUT_S: on a
+    thread, since the call may block on a viewer that never reads (it releases the GIL)."""
+    connected = threading.Event()
+
+    def connect() -> None:
+        live.set_sinks(rr.GrpcSink(url), default_blueprint=bp)
+        connected.set()
+
+    threading.Thread(target=connect, name="rerun-connect", daemon=True).start()
+    return connected.wait(LIVE_CONNECT_TIMEOUT_S)
 
 
 def _steps(scenario: Scenario, seconds: float) -> int:
@@ -808,15 +839,16 @@ def _steps(scenario: Scenario, seconds: float) -> int:
 
 def close_recording(logger: FleetLogger, live_timeout_s: float = LIVE_FLUSH_TIMEOUT_S) -> bool:
     """Send what is buffered and close the file; then give a live viewer up to
-    `live_timeout_s` to take the rest. False if it did not: Rerun would then block the
-    process's exit until the viewer reads, so such a process should leave with os._exit."""
+    `live_timeout_s` to take the rest. False if it did not (or never took the connection):
+    Rerun would then block the process's exit until the viewer reads, so such a process
+    should leave with os._exit."""
     logger.close()
     file, *live = logger.streams
     file.rec.flush()
     file.rec.disconnect()
     if logger.path is not None:
         atomic_file.commit(logger.path)
-    taken = True
+    taken = not logger.abandoned
     for stream in live:
         try:
             stream.rec.flush(timeout_sec=live_timeout_s)
