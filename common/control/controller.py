@@ -3,6 +3,9 @@
 A follower's controller sees only its own heading (a compass) and body velocity, and per
 in-neighbour j the relative pose q_i - q_j (what a relative-position sensor measures) and j's
 inertial velocity, acceleration and jerk (what j communicates). It never sees a global position.
+
+Part of the kernel (common.kernel): interpreted in a vessel process, compiled for the batch
+engine, from this one source. "Not yet known" is NaN here, not None.
 """
 
 from __future__ import annotations
@@ -18,7 +21,8 @@ from flotilla.common.control.disturbance_estimate import (
     body_current,
     drift_in_current,
 )
-from flotilla.common.control.reference import PathDerivatives, heading_rates
+from flotilla.common.control.reference import PathDerivatives, sway_heading_rates
+from flotilla.common.kernel import kernel
 from flotilla.common.plant.model import Vec3, VesselParams
 
 EquivalentControl = Literal["exact", "paper"]
@@ -101,6 +105,18 @@ class NeighbourInput(NamedTuple):
     crab: Vec3 = (0.0, 0.0, 0.0)  # j's own crab and its two rates (0 for the leader)
 
 
+class OwnHeading(NamedTuple):
+    """The memory of heading_reference = "own": eq. 3's feasible heading for the slot through
+    the estimated current, and the same through still water, both with the vessel's model
+    (NaN: not started)."""
+
+    in_current: float
+    in_still_water: float
+
+
+NO_OWN_HEADING = OwnHeading(math.nan, math.nan)
+
+
 class HeadingTarget(NamedTuple):
     """The heading the yaw law steers to at this step, its first two derivatives, and the crab
     in it (heading_reference = "own"; docs/method.md, section 7.5)."""
@@ -112,15 +128,7 @@ class HeadingTarget(NamedTuple):
     # the current less in still water (of the neighbours: their weighted crab)
     blend: float = 0.0  # how much of the crab applies (0 where the slot barely moves)
     rates: Vec2 = (0.0, 0.0)  # the generators' heading rates, in the current and in still water
-    own: OwnHeading | None = None  # the memory for the next step
-
-
-class OwnHeading(NamedTuple):
-    """The memory of heading_reference = "own": eq. 3's feasible heading for the slot through
-    the estimated current, and the same through still water, both with the vessel's model."""
-
-    in_current: float
-    in_still_water: float
+    own: OwnHeading = NO_OWN_HEADING  # the memory for the next step
 
 
 class ControlOutput(NamedTuple):
@@ -135,6 +143,7 @@ class ControlOutput(NamedTuple):
     heading: HeadingTarget
 
 
+@kernel
 def saturate(x: float, phi: float) -> float:
     """sign(x) with a boundary layer of half-width phi (phi = 0: the pure sign)."""
     if phi <= 0.0:
@@ -142,6 +151,7 @@ def saturate(x: float, phi: float) -> float:
     return clip(x / phi, 1.0)
 
 
+@kernel
 def clip(x: float, limit: float) -> float:
     """max(-limit, min(limit, x)), written as comparisons (the same result, NaN included):
     the builtins cost several times more, and the controller clips four times a step."""
@@ -149,6 +159,7 @@ def clip(x: float, limit: float) -> float:
     return x if x > -limit else -limit
 
 
+@kernel
 def control(
     model: VesselParams,
     gains: ControllerParams,
@@ -156,18 +167,19 @@ def control(
     nu: Vec3,
     neighbours: Sequence[NeighbourInput],
     dt: float,
-    prev_psi: float | None = None,
+    prev_psi: float = math.nan,
     estimate: DisturbanceEstimate = NO_ESTIMATE,
-    own_heading: OwnHeading | None = None,
+    own_heading: OwnHeading = NO_OWN_HEADING,
 ) -> ControlOutput:
     """tau1, tau2 for follower i (eqs. 5, 10-13, 15, 18-19) and its diagnostics.
 
-    prev_psi is psi of the previous step, used only by the paper's equivalent control.
+    prev_psi is psi of the previous step (NaN: none), used only by the paper's equivalent
+    control.
     estimate is what the vessel has estimated of the current V and of the matched disturbances
     (common.control.disturbance_estimate): the model's drift terms are eq. 1 in the velocity
     through the water nu - R(theta)^T V, plus the matched disturbances.
     own_heading is the vessel's own target heading (heading_reference = "own"), carried from
-    the previous step's output heading.advanced(dt); None: start at the neighbours'.
+    the previous step's output heading.own; NO_OWN_HEADING: start at the neighbours'.
     """
     vx, vy, w = nu
     l1, l2, l3 = gains.lambdas
@@ -205,11 +217,14 @@ def control(
         c2 += wt * (crab[1] + age * crab[2])
         c3 += wt * crab[2]
 
-    heading = HeadingTarget(theta - qt3, qd3, qa3)
+    heading = HeadingTarget(
+        theta - qt3, qd3, qa3, (0.0, 0.0, 0.0), 0.0, (0.0, 0.0), NO_OWN_HEADING
+    )
     if gains.heading_reference == "own":
         heading = own_heading_target(
-            model, gains, own_heading, heading._replace(crab=(c1, c2, c3)), (nd1, nd2),
-            (na1, na2), (qj1, qj2), estimate.current, dt,
+            model, gains, own_heading,
+            HeadingTarget(theta - qt3, qd3, qa3, (c1, c2, c3), 0.0, (0.0, 0.0), NO_OWN_HEADING),
+            (nd1, nd2), (na1, na2), (qj1, qj2), estimate.current, dt,
         )
         qt3 = theta - heading.theta
         if wrap:
@@ -294,24 +309,21 @@ def control(
             # alpha = 0, which law_switch = "reference" reaches whenever the reference turns
             # and the vessel does not (at rest, at the start)
             return _hybrid(gains, tau1_offset, tau2_offset, w, z1, z2, z3, psi, heading)
-        dpsi = 0.0 if prev_psi is None else (psi - prev_psi) / dt
+        dpsi = 0.0 if math.isnan(prev_psi) else (psi - prev_psi) / dt
         ds_dt = -dw * z1 + dpsi
         u1 = (target - gains.c * (-w * z1 + psi) - ds_dt) / (-w) - w * z2
         tau1 = u1 + tau1_offset
-    out = ControlOutput(
-        clip(tau1, gains.tau1_max), tau2, z1, z2, z3, s, "sliding", psi, heading
-    )
+    tau1 = clip(tau1, gains.tau1_max)
     if turn < gains.switch_blend:
         # Past the threshold the sliding law takes over gradually: the inputs stay continuous.
         h = _hybrid(gains, tau1_offset, tau2_offset, w, z1, z2, z3, psi, heading)
         r = turn / gains.switch_blend
         b = r * r * (3.0 - 2.0 * r)
-        out = out._replace(
-            tau1=h.tau1 + b * (out.tau1 - h.tau1), tau2=h.tau2 + b * (out.tau2 - h.tau2)
-        )
-    return out
+        tau1, tau2 = h.tau1 + b * (tau1 - h.tau1), h.tau2 + b * (tau2 - h.tau2)
+    return ControlOutput(tau1, tau2, z1, z2, z3, s, "sliding", psi, heading)
 
 
+@kernel
 def _hybrid(
     gains: ControllerParams,
     tau1_offset: float,
@@ -333,10 +345,11 @@ def _hybrid(
     return ControlOutput(clip(tau1, gains.tau1_max), tau2, z1, z2, z3, z1, "hybrid", psi, heading)
 
 
+@kernel
 def own_heading_target(
     model: VesselParams,
     gains: ControllerParams,
-    own: OwnHeading | None,
+    own: OwnHeading,
     neighbours: HeadingTarget,
     qd: Vec2,
     qdd: Vec2,
@@ -359,9 +372,10 @@ def own_heading_target(
     neighbours' heading less their crab."""
     c = neighbours.crab
     still = HeadingTarget(
-        neighbours.theta - c[0], neighbours.omega - c[1], neighbours.domega - c[2]
+        neighbours.theta - c[0], neighbours.omega - c[1], neighbours.domega - c[2],
+        (0.0, 0.0, 0.0), 0.0, (0.0, 0.0), NO_OWN_HEADING,
     )
-    if own is None:
+    if math.isnan(own.in_current):
         own = OwnHeading(still.theta, still.theta)
     water = (qd[0] - current[0], qd[1] - current[1])
     over_ground = qd
@@ -369,9 +383,12 @@ def own_heading_target(
     speed = min(_forward(own.in_current, water), _forward(own.in_still_water, over_ground))
     if not speed > u0:
         restart = still.theta + dt * still.omega
-        return still._replace(own=OwnHeading(restart, restart))
-    rv = heading_rates(model, own.in_current, PathDerivatives(_ZERO, water, qdd, qjerk, _ZERO))
-    r0 = heading_rates(
+        return HeadingTarget(still.theta, still.omega, still.domega, still.crab, still.blend,
+                             still.rates, OwnHeading(restart, restart))
+    rv = sway_heading_rates(
+        model, own.in_current, PathDerivatives(_ZERO, water, qdd, qjerk, _ZERO)
+    )
+    r0 = sway_heading_rates(
         model, own.in_still_water, PathDerivatives(_ZERO, over_ground, qdd, qjerk, _ZERO)
     )
     r = min(1.0, speed / u0 - 1.0)
@@ -395,25 +412,27 @@ def own_heading_target(
 _ZERO: Vec2 = (0.0, 0.0)
 
 
+@kernel
 def _forward(theta: float, v: Vec2) -> float:
     """The component of v along the heading theta."""
     return math.cos(theta) * v[0] + math.sin(theta) * v[1]
 
 
 class JerkFilter(NamedTuple):
-    """Memory of the published jerk estimate: last q'' and the filtered jerk."""
+    """Memory of the published jerk estimate: last q'' (NaN: none yet) and the filtered jerk."""
 
-    last_qdd: Vec3 | None
+    last_qdd: Vec3
     jerk: Vec3
 
 
-JERK_FILTER_START = JerkFilter(None, (0.0, 0.0, 0.0))
+JERK_FILTER_START = JerkFilter((math.nan, math.nan, math.nan), (0.0, 0.0, 0.0))
 
 
+@kernel
 def update_jerk(mem: JerkFilter, qdd: Vec3, dt: float, time_constant: float) -> JerkFilter:
     """Backward difference of q'' over the last step, through a first-order low-pass."""
     last = mem.last_qdd
-    if last is None:
+    if math.isnan(last[0]):
         return JerkFilter(qdd, mem.jerk)
     g = dt / (time_constant + dt)
     j1, j2, j3 = mem.jerk

@@ -35,6 +35,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+from flotilla.common.kernel import kernel
 from flotilla.common.plant.model import Vec3, VesselParams
 
 Vec2 = tuple[float, float]
@@ -51,6 +52,7 @@ class DisturbanceEstimate(NamedTuple):
 NO_ESTIMATE = DisturbanceEstimate()
 
 
+@kernel
 def sway_regressor(model: VesselParams, theta: float, omega: float) -> Vec2:
     """phi of (C1): the sway residual is phi . V."""
     m11, m22, _, _, d22, _ = model
@@ -59,12 +61,14 @@ def sway_regressor(model: VesselParams, theta: float, omega: float) -> Vec2:
     return (c * pu - s * pv, s * pu + c * pv)
 
 
+@kernel
 def body_current(theta: float, current: Vec2) -> Vec2:
     """nu_c = R(theta)^T V: the current in the body frame, [u_c, v_c]."""
     c, s = math.cos(theta), math.sin(theta)
     return (c * current[0] + s * current[1], -s * current[0] + c * current[1])
 
 
+@kernel
 def drift_in_current(model: VesselParams, theta: float, nu: Vec3, current: Vec2) -> Vec3:
     """The drift terms [fx, fy, fw] of eq. 1 in the current: nu' = f + [tau1, 0, tau2] with
     f(nu) = eq. 1's drift at nu_r = nu - R^T V, plus nu_c' = [w v_c, -w u_c, 0]."""
@@ -79,6 +83,7 @@ def drift_in_current(model: VesselParams, theta: float, nu: Vec3, current: Vec2)
     )
 
 
+@kernel
 def update_estimate(
     model: VesselParams,
     est: DisturbanceEstimate,
@@ -94,7 +99,7 @@ def update_estimate(
     inputs tau (time_constant 0: no estimate, the controller's model is eq. 1 in still water;
     current False: the matched disturbances alone, the water taken as still)."""
     if time_constant <= 0.0:
-        return NO_ESTIMATE
+        return DisturbanceEstimate((0.0, 0.0), 0.0, 0.0)  # NO_ESTIMATE
     g = dt / (time_constant + dt)
     fx, fy, fw = drift_in_current(model, theta, nu, est.current)
     p1, p2 = sway_regressor(model, theta, nu[2])

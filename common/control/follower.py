@@ -3,6 +3,9 @@
 A step k of follower i: read the relative pose of each in-neighbour (the sensor), run the
 controller on the in-neighbours' step-k messages, measure its own acceleration under the new
 inputs, publish; then integrate the plant over [t_k, t_k + dt] with the inputs held.
+
+The step's arithmetic is kernel (common.kernel): neighbour_input, decide and measure, which
+the compiled engine runs as they are; the rest moves messages in and out of them.
 """
 
 from __future__ import annotations
@@ -15,10 +18,13 @@ from typing import NamedTuple
 
 from flotilla.common.control.controller import (
     JERK_FILTER_START,
+    NO_OWN_HEADING,
     ControllerParams,
+    ControlOutput,
     JerkFilter,
     NeighbourInput,
     OwnHeading,
+    Vec2,
     control,
     update_jerk,
 )
@@ -29,9 +35,10 @@ from flotilla.common.control.disturbance_estimate import (
 )
 from flotilla.common.formation.changes import FormationSchedule
 from flotilla.common.formation.graph import Edge
+from flotilla.common.kernel import kernel
 from flotilla.common.link.neighbours import NeighbourView
 from flotilla.common.plant.model import Vec3, VesselParams, VesselState, motion_of
-from flotilla.common.plant.plant import Plant
+from flotilla.common.plant.plant import Derivative, Plant
 from flotilla.common.wire.messages import Diagnostics, StateMessage
 
 
@@ -50,19 +57,90 @@ class FollowerMemory(NamedTuple):
     """All a follower carries from one step to the next (its durable state)."""
 
     state: VesselState
-    prev_psi: float | None
+    prev_psi: float  # NaN: none
     jerk: JerkFilter
     estimate: DisturbanceEstimate = NO_ESTIMATE  # of the current and matched disturbances
-    own_heading: OwnHeading | None = None  # the memory of heading_reference = "own"
+    own_heading: OwnHeading = NO_OWN_HEADING  # the memory of heading_reference = "own"
 
 
 def start_memory(initial: VesselState) -> FollowerMemory:
-    return FollowerMemory(initial, None, JERK_FILTER_START)
+    return FollowerMemory(initial, math.nan, JERK_FILTER_START, NO_ESTIMATE, NO_OWN_HEADING)
 
 
+@kernel
 def relative_pose(own: VesselState, other: Vec3) -> Vec3:
     """q_i - q_j as a relative-position sensor on vessel i would measure it."""
     return (own.x - other[0], own.y - other[1], own.theta - other[2])
+
+
+@kernel
+def neighbour_input(
+    weight: float,
+    own: VesselState,
+    pose: Vec3,
+    qd: Vec3,
+    qdd: Vec3,
+    qddd: Vec3,
+    age: float,
+    crab: Vec3,
+    slot: tuple[Vec2, Vec2, Vec2, Vec2],
+    slot_heading: float,
+) -> NeighbourInput:
+    """What the controller takes of in-neighbour j's message: the relative pose the sensor
+    measures, and j's motion plus its slot's (the slot l_ij(t) and its first three rates,
+    zero where the slot holds; common.formation.changes)."""
+    (l1, l2), (v1, v2), (a1, a2), (j1, j2) = slot
+    return NeighbourInput(
+        weight,
+        (l1, l2, slot_heading),
+        relative_pose(own, pose),
+        (qd[0] + v1, qd[1] + v2, qd[2]),
+        (qdd[0] + a1, qdd[1] + a2, qdd[2]),
+        (qddd[0] + j1, qddd[1] + j2, qddd[2]),
+        age,
+        crab,
+    )
+
+
+@kernel
+def decide(
+    model: VesselParams,
+    gains: ControllerParams,
+    mem: FollowerMemory,
+    neighbours: list[NeighbourInput],
+    dt: float,
+) -> ControlOutput:
+    """The controller (common.control.controller) on the vessel's own state and memory."""
+    _, _, theta, vx, vy, w = mem.state
+    return control(model, gains, theta, (vx, vy, w), neighbours, dt, mem.prev_psi,
+                   mem.estimate, mem.own_heading)
+
+
+@kernel
+def measure(
+    model: VesselParams,
+    gains: ControllerParams,
+    mem: FollowerMemory,
+    tau1: float,
+    tau2: float,
+    d: Derivative,
+    dt: float,
+    psi: float,
+) -> tuple[Vec3, Vec3, FollowerMemory]:
+    """q' and q'' (what the navigation sensors measure, from the plant's derivative `d` under
+    the step's inputs), and the memory after the step: the jerk filter and the estimate moved
+    on, psi kept for the paper's equivalent control."""
+    s = mem.state
+    qd, qdd = motion_of(s, d)
+    jerk = update_jerk(mem.jerk, qdd, dt, gains.jerk_filter_s)
+    _, _, theta, vx, vy, w = s
+    estimate = update_estimate(model, mem.estimate, theta, (vx, vy, w), (tau1, tau2),
+                               (d[3], d[4], d[5]), dt, gains.estimate_time_constant_s,
+                               gains.estimate_current)
+    return qd, qdd, FollowerMemory(s, psi, jerk, estimate, mem.own_heading)
+
+
+STILL_SLOT = ((0.0, 0.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0))
 
 
 def follower_decide(
@@ -81,40 +159,21 @@ def follower_decide(
     t = step * setup.dt
     for e in setup.edges if edges is None else edges:
         m = inbox[e.neighbour]
-        age = t - m.t
         d = m.diagnostics
         crab = (0.0, 0.0, 0.0) if d is None else (d.crab, d.crab_rate, d.crab_accel)
         if schedule is None:
-            neighbours.append(NeighbourInput(
-                e.weight, e.offset, relative_pose(s, m.pose), m.qd, m.qdd, m.qddd, age, crab
-            ))
-            continue
-        # a moving slot: the neighbour's slot trajectory q_j + l_ij(t) (common.formation.changes)
-        (l1, l2), (v1, v2), (a1, a2), (j1, j2) = schedule.offset(
-            setup.vessel, e.neighbour, step * setup.dt
-        )
-        qd, qdd, qddd = m.qd, m.qdd, m.qddd
-        neighbours.append(
-            NeighbourInput(
-                e.weight,
-                (l1, l2, 0.0),
-                relative_pose(s, m.pose),
-                (qd[0] + v1, qd[1] + v2, qd[2]),
-                (qdd[0] + a1, qdd[1] + a2, qdd[2]),
-                (qddd[0] + j1, qddd[1] + j2, qddd[2]),
-                age,
-                crab,
-            )
-        )
-    _, _, theta, vx, vy, w = s
-    tau1, tau2, z1, z2, z3, sv, law, psi, heading = control(
-        setup.model, setup.gains, theta, (vx, vy, w), neighbours, setup.dt, mem.prev_psi,
-        mem.estimate, mem.own_heading,
+            slot, slot_heading = ((e.offset[0], e.offset[1]), *STILL_SLOT[1:]), e.offset[2]
+        else:  # a moving slot: q_j + l_ij(t) (common.formation.changes)
+            slot, slot_heading = schedule.offset(setup.vessel, e.neighbour, t), 0.0
+        neighbours.append(neighbour_input(
+            e.weight, s, m.pose, m.qd, m.qdd, m.qddd, t - m.t, crab, slot, slot_heading
+        ))
+    tau1, tau2, z1, z2, z3, sv, law, psi, heading = decide(
+        setup.model, setup.gains, mem, neighbours, setup.dt
     )
     current = mem.estimate.current
     diag = Diagnostics(tau1, tau2, z1, z2, z3, sv, law, *current, *heading.crab)
-    own = heading.own
-    return _measured(setup, mem._replace(own_heading=own), step, wall, diag, psi)
+    return _measured(setup, mem._replace(own_heading=heading.own), step, wall, diag, psi)
 
 
 def _measured(
@@ -123,25 +182,19 @@ def _measured(
     step: int,
     wall: float,
     diag: Diagnostics,
-    psi: float | None,
+    psi: float,
 ) -> tuple[StateMessage, FollowerMemory]:
     """The step's message: the vessel's own acceleration under the step's inputs (what an IMU
     would measure, disturbance included), its jerk estimate, and from that acceleration the
-    step's reading of the current (common.control.current_estimate)."""
-    s = mem.state
+    step's reading of the current (common.control.disturbance_estimate)."""
     t = step * setup.dt
-    d = setup.plant.derivative(s, diag.tau1, diag.tau2, t)
-    qd, qdd = motion_of(s, d)
-    gains = setup.gains
-    jerk = update_jerk(mem.jerk, qdd, setup.dt, gains.jerk_filter_s)
-    x, y, theta, vx, vy, w = s
-    estimate = update_estimate(setup.model, mem.estimate, theta, (vx, vy, w),
-                               (diag.tau1, diag.tau2), (d[3], d[4], d[5]), setup.dt,
-                               gains.estimate_time_constant_s, gains.estimate_current)
+    d = setup.plant.derivative(mem.state, diag.tau1, diag.tau2, t)
+    qd, qdd, mem = measure(setup.model, setup.gains, mem, diag.tau1, diag.tau2, d, setup.dt, psi)
+    x, y, theta, vx, vy, w = mem.state
     msg = StateMessage(
-        setup.vessel, step, t, wall, (x, y, theta), (vx, vy, w), qd, qdd, jerk.jerk, diag
+        setup.vessel, step, t, wall, (x, y, theta), (vx, vy, w), qd, qdd, mem.jerk.jerk, diag
     )
-    return msg, FollowerMemory(s, psi, jerk, estimate, mem.own_heading)
+    return msg, mem
 
 
 def follower_hold(
@@ -150,7 +203,7 @@ def follower_hold(
     """A step with no usable neighbour data: no thrust, the vessel drifts (law "hold")."""
     current = mem.estimate.current
     diag = Diagnostics(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, "hold", *current)
-    return _measured(setup, mem, step, wall, diag, None)
+    return _measured(setup, mem, step, wall, diag, math.nan)
 
 
 def follower_late(

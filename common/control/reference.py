@@ -16,6 +16,7 @@ from bisect import bisect_right
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
+from flotilla.common.kernel import kernel
 from flotilla.common.plant.model import Vec3, VesselParams, VesselState
 
 Vec2 = tuple[float, float]
@@ -540,17 +541,27 @@ class HeadingRates(NamedTuple):
 
 
 def heading_rates(params: VesselParams, theta: float, d: PathDerivatives) -> HeadingRates:
-    """theta0' from eq. 2-3 and its two time derivatives, differentiated analytically."""
+    """theta0' from eq. 2-3 and its two time derivatives; ReferenceError where the path makes
+    the vessel stop or reverse (vx0 below MIN_FORWARD_SPEED), where eq. 2 is singular."""
+    rates = sway_heading_rates(params, theta, d)
+    if rates.vx < MIN_FORWARD_SPEED:
+        raise ReferenceError(
+            f"the leader's forward speed vx0 = {rates.vx:.3g} m/s is not positive: "
+            "eq. 2 is singular"
+        )
+    return rates
+
+
+@kernel
+def sway_heading_rates(params: VesselParams, theta: float, d: PathDerivatives) -> HeadingRates:
+    """theta0' from eq. 2-3 and its two time derivatives, differentiated analytically, for a
+    path the vessel makes way along (vx0 > 0: the caller's to check)."""
     ka = params.m11 / params.m22 - 1.0
     kb = params.d22 / params.m22
     c, s = math.cos(theta), math.sin(theta)
     _, (xd, yd), (xa, ya), (xj, yj), (xs, ys) = d
     vx = c * xd + s * yd
     vy = -s * xd + c * yd
-    if vx < MIN_FORWARD_SPEED:
-        raise ReferenceError(
-            f"the leader's forward speed vx0 = {vx:.3g} m/s is not positive: eq. 2 is singular"
-        )
     # Projections of the path's acceleration and jerk on the body axes.
     big_a = c * xa + s * ya
     big_b = -s * xa + c * ya

@@ -21,6 +21,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from flotilla.common.kernel import kernel
+from flotilla.common.plant.model import Vec3
 from flotilla.common.wire.messages import StateMessage
 
 STEP_TOLERANCE = 1e-6  # of a step: how far t may be from step * dt
@@ -36,6 +38,9 @@ START_BEHIND_S = 10.0
 CLOCK_SKEW_S = 0.5
 
 REASONS = ("position", "velocity", "acceleration", "jerk", "time", "step", "future", "clock")
+# the kernel's codes for them (state_reason, message_reason); NO_REASON: plausible
+POSITION, VELOCITY, ACCELERATION, JERK, TIME, STEP = range(6)
+NO_REASON = -1
 
 
 @dataclass(frozen=True, slots=True)
@@ -56,40 +61,56 @@ class Bounds:
 
     def state_problem(self, s: tuple[float, float, float, float, float, float]) -> str | None:
         """Why a vessel state [x, y, theta, vx, vy, omega] is not plausible, or None."""
-        x, y, th, vx, vy, w = s
-        # written as `not (inside)`, so that NaN, which fails every comparison, is outside too
-        if not (self.x[0] <= x <= self.x[1] and self.y[0] <= y <= self.y[1]
-                and -self.heading <= th <= self.heading):
-            return "position"
-        v = self.speed
-        if not (-v <= vx <= v and -v <= vy <= v and -self.turn_rate <= w <= self.turn_rate):
-            return "velocity"
-        return None
+        return _reason(state_reason(self, s))
 
     def problem(self, m: StateMessage) -> str | None:
         """The first reason (one of REASONS but "future" and "clock") why `m` is implausible,
-        or None. Every message received goes through this: comparisons inline, no calls."""
-        if not 0 <= m.step <= self.steps:
-            return "step"
-        if not abs(m.t - m.step * self.dt) <= STEP_TOLERANCE * self.dt:
-            return "time"
-        (x, y, th), (vx, vy, w) = m.pose, m.nu
-        if not (self.x[0] <= x <= self.x[1] and self.y[0] <= y <= self.y[1]
-                and -self.heading <= th <= self.heading):
-            return "position"
-        v, r = self.speed, self.turn_rate
-        (a, b, c), (d, e, f) = m.qd, m.qdd
-        if not (-v <= vx <= v and -v <= vy <= v and -r <= w <= r
-                and -v <= a <= v and -v <= b <= v and -r <= c <= r):
-            return "velocity"
-        v, r = self.accel, self.turn_accel
-        if not (-v <= d <= v and -v <= e <= v and -r <= f <= r):
-            return "acceleration"
-        v, r = self.jerk, self.turn_jerk
-        a, b, c = m.qddd
-        if not (-v <= a <= v and -v <= b <= v and -r <= c <= r):
-            return "jerk"
-        return None
+        or None. Every message received goes through this."""
+        return _reason(message_reason(self, m.step, m.t, m.pose, m.nu, m.qd, m.qdd, m.qddd))
+
+
+def _reason(code: int) -> str | None:
+    return None if code == NO_REASON else REASONS[code]
+
+
+@kernel
+def state_reason(b: Bounds, s: tuple[float, float, float, float, float, float]) -> int:
+    """Bounds.state_problem as a code (NO_REASON or an index into REASONS)."""
+    x, y, th, vx, vy, w = s
+    # written as `not (inside)`, so that NaN, which fails every comparison, is outside too
+    if not (b.x[0] <= x <= b.x[1] and b.y[0] <= y <= b.y[1] and -b.heading <= th <= b.heading):
+        return POSITION
+    v = b.speed
+    if not (-v <= vx <= v and -v <= vy <= v and -b.turn_rate <= w <= b.turn_rate):
+        return VELOCITY
+    return NO_REASON
+
+
+@kernel
+def message_reason(
+    b: Bounds, step: int, t: float, pose: Vec3, nu: Vec3, qd: Vec3, qdd: Vec3, qddd: Vec3
+) -> int:
+    """Bounds.problem as a code (NO_REASON or an index into REASONS): comparisons inline."""
+    if not 0 <= step <= b.steps:
+        return STEP
+    if not abs(t - step * b.dt) <= STEP_TOLERANCE * b.dt:
+        return TIME
+    (x, y, th), (vx, vy, w) = pose, nu
+    if not (b.x[0] <= x <= b.x[1] and b.y[0] <= y <= b.y[1] and -b.heading <= th <= b.heading):
+        return POSITION
+    v, r = b.speed, b.turn_rate
+    (a, bb, c), (d, e, f) = qd, qdd
+    if not (-v <= vx <= v and -v <= vy <= v and -r <= w <= r
+            and -v <= a <= v and -v <= bb <= v and -r <= c <= r):
+        return VELOCITY
+    v, r = b.accel, b.turn_accel
+    if not (-v <= d <= v and -v <= e <= v and -r <= f <= r):
+        return ACCELERATION
+    v, r = b.jerk, b.turn_jerk
+    a, bb, c = qddd
+    if not (-v <= a <= v and -v <= bb <= v and -r <= c <= r):
+        return JERK
+    return NO_REASON
 
 
 def check(bounds: Bounds, m: StateMessage, own_step: int) -> str | None:

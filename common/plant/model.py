@@ -1,7 +1,8 @@
 """Vessel model (eq. 1) and its fixed-step RK4 integrator.
 
 Scalar floats and tuples instead of numpy: a vessel step is a few hundred flops, where numpy's
-per-call overhead would dominate and the reference simulation would not reach 100x real time.
+per-call overhead would dominate. The functions marked @kernel are part of the one kernel
+(common.kernel): interpreted in a vessel process, compiled for the batch engine.
 """
 
 from __future__ import annotations
@@ -9,6 +10,8 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from typing import NamedTuple
+
+from flotilla.common.kernel import kernel
 
 Vec3 = tuple[float, float, float]
 DisturbanceFn = Callable[[float], Vec3]
@@ -47,6 +50,7 @@ def no_disturbance(_t: float) -> Vec3:
     return (0.0, 0.0, 0.0)
 
 
+@kernel
 def derivative(
     p: VesselParams, s: VesselState, tau1: float, tau2: float, delta: Vec3
 ) -> tuple[float, float, float, float, float, float]:
@@ -75,10 +79,26 @@ def rk4_step(
     disturbance: DisturbanceFn = no_disturbance,
 ) -> VesselState:
     """One classical RK4 step of eq. 1 over [t, t + dt] with the inputs held over the step.
+    The two midpoint stages share one evaluation of the disturbance (a function of time)."""
+    return rk4_stages(p, s, tau1, tau2, dt, disturbance(t), disturbance(t + 0.5 * dt),
+                      disturbance(t + dt))
+
+
+@kernel
+def rk4_stages(
+    p: VesselParams,
+    s: VesselState,
+    tau1: float,
+    tau2: float,
+    dt: float,
+    delta1: Vec3,
+    delta_half: Vec3,
+    delta4: Vec3,
+) -> VesselState:
+    """rk4_step under the disturbance's values at the step's start, midpoint and end.
 
     Written out by hand, stage by stage: this is the hot loop of every simulation, and a
-    helper per stage costs a call and a tuple each time. The two midpoint stages share one
-    evaluation of the disturbance (it is a function of time alone).
+    helper per stage costs a call and a tuple each time.
     """
     m11, m22, m33, d11, d22, d33 = p
     ax = m22 / m11
@@ -90,9 +110,9 @@ def rk4_step(
     cos, sin = math.cos, math.sin
     x, y, th, vx, vy, w = s
     h = 0.5 * dt
-    dx1, dy1, dw1 = disturbance(t)
-    dxh, dyh, dwh = disturbance(t + h)
-    dx4, dy4, dw4 = disturbance(t + dt)
+    dx1, dy1, dw1 = delta1
+    dxh, dyh, dwh = delta_half
+    dx4, dy4, dw4 = delta4
 
     c, sn = cos(th), sin(th)
     x1 = vx * c - vy * sn
@@ -159,6 +179,7 @@ def body_acceleration(
     return (d[3] - s.omega * s.vy, d[4] + s.omega * s.vx, d[5])
 
 
+@kernel
 def rotate(theta: float, v: Vec3) -> Vec3:
     """R(theta) v, eq. 6."""
     c = math.cos(theta)
@@ -179,6 +200,7 @@ def inertial_motion(
     return motion_of(s, derivative(p, s, tau1, tau2, delta))
 
 
+@kernel
 def motion_of(
     s: VesselState, d: tuple[float, float, float, float, float, float]
 ) -> tuple[Vec3, Vec3]:
