@@ -1,5 +1,5 @@
-"""Benchmark: real-time factor of the reference simulation (`flotilla simulate`), and the cost of
-one vessel's step as a vessel process runs it.
+"""Benchmark: real-time factor of the reference simulation (`flotilla simulate`), compiled and
+interpreted, and the cost of one vessel's step as a vessel process runs it (interpreted).
 
 Prints figures; asserts nothing. Run with `make bench` or `.venv/bin/python benchmarks/...`.
 """
@@ -12,7 +12,7 @@ from collections.abc import Callable
 
 from flotilla.common.control.reference import Path, WaypointPath
 from flotilla.common.scenario.scenario import Scenario
-from flotilla.common.simulation.fleet import simulate
+from flotilla.common.simulation.fleet import simulate, simulate_records
 from flotilla.common.simulation.vessels import LeaderStepper, make_follower
 from flotilla.common.wire.messages import StateMessage
 from flotilla.launch.inputs.scenario_file import load_scenario
@@ -106,20 +106,24 @@ def path_evaluation() -> None:
 
 
 def main(repeats: int = 5) -> None:
-    print(f"{'scenario':>14} {'vessels':>7} {'steps':>6} {'wall (median)':>14} {'x real time':>12}")
-    for name in ("paper", "large_fleet"):
+    print("`flotilla simulate`'s stepping, into records (median of 5, after one to warm up):")
+    print(f"{'scenario':>14} {'engine':>9} {'vessels':>7} {'steps':>6} {'wall':>9} "
+          f"{'x real time':>12}")
+    for name in ("paper", "large_fleet", "survey"):
         sc = load_scenario(name)
-        walls = []
-        for _ in range(repeats):
-            start = time.perf_counter()
-            simulate(sc)
-            walls.append(time.perf_counter() - start)
-        wall = statistics.median(walls)
-        per = wall / (sc.steps * len(sc.formation.vessels)) * 1e6
-        print(
-            f"{name:>14} {len(sc.formation.vessels):>7} {sc.steps:>6} {wall:>12.3f} s "
-            f"{sc.duration / wall:>11.1f}x   ({per:.1f} us per vessel-step)"
-        )
+        for engine in ("compiled", "scalar"):
+            walls = []
+            for _ in range(repeats + 1):
+                start = time.perf_counter()
+                for _ in simulate_records(sc, engine):  # type: ignore[arg-type]
+                    pass
+                walls.append(time.perf_counter() - start)
+            wall = statistics.median(walls[1:])
+            per = wall / (sc.steps * len(sc.formation.vessels)) * 1e6
+            print(
+                f"{name:>14} {engine:>9} {len(sc.formation.vessels):>7} {sc.steps:>6} "
+                f"{wall:>7.3f} s {sc.duration / wall:>11.1f}x   ({per:.2f} us per vessel-step)"
+            )
 
     sc = load_scenario("paper")
     rows = simulate(sc)

@@ -2,8 +2,8 @@
 
 For each generated fleet (grid formation, binary-tree graph; 20 s, 20 s and 5 s), in a fresh
 process each: the stepping alone, then the whole of `flotilla simulate` (trajectory.csv,
-metrics.json, recording.rrd). Prints the stepping time, the results' time by part (messages
-into columns, csv, recording, metrics), the cost per vessel-step with and without the results,
+metrics.json, recording.rrd). Prints the stepping time (the records included), the results'
+time by part (csv, recording, metrics), the cost per vessel-step with and without the results,
 the peak RSS of each process and the recording's size; of the metrics, the closest approach
 (common/results/proximity.py). Asserts nothing.
 
@@ -47,7 +47,6 @@ def one(followers: int, duration: float, results: bool) -> dict[str, float]:
             out["wall"] = time.perf_counter() - start
             out.update(
                 stepping=t.stepping,
-                record=t.record,
                 csv=t.csv,
                 recording=t.recording,
                 metrics=t.metrics,
@@ -89,7 +88,7 @@ def main() -> None:
         print(json.dumps(one(int(n), float(d), mode == "results")))
         return
     print(
-        f"{'followers':>9} {'steps':>5} | {'stepping':>8} | {'results':>7} = {'record':>6} "
+        f"{'followers':>9} {'steps':>5} | {'stepping':>8} | {'results':>7} = "
         f"{'csv':>6} {'rrd':>6} {'metrics':>7} ({'closest':>7}) | {'us/vessel-step':>14} "
         f"{'with results':>12} | "
         f"{'peak RSS MB':>11} {'with':>5} | {'rrd MB/vessel-min':>17}"
@@ -98,11 +97,11 @@ def main() -> None:
         d = DURATIONS.get(n, 20.0)
         bare, full = measure(n, d, False), measure(n, d, True)
         vs = full["vessel_steps"]
-        results = full["record"] + full["csv"] + full["recording"] + full["metrics"]
+        results = full["csv"] + full["recording"] + full["metrics"]
         vessel_minutes = (n + 1) * d / 60
         print(
             f"{n:>9} {round(d / 0.01):>5} | {full['stepping']:7.2f}s | {results:6.2f}s = "
-            f"{full['record']:5.2f}s {full['csv']:5.2f}s {full['recording']:5.2f}s "
+            f"{full['csv']:5.2f}s {full['recording']:5.2f}s "
             f"{full['metrics']:6.3f}s ({full['proximity']:6.3f}s) | "
             f"{bare['stepping'] / vs * 1e6:14.1f} "
             f"{full['wall'] / vs * 1e6:12.1f} | {bare['peak_rss_mb']:11.0f} "

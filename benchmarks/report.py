@@ -26,6 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # name -> (script and arguments, what it answers)
 BENCHES: dict[str, tuple[list[str], str]] = {
     "reference": (["bench_reference.py"], "`simulate`'s real-time factor, one step's cost"),
+    "batch": (["bench_batch.py"], "Monte Carlo draws a second against the number of draws"),
     "processes": (["bench_processes.py"], "lockstep against `simulate`, in the same run"),
     "latency": (["bench_latency.py"], "one hop of a state message against bare Zenoh"),
     "scale": (["bench_scale.py"], "realtime fleets of 4 to 100 followers, one process each"),
@@ -36,7 +37,7 @@ BENCHES: dict[str, tuple[list[str], str]] = {
     "ros2": (["bench_ros2.py"], "the ROS 2 view and the MCAP export, per vessel-step"),
     "sea": (["bench_sea.py"], "types, currents, model error: the figures of docs/sea.md"),
 }
-PACKAGES = ("eclipse-zenoh", "rerun-sdk", "numpy", "scipy", "msgpack", "pyarrow")
+PACKAGES = ("eclipse-zenoh", "rerun-sdk", "numpy", "scipy", "msgpack", "pyarrow", "numba")
 
 
 def cpu_model() -> str:

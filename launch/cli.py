@@ -60,8 +60,16 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+def compile_cache_dir() -> str:
+    """Where numba keeps the compiled kernel (common.simulation.compiled adds a directory per
+    kernel source): $NUMBA_CACHE_DIR if set, else the user's cache, ~/.cache/flotilla/numba."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.environ.get("NUMBA_CACHE_DIR") or os.path.join(base, "flotilla", "numba")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    os.environ["NUMBA_CACHE_DIR"] = compile_cache_dir()  # read when numba is imported
     parser = build_parser(argv[0] if argv else None)
     args = parser.parse_args(argv)
     try:

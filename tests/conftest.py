@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import os
 import tomllib
 from collections.abc import Iterator
 from pathlib import Path
@@ -11,8 +12,12 @@ from flotilla.common.scenario.parse import parse_scenario
 from flotilla.common.scenario.scenario import Scenario
 from flotilla.common.simulation.fleet import simulate
 from flotilla.common.wire.messages import StateMessage
+from flotilla.launch.cli import compile_cache_dir
 
 ROOT = Path(__file__).resolve().parents[1]
+# the compiled kernel's cache, as `flotilla` uses it: the tests in this process and the commands
+# they start compile it once between them (common.simulation.compiled)
+os.environ["NUMBA_CACHE_DIR"] = compile_cache_dir()
 SCENARIOS = ROOT / "launch" / "scenarios"
 
 

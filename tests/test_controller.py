@@ -104,7 +104,7 @@ def simulate_remembering(sc: Scenario, monkeypatch: pytest.MonkeyPatch):
         return decide(setup, mem, step, inbox, wall, edges)
 
     monkeypatch.setattr(follower_module, "follower_decide", remembering)
-    rows = simulate(sc)
+    rows = simulate(sc, "scalar")  # the interpreted kernel: its steps are follower_decide's
     monkeypatch.setattr(follower_module, "follower_decide", decide)
     return rows, memories
 
@@ -137,7 +137,7 @@ def finite_difference_check(
         moved = []
         for h in (H, -H):
             held = mem
-            if mem.own_heading is not None:
+            if not math.isnan(mem.own_heading.in_current):
                 # its two integrations of eq. 3 move on at the rates they had at t
                 gv, g0 = mem.own_heading
                 held = mem._replace(own_heading=OwnHeading(gv + h * target.rates[0],

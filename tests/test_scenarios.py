@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 import pytest
@@ -13,6 +12,7 @@ from flotilla.common.results.metrics import edge_series, fleet_metrics
 from flotilla.common.scenario.montecarlo import PoseBox, draw_initial_poses
 from flotilla.common.scenario.parse import parse_scenario
 from flotilla.common.scenario.scenario import Scenario, with_initial_poses
+from flotilla.common.simulation.batch import batch_tracks
 from flotilla.common.simulation.fleet import simulate
 from flotilla.common.wire.messages import StateMessage
 from tests.conftest import scenario_data
@@ -73,16 +73,17 @@ def test_the_papers_hybrid_law_leaves_the_lateral_error_on_a_straight_line() -> 
     assert max(lateral) > 1.0
 
 
-def test_a_hundred_random_starts_on_a_straight_line_all_converge() -> None:
+def test_two_hundred_random_starts_on_a_straight_line_all_converge() -> None:
     """Monte Carlo on the straight leader path: positions anywhere in a 10 m box around the
-    slots, headings within +-1 rad of the path's (a hundred draws: 200 all converged too, at
-    twice the minute of the suite's time)."""
+    slots, headings within +-1 rad of the path's; a batch (common.simulation.batch), as
+    `flotilla simulate --monte-carlo` runs it."""
     sc = parse_scenario(scenario_data("straight_line"))
     box = PoseBox(-5.0, 5.0, -5.0, 5.0, -1.0, 1.0)
-    draws = draw_initial_poses(sorted(sc.followers), box, seed=9, draws=100)
-    with ProcessPoolExecutor(max_workers=2) as pool:
-        results = list(pool.map(_converges, [with_initial_poses(sc, d) for d in draws]))
-    assert sum(results) == 100
+    draws = [with_initial_poses(sc, d)
+             for d in draw_initial_poses(sorted(sc.followers), box, seed=9, draws=200)]
+    converged = [fleet_metrics(sc.formation, track, 0.1, 5.0).converged
+                 for track in batch_tracks(draws)]
+    assert sum(converged) == 200
 
 
 DISTURBANCES = [
@@ -102,15 +103,10 @@ def test_matched_disturbances_below_the_gains_still_converge(dist) -> None:
     assert m.final_error_m < 0.05  # the boundary layer leaves s ~ phi Delta / k
 
 
-def _converges(sc: Scenario) -> bool:
-    return metrics(sc).converged
-
-
 def test_twenty_random_initial_conditions_all_converge(paper: Scenario) -> None:
     draws = draw_initial_poses(sorted(paper.followers), PoseBox(), seed=2020, draws=20)
-    with ProcessPoolExecutor(max_workers=2) as pool:
-        results = list(pool.map(_converges, [with_initial_poses(paper, d) for d in draws]))
-    assert results == [True] * 20
+    tracks = batch_tracks([with_initial_poses(paper, d) for d in draws])
+    assert all(fleet_metrics(paper.formation, t, 0.1, 5.0).converged for t in tracks)
 
 
 def test_draws_are_seeded(paper: Scenario) -> None:

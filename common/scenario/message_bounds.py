@@ -19,6 +19,7 @@ could send.
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 from flotilla.common.control.reference import Path, WaypointPath
 from flotilla.common.link.plausibility import Bounds
@@ -62,6 +63,16 @@ def _path_reach(path: Path, duration: float) -> tuple[list[float], list[float], 
         ys = [y + d for _, y in path.waypoints for d in (-grow, grow)]
         speed = 2.0 * path.speed
         return xs, ys, speed, (2.2 * speed * speed / r if r > 0.0 else 0.0)  # no turn: none
+    try:
+        return _sampled_reach(path, duration)
+    except TypeError:  # a path that cannot be a key: sampled every time
+        return _sampled_reach.__wrapped__(path, duration)
+
+
+@lru_cache(maxsize=16)
+def _sampled_reach(path: Path, duration: float) -> tuple[list[float], list[float], float, float]:
+    """_path_reach of a path sampled at PATH_SAMPLES points: kept for the paths last asked
+    about, as every draw of a Monte Carlo asks about the same one."""
     xs, ys, v_path, a_path = [], [], 0.0, 0.0
     for n in range(PATH_SAMPLES + 1):
         d = path.at(duration * n / PATH_SAMPLES)

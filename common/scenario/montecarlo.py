@@ -105,9 +105,11 @@ class Draw:
     poses: dict[int, Vec3] | None  # the drawn initial poses; None: the scenario's own
 
 
-def draw_scenarios(scenario: Scenario, plan: DrawPlan) -> list[Draw]:
-    """The study's `plan.draws` scenarios: `scenario` with what `plan` draws changed."""
-    n, seed = plan.draws, plan.seed
+def draw_scenarios(scenario: Scenario, plan: DrawPlan, which: range | None = None) -> list[Draw]:
+    """The study's `plan.draws` scenarios (or those of the draw numbers in `which`): `scenario`
+    with what `plan` draws changed. Every draw is drawn, so that draw i is the same whatever
+    `which` is."""
+    n, seed = plan.draws if which is None else which.stop, plan.seed
     poses: list[dict[int, Vec3] | None] = [None] * n
     if plan.box is not None:
         poses = list(draw_initial_poses(sorted(scenario.followers), plan.box, seed, n))
@@ -118,6 +120,10 @@ def draw_scenarios(scenario: Scenario, plan: DrawPlan) -> list[Draw]:
     if plan.model_error is not None:
         plants = list(draw_plants(scenario.sea.plant, plan.model_error, seed, n))
     out = []
+    if which is not None:
+        poses = [poses[i] for i in which]
+        currents = [currents[i] for i in which]
+        plants = [plants[i] for i in which]
     for p, c, pl in zip(poses, currents, plants, strict=True):
         sc = scenario if p is None else with_initial_poses(scenario, p)
         sc = sc if c is None else with_current(sc, c)

@@ -1,5 +1,7 @@
 """The reference simulation: the whole fleet in one process, through the same step functions
 the vessel processes use (common.control.follower). Every distributed run is compared against it.
+It runs them compiled (common.simulation.compiled) wherever that engine models the scenario,
+interpreted elsewhere; the numbers are the same.
 
 Within a step, vessels are evaluated in topological order and each uses its in-neighbours'
 messages of that same step; then every plant is integrated over the step.
@@ -10,29 +12,89 @@ from __future__ import annotations
 import gc
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
+from typing import Literal
 
+from flotilla.common.results.record import BLOCK_MESSAGES, RunRecord, record_blocks
 from flotilla.common.scenario.message_bounds import bounds_of
 from flotilla.common.scenario.scenario import Scenario
+from flotilla.common.simulation.plan import (
+    compiled_blocks,
+    messages_of,
+    record_of_rows,
+    unsupported,
+)
 from flotilla.common.simulation.vessels import LeaderStepper, make_follower
 from flotilla.common.wire.messages import StateMessage
 
+Engine = Literal["compiled", "scalar"]
 
-def simulate(scenario: Scenario) -> list[StateMessage]:
+
+def simulate(scenario: Scenario, engine: Engine = "compiled") -> list[StateMessage]:
     """Every vessel's message at every step k = 0 .. steps, in step then topological order.
 
     Keeping them all, this pauses the garbage collector (see _collector_paused); a consumer of
     simulate_steps keeps only what it needs and leaves the collector alone."""
     with _collector_paused():
-        return [m for sent in simulate_steps(scenario) for m in sent.values()]
+        return [m for sent in simulate_steps(scenario, engine) for m in sent.values()]
 
 
-def simulate_steps(scenario: Scenario) -> Iterator[Mapping[int, StateMessage]]:
+
+
+def simulate_steps(
+    scenario: Scenario, engine: Engine = "compiled"
+) -> Iterator[Mapping[int, StateMessage]]:
     """Each step's messages, vessel -> message in topological order, as the step is taken:
     a consumer keeps what it needs, never the whole run's messages.
 
+    engine "compiled" runs the kernel compiled (common.simulation.compiled) where it models
+    the scenario, "scalar" interpreted, one vessel step at a time: the same numbers.
     A vessel process's faults (kill, freeze) need processes: here only the network's
     impairments and cuts apply.
     """
+    if engine == "scalar" or unsupported(scenario) is not None:
+        yield from reference_steps(scenario)
+        return
+    done = 0
+    for plan, k0, rows in compiled_blocks(scenario, _block_steps(scenario)):
+        yield from messages_of(plan, k0, rows)
+        done = k0 + len(rows)
+    yield from _reference_from(scenario, done)
+
+
+def simulate_records(scenario: Scenario, engine: Engine = "compiled") -> Iterator[RunRecord]:
+    """The run as records (results.record) of consecutive whole steps, BLOCK_MESSAGES
+    messages or so each: simulate_steps' messages, without making them where it is compiled."""
+    vessels = scenario.formation.vessels
+    block = _block_steps(scenario)
+    if engine == "scalar" or unsupported(scenario) is not None:
+        yield from record_blocks(reference_steps(scenario), vessels, block * len(vessels))
+        return
+    done = 0
+    for plan, k0, rows in compiled_blocks(scenario, block):
+        if len(rows):
+            yield record_of_rows(plan, k0, rows)
+        done = k0 + len(rows)
+    yield from record_blocks(_reference_from(scenario, done), vessels, block * len(vessels))
+
+
+def _block_steps(scenario: Scenario) -> int:
+    return max(1, BLOCK_MESSAGES // len(scenario.formation.vessels))
+
+
+def _reference_from(scenario: Scenario, step: int) -> Iterator[Mapping[int, StateMessage]]:
+    """The reference's steps from `step` on (none if the compiled run went to the end): where
+    a compiled run stopped, at a state or a message outside the plausibility bounds, which
+    the reference's neighbour views handle as they come."""
+    if step > scenario.steps:
+        return
+    for k, sent in enumerate(reference_steps(scenario)):
+        if k >= step:
+            yield sent
+
+
+def reference_steps(scenario: Scenario) -> Iterator[Mapping[int, StateMessage]]:
+    """simulate_steps, interpreted: the Follower objects a vessel process runs, one vessel
+    step at a time, with their neighbour views."""
     leader = LeaderStepper(scenario)
     bounds = bounds_of(scenario)  # once: it samples the leader's path
     followers = {v: make_follower(scenario, v, bounds=bounds) for v in scenario.formation.followers}

@@ -25,11 +25,10 @@ from flotilla.common.results.record import (
     Track,
     merge_tracks,
     messages,
-    record_blocks,
     record_of,
 )
 from flotilla.common.scenario.scenario import Scenario
-from flotilla.common.simulation.fleet import simulate_steps
+from flotilla.common.simulation.fleet import simulate_records
 from flotilla.common.wire.messages import LAWS, StateMessage
 from flotilla.launch.results.sea_summary import sea_document, sea_line
 
@@ -194,8 +193,7 @@ def read_trajectory(path: Path, dt: float) -> list[StateMessage]:
 
 def simulated_track(scenario: Scenario) -> Track:
     """Where the simulated fleet was at every step, without keeping its messages."""
-    blocks = record_blocks(simulate_steps(scenario), scenario.formation.vessels)
-    return merge_tracks([b.track for b in blocks])
+    return merge_tracks([b.track for b in simulate_records(scenario)])
 
 
 def run_metrics(

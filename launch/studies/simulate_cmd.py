@@ -10,7 +10,7 @@ import statistics
 import time
 from collections import Counter
 from collections.abc import Iterable, Iterator
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, TypeVar
@@ -18,13 +18,14 @@ from typing import Any, TypeVar
 import numpy as np
 
 from flotilla.agents import atomic_file
-from flotilla.common.results.record import merge_tracks, record_blocks
+from flotilla.common.results.record import merge_tracks
 from flotilla.common.scenario.bounds import HEADING_RAD, POSITION_M, SEED, Bound
 from flotilla.common.scenario.montecarlo import Draw, DrawPlan, PoseBox, draw_scenarios
 from flotilla.common.scenario.scenario import Scenario
 from flotilla.common.scenario.sea import check_types
 from flotilla.common.scenario.table import ScenarioError
-from flotilla.common.simulation.fleet import simulate_steps
+from flotilla.common.simulation.batch import Batch
+from flotilla.common.simulation.fleet import Engine, simulate_records
 from flotilla.launch.errors import UsageError
 from flotilla.launch.inputs.flags import bounded, count, field_flag
 from flotilla.launch.inputs.network_flags import add_network_arguments, apply_network_arguments
@@ -40,12 +41,12 @@ from flotilla.launch.results.files import (
     metrics_document,
     run_approach,
     run_metrics,
-    simulated_track,
     write_metrics,
 )
 from flotilla.launch.results.merge import report
 from flotilla.launch.results.run_dir import MONTE_CARLO_FILES, RUN_FILES, add_force_argument, claim
 from flotilla.launch.results.sea_summary import current_document, plus_minus
+from flotilla.launch.studies.progress import Progress
 
 MAX_DRAWS = 100_000  # --monte-carlo
 MAX_JOBS = 256  # --jobs: processes at once
@@ -117,6 +118,14 @@ def add_parser(sub: Any) -> None:
         default=os.cpu_count() or 1,
         help="parallel simulations (default: the number of cores)",
     )
+    p.add_argument(
+        "--engine",
+        choices=("compiled", "scalar"),
+        default="compiled",
+        help="compiled: the kernel compiled, many runs at a time (the default, where it models "
+        "the scenario); scalar: interpreted, one vessel step at a time, as a vessel process "
+        "runs it. The same numbers either way",
+    )
     p.set_defaults(handler=run)
 
 
@@ -137,13 +146,14 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--jobs {args.jobs}: must be at least 1")
     if args.monte_carlo:
         plan = draw_plan(args, scenario)
-        return monte_carlo(scenario, output_dir(args, scenario, MONTE_CARLO_FILES), plan, args.jobs)
+        out = output_dir(args, scenario, MONTE_CARLO_FILES)
+        return monte_carlo(scenario, out, plan, args.jobs, args.engine)
     for flag, dest in DRAW_FLAGS:
         if getattr(args, dest) not in (None, False):
             raise UsageError(f"{flag} says what Monte Carlo draws: give --monte-carlo N too")
     out = output_dir(args, scenario, RUN_FILES)
     keep_with_run(args.scenario, out)
-    doc = simulate_to(scenario, out).doc
+    doc = simulate_to(scenario, out, engine=args.engine).doc
     report(doc, out, args.plot)
     return 0 if doc["converged"] else 1
 
@@ -176,8 +186,7 @@ def draw_plan(args: argparse.Namespace, scenario: Scenario) -> DrawPlan:
 class Timings:
     """Seconds spent on each part of a simulation and its results."""
 
-    stepping: float = 0.0  # the simulation itself
-    record: float = 0.0  # messages into columns
+    stepping: float = 0.0  # the simulation itself, into records (results.record)
     csv: float = 0.0
     recording: float = 0.0
     metrics: float = 0.0  # metrics.json, the closest approach included ...
@@ -185,7 +194,7 @@ class Timings:
 
     @property
     def results(self) -> float:
-        return self.record + self.csv + self.recording + self.metrics
+        return self.csv + self.recording + self.metrics
 
 
 @dataclass
@@ -194,7 +203,9 @@ class Simulated:
     timings: Timings
 
 
-def simulate_to(scenario: Scenario, out: Path, recording: bool = True) -> Simulated:
+def simulate_to(
+    scenario: Scenario, out: Path, recording: bool = True, engine: Engine = "compiled"
+) -> Simulated:
     """Simulate, writing trajectory.csv, recording.rrd and metrics.json as the steps come: a
     block of steps at a time, so that what is kept is the fleet's track alone. Each is written
     under a temporary name and renamed when whole, metrics.json last: killed, it leaves none."""
@@ -203,11 +214,8 @@ def simulate_to(scenario: Scenario, out: Path, recording: bool = True) -> Simula
     times = Timings()
     logger = open_recording(scenario, out / "recording.rrd") if recording else None
     tracks = []
-    blocks = record_blocks(
-        _timed(simulate_steps(scenario), times, "stepping"), scenario.formation.vessels
-    )
     with TrajectoryWriter(out / "trajectory.csv") as csv_out:
-        for block in _timed(blocks, times, "record"):
+        for block in _timed(simulate_records(scenario, engine), times, "stepping"):
             tracks.append(block.track)
             t0 = time.perf_counter()
             csv_out.write(block)
@@ -222,7 +230,6 @@ def simulate_to(scenario: Scenario, out: Path, recording: bool = True) -> Simula
     if logger is not None:
         close_recording(logger)
     times.recording += time.perf_counter() - t0
-    times.record -= times.stepping  # the blocks' time includes the steps they were made of
     t0 = time.perf_counter()
     track = merge_tracks(tracks)
     metrics = run_metrics(scenario, track)
@@ -254,29 +261,77 @@ def _timed(items: Iterable[_T], times: Timings, name: str) -> Iterator[_T]:
         yield item
 
 
-def _one_draw(scenario: Scenario) -> dict[str, Any]:
-    """One draw's outcome; a draw whose model error makes a plant that cannot be (or cannot
-    be stepped at dt) fails, with its reason, rather than stopping the study."""
-    try:
-        check_types(scenario.followers, scenario.sea, scenario.dt)
-    except ScenarioError as exc:
-        return {"converged": False, "settle_time_s": None, "final_error_m": None,
-                "max_error_m": None, "failed": str(exc)}
-    m = run_metrics(scenario, simulated_track(scenario))
-    return {
-        "converged": m.converged,
-        "settle_time_s": m.settle_time_s,
-        "final_error_m": m.final_error_m,
-        "max_error_m": m.max_error_m,
-        "failed": None,
-    }
+# draws a worker takes at a time: few enough that the progress moves, enough that a worker's
+# start (numba's cache, the leader's messages) is paid once for many
+CHUNK_DRAWS = 25
 
 
-def monte_carlo(scenario: Scenario, out: Path, plan: DrawPlan, jobs: int) -> int:
+def draw_chunks(draws: int, jobs: int) -> list[range]:
+    """The draw numbers in chunks: at least two per job (so that a slow chunk does not keep a
+    core idle at the end), at most CHUNK_DRAWS each."""
+    size = max(1, min(CHUNK_DRAWS, -(-draws // (2 * jobs))))
+    return [range(lo, min(draws, lo + size)) for lo in range(0, draws, size)]
+
+
+def run_draws(
+    scenario: Scenario, plan: DrawPlan, which: range, batch: Batch
+) -> list[dict[str, Any]]:
+    """The outcomes of draws `which`: a batch (common.simulation.batch) of those that can run;
+    a draw whose model error makes a plant that cannot be (or cannot be stepped at dt) fails,
+    with its reason, rather than stopping the study."""
+    draws = draw_scenarios(scenario, plan, which)
+    out: list[dict[str, Any] | None] = [None] * len(draws)
+    runnable = []
+    for i, d in enumerate(draws):
+        try:
+            check_types(d.scenario.followers, d.scenario.sea, d.scenario.dt)
+        except ScenarioError as exc:
+            out[i] = {"converged": False, "settle_time_s": None, "final_error_m": None,
+                      "max_error_m": None, "failed": str(exc)}
+        else:
+            runnable.append(i)
+    tracks = batch.tracks([draws[i].scenario for i in runnable])
+    for i, track in zip(runnable, tracks, strict=True):
+        m = run_metrics(draws[i].scenario, track)
+        out[i] = {"converged": m.converged, "settle_time_s": m.settle_time_s,
+                  "final_error_m": m.final_error_m, "max_error_m": m.max_error_m, "failed": None}
+    return [r for r in out if r is not None]
+
+
+_WORKER: tuple[Scenario, DrawPlan, Batch] | None = None  # a study's, in each of its workers
+
+
+def _worker(scenario: Scenario, plan: DrawPlan, engine: Engine) -> None:
+    """A study's worker, given the study once: its chunks share one scenario and one batch."""
+    global _WORKER
+    _WORKER = (scenario, plan, Batch(engine))
+
+
+def _worker_draws(which: range) -> list[dict[str, Any]]:
+    assert _WORKER is not None
+    return run_draws(*_WORKER[:2], which, _WORKER[2])
+
+
+def monte_carlo(scenario: Scenario, out: Path, plan: DrawPlan, jobs: int, engine: Engine) -> int:
     draws = draw_scenarios(scenario, plan)
     start = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=min(jobs, plan.draws)) as pool:
-        results = list(pool.map(_one_draw, [d.scenario for d in draws]))
+    chunks = draw_chunks(plan.draws, jobs)
+    results: list[dict[str, Any]] = [{}] * plan.draws
+    progress = Progress(plan.draws, "draws")
+    if jobs == 1:
+        batch = Batch(engine)
+        for which in chunks:
+            results[which.start:which.stop] = run_draws(scenario, plan, which, batch)
+            progress.advance(len(which))
+    else:
+        with ProcessPoolExecutor(max_workers=min(jobs, len(chunks)), initializer=_worker,
+                                 initargs=(scenario, plan, engine)) as pool:
+            futures = {pool.submit(_worker_draws, which): which for which in chunks}
+            for f in as_completed(futures):
+                which = futures[f]
+                results[which.start:which.stop] = f.result()
+                progress.advance(len(which))
+    progress.close()
     wall = time.perf_counter() - start
     settles = [r["settle_time_s"] for r in results if r["converged"]]
     rate = len(settles) / plan.draws
@@ -285,6 +340,7 @@ def monte_carlo(scenario: Scenario, out: Path, plan: DrawPlan, jobs: int) -> int
     doc = {
         "scenario": scenario.name,
         "mode": "monte-carlo",
+        "engine": engine,
         "draws": plan.draws,
         "seed": plan.seed,
         "box": None if plan.box is None else asdict(plan.box),

@@ -1,0 +1,236 @@
+"""The compiled engine: the kernel (common.kernel) compiled by numba, and the fleet's step loop
+around it, for `simulate` and the batch engine.
+
+The loop is simulation.fleet's, over arrays: each step, the virtual leader's message (computed
+ahead, common.simulation.plan, as it depends on nothing the followers do), then every follower
+in topological order (neighbour_input, decide, measure: the kernel functions a vessel process
+runs interpreted), then every plant. What the loop does not model it refuses before it starts
+(plan.unsupported) or, where only the run can tell, stops and says at which step: a state or a
+message outside the plausibility bounds (the shell then runs the reference instead).
+
+numba compiles once per kernel source. It caches where the shell names a directory
+(NUMBA_CACHE_DIR; launch.cli), in a directory of its own per kernel_hash(): numba's own cache
+key is the loop's file alone, not the functions it calls, and would keep a stale kernel.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+import math
+from collections import namedtuple
+from collections.abc import Callable
+from dataclasses import fields
+from functools import cache
+from typing import Any
+
+import numpy as np
+
+from flotilla.common.control.controller import ControllerParams, JerkFilter, OwnHeading
+from flotilla.common.control.disturbance_estimate import DisturbanceEstimate
+from flotilla.common.control.follower import FollowerMemory, decide, measure, neighbour_input
+from flotilla.common.kernel import KERNEL
+from flotilla.common.link.plausibility import (
+    NO_REASON,
+    Bounds,
+    message_reason,
+    state_reason,
+)
+from flotilla.common.plant.model import VesselParams, VesselState, derivative, rk4_stages
+
+# the columns of a follower's memory row (FollowerMemory, flattened): state, prev_psi, the
+# jerk filter's last q'' and jerk, the estimate's current, surge and yaw, the own heading
+MEMORY_COLUMNS = 19
+# a message row: pose, nu, qd, qdd, qddd (15), the diagnostics' floats (11), the law code
+MESSAGE_COLUMNS = 27
+DIAGNOSTICS_AT = 15
+LAW_AT = 26
+LEADER_CODE = -1.0  # the law column of a message without diagnostics (record.NO_LAW)
+HYBRID_CODE = 1.0  # record.LAW_CODE["hybrid"]; "sliding" is 0
+
+
+# ControllerParams and Bounds as numba compiles them: NamedTuples of the dataclasses' fields,
+# defined here by name so that numba's cache finds the same types in every process
+GainsRecord = namedtuple("GainsRecord", [f.name for f in fields(ControllerParams)])  # type: ignore[misc]
+BoundsRecord = namedtuple("BoundsRecord", [f.name for f in fields(Bounds)])  # type: ignore[misc]
+
+
+def gains_record(gains: ControllerParams) -> Any:
+    """`gains` as the compiled kernel takes them; numbers as floats, so that every vessel's
+    have the same types."""
+    return GainsRecord(*(_plain(getattr(gains, f.name)) for f in fields(ControllerParams)))
+
+
+def bounds_record(bounds: Bounds) -> Any:
+    return BoundsRecord(*(_plain(getattr(bounds, f.name)) for f in fields(Bounds)))
+
+
+def _plain(v: Any) -> Any:
+    if isinstance(v, bool | str):
+        return v
+    if isinstance(v, int | float):
+        return float(v)
+    if isinstance(v, tuple):
+        return tuple(_plain(x) for x in v)
+    return v
+
+
+def kernel_hash() -> str:
+    """A hash of every kernel function's source and of this module's: what the compiled code
+    was made from."""
+    h = hashlib.sha256()
+    for f in [*KERNEL, fleet_steps]:
+        h.update(inspect.getsource(f).encode())
+    return h.hexdigest()[:16]
+
+
+def fleet_steps(
+    k0: int,
+    k1: int,
+    dt: float,
+    leader: np.ndarray,
+    models: np.ndarray,
+    gains: tuple[Any, ...],
+    gains_of: np.ndarray,
+    bounds: Any,
+    edge_start: np.ndarray,
+    edge_neighbour: np.ndarray,
+    edge_weight: np.ndarray,
+    slots: np.ndarray,
+    slot_heading: np.ndarray,
+    delta: np.ndarray,
+    memory: np.ndarray,
+    out: np.ndarray,
+) -> int:
+    """Steps k0 .. k1 - 1 of the fleet, writing each vessel's message row into out[k - k0]
+    (column 0 the leader, column 1 + i follower i in topological order) and carrying every
+    follower's memory row in `memory`; the plants are advanced after each step but the last
+    of the run (k1 - 1 == steps: the caller's to say by k1). Returns -1, or the first step at
+    which a follower's state or a message left the plausibility bounds (the loop stops there).
+
+    leader: (steps + 1, 15) its message rows; models: (n, 6) each follower's eq. 1 model (the
+    controller's, and its plant: the engine runs eq. 1 plants only); gains: the fleet's
+    distinct gains (a tuple: its length, 1 in most fleets, is part of the compiled type, a
+    fleet's size is not), gains_of (n,) each follower's index into them; slots: (steps + 1, E, 8)
+    each edge's slot and its three rates (common.formation.changes), slot_heading (E,) its
+    heading offset; delta: (steps + 1, n, 3, 3) each plant's disturbance at t, t + dt/2, t + dt.
+    """
+    n = models.shape[0]
+    steps = leader.shape[0] - 1
+    for k in range(k0, k1):
+        t = k * dt
+        row = out[k - k0]
+        row[0, :15] = leader[k]
+        row[0, DIAGNOSTICS_AT:LAW_AT] = np.nan
+        row[0, LAW_AT] = LEADER_CODE
+        for i in range(n):
+            mem = _memory(memory[i])
+            if state_reason(bounds, mem.state) != NO_REASON:
+                return k
+            model = VesselParams(models[i, 0], models[i, 1], models[i, 2], models[i, 3],
+                                 models[i, 4], models[i, 5])
+            g = gains[gains_of[i]]
+            neighbours = []
+            for e in range(edge_start[i], edge_start[i + 1]):
+                m = row[edge_neighbour[e]]
+                pose = (m[0], m[1], m[2])
+                qd, qdd, qddd = (m[6], m[7], m[8]), (m[9], m[10], m[11]), (m[12], m[13], m[14])
+                if message_reason(bounds, k, t, pose, (m[3], m[4], m[5]), qd, qdd,
+                                  qddd) != NO_REASON:
+                    return k
+                crab = (0.0, 0.0, 0.0)
+                if m[LAW_AT] != LEADER_CODE:
+                    crab = (m[DIAGNOSTICS_AT + 8], m[DIAGNOSTICS_AT + 9], m[DIAGNOSTICS_AT + 10])
+                sl = slots[k, e]
+                slot = ((sl[0], sl[1]), (sl[2], sl[3]), (sl[4], sl[5]), (sl[6], sl[7]))
+                neighbours.append(neighbour_input(
+                    edge_weight[e], mem.state, pose, qd, qdd, qddd, 0.0, crab, slot,
+                    slot_heading[e],
+                ))
+            out_i = decide(model, g, mem, neighbours, dt)
+            s = mem.state
+            d = derivative(model, s, out_i.tau1, out_i.tau2,
+                           (delta[k, i, 0, 0], delta[k, i, 0, 1], delta[k, i, 0, 2]))
+            mem = FollowerMemory(mem.state, mem.prev_psi, mem.jerk, mem.estimate,
+                                 out_i.heading.own)
+            qd, qdd, mem = measure(model, g, mem, out_i.tau1, out_i.tau2, d, dt, out_i.psi)
+            r = row[1 + i]
+            r[0], r[1], r[2], r[3], r[4], r[5] = s
+            r[6], r[7], r[8] = qd
+            r[9], r[10], r[11] = qdd
+            r[12], r[13], r[14] = mem.jerk.jerk
+            r[15], r[16], r[17], r[18] = out_i.tau1, out_i.tau2, out_i.z1, out_i.z2
+            r[19], r[20] = out_i.z3, out_i.s
+            r[21], r[22] = memory[i, 13], memory[i, 14]  # the estimate the controls used
+            r[23], r[24], r[25] = out_i.heading.crab
+            r[LAW_AT] = HYBRID_CODE if out_i.law == "hybrid" else 0.0
+            _store(memory[i], mem)
+        if k < steps:
+            for i in range(n):
+                mem = _memory(memory[i])
+                model = VesselParams(models[i, 0], models[i, 1], models[i, 2], models[i, 3],
+                                     models[i, 4], models[i, 5])
+                r = row[1 + i]
+                dk = delta[k, i]
+                s = rk4_stages(model, mem.state, r[15], r[16], dt, (dk[0, 0], dk[0, 1], dk[0, 2]),
+                               (dk[1, 0], dk[1, 1], dk[1, 2]), (dk[2, 0], dk[2, 1], dk[2, 2]))
+                memory[i, 0:6] = s
+    return -1
+
+
+def _memory(m: np.ndarray) -> FollowerMemory:
+    return FollowerMemory(
+        VesselState(m[0], m[1], m[2], m[3], m[4], m[5]),
+        m[6],
+        JerkFilter((m[7], m[8], m[9]), (m[10], m[11], m[12])),
+        DisturbanceEstimate((m[13], m[14]), m[15], m[16]),
+        OwnHeading(m[17], m[18]),
+    )
+
+
+def _store(row: np.ndarray, mem: FollowerMemory) -> None:
+    s = mem.state
+    row[0], row[1], row[2], row[3], row[4], row[5] = s
+    row[6] = mem.prev_psi
+    row[7], row[8], row[9] = mem.jerk.last_qdd
+    row[10], row[11], row[12] = mem.jerk.jerk
+    row[13], row[14] = mem.estimate.current
+    row[15], row[16] = mem.estimate.surge, mem.estimate.yaw
+    row[17], row[18] = mem.own_heading
+
+
+@cache
+def compiled_fleet_steps() -> Callable[..., int]:
+    """fleet_steps compiled: once a process, from numba's cache where it holds this kernel."""
+    import numba
+    from numba.extending import overload, register_jitable
+
+    base = str(getattr(numba.config, "CACHE_DIR", "") or "").rstrip("/")
+    if base:  # the kernel's own directory: numba's key would not see a kernel function change
+        setattr(numba.config, "CACHE_DIR", f"{base}/{kernel_hash()}")  # noqa: B010
+    overload(math.remainder)(_remainder)
+    for f in KERNEL:
+        register_jitable(f)
+    for f in (_memory, _store):
+        register_jitable(f)
+    return numba.njit(cache=bool(base))(fleet_steps)  # type: ignore[no-any-return]
+
+
+def _remainder(x: float, y: float) -> Callable[[float, float], float]:
+    """math.remainder for numba, which has none: CPython's own algorithm (m_remainder), on
+    fmod, so that the compiled kernel wraps angles to the bit as the interpreted one does."""
+
+    def impl(x: float, y: float) -> float:
+        absx, absy = abs(x), abs(y)
+        m = np.fmod(absx, absy)
+        c = absy - m
+        if m < c:
+            r = m
+        elif m > c:
+            r = -c
+        else:
+            r = m - 2.0 * np.fmod(0.5 * (absx - m), absy)
+        return math.copysign(1.0, x) * r
+
+    return impl
+

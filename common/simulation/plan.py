@@ -1,0 +1,253 @@
+"""A scenario as the compiled engine's arrays (common.simulation.compiled), and its run's rows as
+the messages simulation.fleet yields.
+
+Everything that depends on time alone is computed here, ahead, by the same code the reference
+runs: the virtual leader's messages, the slots of a formation change, each plant's disturbance
+at the three times an RK4 step evaluates it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, fields, replace
+from typing import Any
+
+import numpy as np
+
+from flotilla.common.formation.graph import Edge
+from flotilla.common.plant.disturbance import NoDisturbance
+from flotilla.common.plant.plant import Eq1Plant
+from flotilla.common.results.record import RunRecord, Track
+from flotilla.common.scenario.message_bounds import bounds_of
+from flotilla.common.scenario.scenario import Scenario
+from flotilla.common.simulation.compiled import (
+    DIAGNOSTICS_AT,
+    LAW_AT,
+    MEMORY_COLUMNS,
+    MESSAGE_COLUMNS,
+    bounds_record,
+    gains_record,
+)
+from flotilla.common.simulation.vessels import LeaderStepper, follower_setup
+from flotilla.common.wire.messages import LAWS, Diagnostics, StateMessage
+
+
+def unsupported(scenario: Scenario) -> str | None:
+    """Why the compiled engine cannot run `scenario` (the reference then does), or None."""
+    if scenario.faults:
+        return "faults"
+    for v in scenario.formation.followers:
+        if scenario.channels(v):
+            return "network impairments"
+        if not isinstance(follower_setup(scenario, v).plant, Eq1Plant):
+            return "a plant other than eq. 1 (a hull, a current, wind or a model error)"
+    return None
+
+
+@dataclass(frozen=True)
+class FleetPlan:
+    """The arrays of common.simulation.compiled.fleet_steps for one run."""
+
+    vessels: tuple[int, ...]  # column c: vessel vessels[c] (0, the leader, first)
+    dt: float
+    leader: np.ndarray
+    models: np.ndarray
+    gains: tuple[Any, ...]  # the distinct gains, and each follower's index into them
+    gains_of: np.ndarray
+    bounds: Any
+    edge_start: np.ndarray
+    edge_neighbour: np.ndarray
+    edge_weight: np.ndarray
+    slots: np.ndarray
+    slot_heading: np.ndarray
+    delta: np.ndarray
+    memory: np.ndarray  # each follower's memory at the start
+
+
+def fleet_plan(scenario: Scenario, like: tuple[Scenario, FleetPlan] | None = None) -> FleetPlan:
+    """`scenario`'s arrays. `like`, an earlier scenario and its plan, lends what `scenario`
+    shares with it: all but the starts where it differs from it in its followers' starts alone
+    (a Monte Carlo draw of poses), else the leader's messages and the slots where it has the
+    very same leader and formation (any draw made from one scenario): those are most of a
+    plan's time."""
+    sc = scenario
+    if like is not None and starts_alone_differ(sc, like[0]):
+        return replace(like[1], bounds=bounds_record(bounds_of(sc)), memory=start_memory(sc))
+    followers = sc.formation.followers
+    vessels = (0, *followers)
+    column = {v: c for c, v in enumerate(vessels)}
+    steps, dt = sc.steps, sc.dt
+    setups = [follower_setup(sc, v) for v in followers]
+    edges = [e for s in setups for e in s.edges]
+    edge_start = np.cumsum([0, *(len(s.edges) for s in setups)]).astype(np.int64)
+    old, old_plan = like if like is not None else (None, None)
+    same_leader = old is not None and old.leader is sc.leader and (
+        old.model, old.dt, old.steps) == (sc.model, dt, steps)
+    same_slots = old is not None and old.formation is sc.formation and (
+        old.formation_changes is sc.formation_changes and old.steps == steps)
+    if same_slots and old_plan is not None:
+        slots, slot_heading = old_plan.slots, old_plan.slot_heading
+    else:
+        slots, slot_heading = _slots(sc, edges)
+    distinct = list(dict.fromkeys(gains_record(s.gains) for s in setups))
+    return FleetPlan(
+        vessels,
+        dt,
+        old_plan.leader if same_leader and old_plan is not None else _leader_rows(sc),
+        np.array([tuple(s.model) for s in setups], dtype=float).reshape(-1, 6),
+        tuple(distinct),
+        np.array([distinct.index(gains_record(s.gains)) for s in setups], dtype=np.int64),
+        bounds_record(bounds_of(sc)),
+        edge_start,
+        np.array([column[e.neighbour] for e in edges], dtype=np.int64),
+        np.array([e.weight for e in edges], dtype=float),
+        slots,
+        slot_heading,
+        _disturbances(sc, setups),
+        start_memory(sc),
+    )
+
+
+def start_memory(sc: Scenario) -> np.ndarray:
+    """Every follower's memory row at the start (follower.start_memory, flattened)."""
+    followers = sc.formation.followers
+    memory = np.zeros((len(followers), MEMORY_COLUMNS))
+    for i, v in enumerate(followers):
+        memory[i, :6] = sc.followers[v].initial
+        memory[i, 6:10] = math.nan  # prev_psi, the jerk filter's last q''
+        memory[i, 17:19] = math.nan  # the own heading, not started
+    return memory
+
+
+def starts_alone_differ(sc: Scenario, other: Scenario) -> bool:
+    """Whether `sc` is `other` but for its followers' initial states: every other part the
+    very same object (dataclasses.replace keeps them so)."""
+    for f in fields(sc):
+        a, b = getattr(sc, f.name), getattr(other, f.name)
+        if f.name != "followers" and a is not b:
+            return False
+    if sc.followers.keys() != other.followers.keys():
+        return False
+    return all(
+        a.vessel == b.vessel and a.disturbance is b.disturbance and a.hull is b.hull
+        for a, b in ((sc.followers[v], other.followers[v]) for v in sc.followers)
+    )
+
+
+def _slots(sc: Scenario, edges: list[Edge]) -> tuple[np.ndarray, np.ndarray]:
+    """Each edge's slot l_ij and its three rates at every step, and its heading offset."""
+    steps, dt = sc.steps, sc.dt
+    slots = np.zeros((steps + 1, len(edges), 8))
+    slot_heading = np.zeros(len(edges))
+    schedule = None if sc.schedule.static else sc.schedule
+    for n, e in enumerate(edges):
+        if schedule is None:
+            slots[:, n, 0:2] = e.offset[0], e.offset[1]
+            slot_heading[n] = e.offset[2]
+        else:
+            for k in range(steps + 1):
+                slots[k, n] = np.ravel(schedule.offset(e.follower, e.neighbour, k * dt))
+    return slots, slot_heading
+
+
+def _leader_rows(sc: Scenario) -> np.ndarray:
+    """The virtual leader's message of every step (pose, nu, qd, qdd, qddd)."""
+    leader = LeaderStepper(sc)
+    theta = sc.leader.theta0
+    rows = np.zeros((sc.steps + 1, 15))
+    for k in range(sc.steps + 1):
+        m = leader.message(k, theta)
+        rows[k] = (*m.pose, *m.nu, *m.qd, *m.qdd, *m.qddd)
+        if k < sc.steps:
+            theta = leader.next_heading(k, theta)
+    return rows
+
+
+def _disturbances(sc: Scenario, setups: list[Any]) -> np.ndarray:
+    """Each plant's disturbance at t, t + dt/2 and t + dt of every step, at the times the
+    reference's RK4 step computes them (t = k dt)."""
+    out = np.zeros((sc.steps + 1, len(setups), 3, 3))
+    dt = sc.dt
+    for i, s in enumerate(setups):
+        fn = s.plant.disturbance
+        if isinstance(fn, NoDisturbance):
+            continue
+        for k in range(sc.steps + 1):
+            t = k * dt
+            out[k, i] = fn(t), fn(t + 0.5 * dt), fn(t + dt)
+    return out
+
+
+def compiled_blocks(
+    scenario: Scenario, block_steps: int
+) -> Iterator[tuple[FleetPlan, int, np.ndarray]]:
+    """The run's message rows, compiled, `block_steps` steps at a time: (plan, k0, rows) with
+    rows[r] step k0 + r. Stops early, after the last whole step, where the run left the
+    plausibility bounds (the reference then takes over: simulation.fleet)."""
+    plan = fleet_plan(scenario)
+    total = scenario.steps + 1
+    for k0 in range(0, total, block_steps):
+        k1 = min(total, k0 + block_steps)
+        rows = np.zeros((k1 - k0, len(plan.vessels), MESSAGE_COLUMNS))
+        stop = run_plan(plan, k0, k1, rows)
+        if stop >= 0:
+            yield plan, k0, rows[: stop - k0]
+            return
+        yield plan, k0, rows
+
+
+def run_plan(plan: FleetPlan, k0: int, k1: int, rows: np.ndarray) -> int:
+    """Steps k0 .. k1 - 1 of `plan`, compiled, into `rows` (its memory moved on): -1, or the
+    step at which the run left the plausibility bounds."""
+    from flotilla.common.simulation.compiled import compiled_fleet_steps
+
+    return int(compiled_fleet_steps()(
+        k0, k1, plan.dt, plan.leader, plan.models, plan.gains, plan.gains_of, plan.bounds,
+        plan.edge_start, plan.edge_neighbour, plan.edge_weight, plan.slots,
+        plan.slot_heading, plan.delta, plan.memory, rows,
+    ))
+
+
+def messages_of(plan: FleetPlan, k0: int, rows: np.ndarray) -> Iterator[Mapping[int, StateMessage]]:
+    """Each step's messages, as simulation.simulate_steps yields them, from rows of steps k0,
+    k0 + 1, ..."""
+    dt = plan.dt
+    for r, row in enumerate(rows.tolist()):
+        k = k0 + r
+        t = k * dt
+        sent = {}
+        for c, v in enumerate(plan.vessels):
+            m = row[c]
+            diag = None
+            if c > 0:
+                d = m[DIAGNOSTICS_AT:LAW_AT]
+                diag = Diagnostics(d[0], d[1], d[2], d[3], d[4], d[5], LAWS[int(m[LAW_AT])],
+                                   *d[6:11])
+            sent[v] = StateMessage(v, k, t, 0.0, (m[0], m[1], m[2]), (m[3], m[4], m[5]),
+                                   (m[6], m[7], m[8]), (m[9], m[10], m[11]),
+                                   (m[12], m[13], m[14]), diag)
+        yield sent
+
+
+def record_of_rows(plan: FleetPlan, k0: int, rows: np.ndarray) -> RunRecord:
+    """The rows of steps k0, k0 + 1, ... as a record (results.record), its columns in vessel
+    order."""
+    rows = rows[:, np.argsort(plan.vessels)]
+    law = rows[:, :, LAW_AT].astype(np.int8)
+    return RunRecord(
+        track_of_rows(plan, k0, rows, ordered=True), rows[:, :, 3:6],
+        rows[:, :, DIAGNOSTICS_AT:LAW_AT], law,
+    )
+
+
+def track_of_rows(plan: FleetPlan, k0: int, rows: np.ndarray, ordered: bool = False) -> Track:
+    """Where every vessel was at steps k0, k0 + 1, ... (rows already in vessel order if
+    `ordered`)."""
+    if not ordered:
+        rows = rows[:, np.argsort(plan.vessels)]
+    n, nv = rows.shape[0], rows.shape[1]
+    steps = np.arange(k0, k0 + n, dtype=np.int64)
+    t = np.repeat((steps * plan.dt)[:, None], nv, axis=1)
+    return Track(tuple(sorted(plan.vessels)), steps, np.ones((n, nv), dtype=bool), t,
+                 rows[:, :, 0:3])
