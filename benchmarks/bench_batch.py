@@ -61,7 +61,10 @@ def main() -> None:
         print(f"\n--engine scalar, {n} draws: {wall:.2f} s ({wall / cal:.0f} cal), "
               f"{n / wall:.2f} draws/s, {n * VESSELS * STEPS / wall:,.0f} vessel-steps/s")
         compiled = runs.get(n) or monte_carlo(n, "compiled", Path(tmp) / "cs")[1]
-        same = compiled["runs"] == doc["runs"]
+        def outcome(runs: object) -> list[dict[str, object]]:
+            return [{k: v for k, v in r.items() if k != "engine"} for r in runs]  # type: ignore[attr-defined]
+
+        same = outcome(compiled["runs"]) == outcome(doc["runs"])
         print(f"  its {n} draws' results equal the compiled engine's: {same}")
         if 1000 in runs:
             w = float(runs[1000]["wall_time_s"])  # type: ignore[arg-type]

@@ -205,4 +205,10 @@ def test_monte_carlo_gives_the_same_draws_on_either_engine(tmp_path: Path) -> No
         assert "6/6 draws" in r.stderr  # the progress, on stderr
         docs[engine] = json.loads((out / "monte_carlo.json").read_text())
     assert docs["compiled"]["engine"] == "compiled"
-    assert docs["compiled"]["runs"] == docs["scalar"]["runs"]
+    for a, b in zip(docs["compiled"]["runs"], docs["scalar"]["runs"], strict=True):
+        assert (a.pop("engine"), b.pop("engine")) == ("compiled", "scalar")
+        assert a == b
+    from PIL import Image
+
+    with Image.open(tmp_path / "compiled" / "monte_carlo.png") as im:  # the study's picture
+        assert im.size == (1600, 1000)

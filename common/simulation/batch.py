@@ -40,6 +40,8 @@ class Batch:
     def __init__(self, engine: Engine = "compiled") -> None:
         self.engine = engine
         self.like: tuple[Scenario, FleetPlan] | None = None
+        self.last_engine: Engine = engine  # what the last run ran on: interpreted where the
+        # compiled engine does not model it, or where it left the plausibility bounds
 
     def tracks(self, scenarios: Iterable[Scenario]) -> Iterator[Track]:
         for sc in scenarios:
@@ -48,6 +50,7 @@ class Batch:
     def track(self, sc: Scenario) -> Track:
         like = self.like
         shares = like is not None and starts_alone_differ(sc, like[0])
+        self.last_engine = "scalar"
         if self.engine == "scalar" or (not shares and unsupported(sc) is not None):
             return merge_tracks([r.track for r in simulate_records(sc, "scalar")])
         plan = fleet_plan(sc, like)
@@ -56,4 +59,5 @@ class Batch:
         if run_plan(plan, 0, sc.steps + 1, rows) >= 0:
             # it left the plausibility bounds: the reference's run, as simulate would give
             return merge_tracks([r.track for r in simulate_records(sc)])
+        self.last_engine = "compiled"
         return track_of_rows(plan, 0, rows)

@@ -40,7 +40,7 @@ RUN_FILES = (
 )
 # and recording.rrd if it makes one; an export of the results it replaces would be stale
 MERGE_FILES = (METRICS_JSON, TRAJECTORY_CSV, *FIGURES, RUN_MCAP)
-MONTE_CARLO_FILES = ("monte_carlo.json",)
+MONTE_CARLO_FILES = ("monte_carlo.json", "monte_carlo.png")
 SWEEP_FILES = ("sweep.csv", "sweep.json", "sweep.md")
 VESSELS = "vessels"
 # what the vessels, the observer and the launcher write in DIR/vessels: logs, figures, stderr

@@ -37,7 +37,8 @@ def write_monte_carlo_figure(doc: Mapping[str, Any], path: Path) -> Path:
         fig.colorbar(mapped, ax=left, label="settle time (s)", shrink=0.85)
     _settle_spread(right, settles, len(runs))
     rate = doc["convergence_rate"]
-    fig.suptitle(f"{doc['scenario']}: {len(runs)} draws ({doc.get('engine', 'compiled')} engine), "
+    compiled = sum(r.get("engine") == "compiled" for r in runs)
+    fig.suptitle(f"{doc['scenario']}: {len(runs)} draws ({compiled} on the compiled engine), "
                  f"{int(done.sum())} converged ({rate:.0%})")
     _save(fig, path)
     return path
@@ -58,12 +59,12 @@ def _initial_condition_map(
                 points.append(pose[:2])
                 owner.append(i)
     elif doc.get("current_max") is not None:
-        ax.set_title("the current of every draw (its velocity, towards)")
-        ax.set(xlabel="east (m/s)", ylabel="north (m/s)", aspect="equal")
+        ax.set_title("the current of every draw: its velocity in the map frame")
+        ax.set(xlabel="x (m/s)", ylabel="y (m/s)", aspect="equal")
         for i, r in enumerate(runs):
             c = r["current"]
             a = math.radians(c["towards_deg"])
-            points.append((c["speed_m_s"] * math.sin(a), c["speed_m_s"] * math.cos(a)))
+            points.append((c["speed_m_s"] * math.cos(a), c["speed_m_s"] * math.sin(a)))
             owner.append(i)
     else:  # a draw that did not settle is drawn at the top, as a cross
         ax.set_title("settle time of every draw")

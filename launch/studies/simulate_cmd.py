@@ -46,6 +46,7 @@ from flotilla.launch.results.files import (
 from flotilla.launch.results.merge import report
 from flotilla.launch.results.run_dir import MONTE_CARLO_FILES, RUN_FILES, add_force_argument, claim
 from flotilla.launch.results.sea_summary import current_document, plus_minus
+from flotilla.launch.results.study_figures import MONTE_CARLO_PNG, write_monte_carlo_figure
 from flotilla.launch.studies.progress import Progress
 
 MAX_DRAWS = 100_000  # --monte-carlo
@@ -290,11 +291,12 @@ def run_draws(
                       "max_error_m": None, "failed": str(exc)}
         else:
             runnable.append(i)
-    tracks = batch.tracks([draws[i].scenario for i in runnable])
-    for i, track in zip(runnable, tracks, strict=True):
+    for i in runnable:
+        track = batch.track(draws[i].scenario)
         m = run_metrics(draws[i].scenario, track)
         out[i] = {"converged": m.converged, "settle_time_s": m.settle_time_s,
-                  "final_error_m": m.final_error_m, "max_error_m": m.max_error_m, "failed": None}
+                  "final_error_m": m.final_error_m, "max_error_m": m.max_error_m, "failed": None,
+                  "engine": batch.last_engine}
     return [r for r in out if r is not None]
 
 
@@ -354,6 +356,7 @@ def monte_carlo(scenario: Scenario, out: Path, plan: DrawPlan, jobs: int, engine
         "runs": [_drawn_run(d, r) for d, r in zip(draws, results, strict=True)],
     }
     atomic_file.write_text(out / "monte_carlo.json", json.dumps(doc, indent=2) + "\n")
+    write_monte_carlo_figure(doc, out / MONTE_CARLO_PNG)
     print(
         f"{scenario.name}: {plan.draws} draws ({drawn_text(plan)}), "
         f"{len(settles)} converged ({rate:.0%}) in {wall:.1f} s"
@@ -365,7 +368,7 @@ def monte_carlo(scenario: Scenario, out: Path, plan: DrawPlan, jobs: int, engine
             f"settle time: min {spread['min']:.2f} s, median {spread['median']:.2f} s, "
             f"90th percentile {spread['p90']:.2f} s, max {spread['max']:.2f} s"
         )
-    print(f"wrote {out / 'monte_carlo.json'}")
+    print(f"wrote {out / 'monte_carlo.json'}, {out / MONTE_CARLO_PNG}")
     return 0 if rate == 1.0 else 1
 
 
