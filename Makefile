@@ -48,6 +48,9 @@ test: lint contracts docs pytest
 # (tests/conftest.py), and the other workers take everything else; then, alone, the tests that
 # load the machine on purpose (exclusive)
 pytest: $(TEST_STAMP)
+	@# the compiled engine's first compilation (numba's cache, ~/.cache/flotilla), once, before
+	@# every worker and every command the tests start would each make it at once
+	$(VENV)/bin/flotilla simulate paper --out build/compile-cache --force > /dev/null
 	$(PY) -m pytest -q -n auto --dist loadgroup -m "not exclusive"
 	$(PY) -m pytest -q -m exclusive
 

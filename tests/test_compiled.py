@@ -91,6 +91,11 @@ CASES = {
     "a crossing": lambda: scenario("crossing", 8.0),
     "moving slots (formation changes)": lambda: scenario("survey_formations", 40.0),
     "a larger fleet, seven deep": lambda: scenario("large_fleet", 6.0),
+    "vessel types: CyberShip II's full hull, per-type gains": lambda: scenario(
+        "mixed_fleet", 12.0
+    ),
+    "a current and gusty wind on hull plants": lambda: scenario("paper_current", 10.0),
+    "a model error of 30 %": lambda: scenario("paper", 8.0, plant={"error": 0.3}),
 }
 
 
@@ -134,13 +139,10 @@ def test_the_cases_reach_every_branch(runs: dict[str, tuple[Scenario, Steps, Ste
 
 
 def test_what_it_does_not_model_is_left_to_the_reference() -> None:
-    mixed = parse_scenario(scenario_data("mixed_fleet"), "mixed_fleet")
-    assert "plant" in (plan.unsupported(mixed) or "")
-    lossy = scenario("paper", 2.0, network={"loss": 0.2})
+    lossy = scenario("paper", 1.0, network={"loss": 0.2})
     assert plan.unsupported(lossy) == "network impairments"
-    # and simulate runs them all the same, interpreted
-    short = dataclasses.replace(mixed, duration=0.5)
-    assert_same_run(list(simulate_steps(short)), list(simulate_steps(short, "scalar")))
+    # and simulate runs it all the same, interpreted
+    assert_same_run(list(simulate_steps(lossy)), list(simulate_steps(lossy, "scalar")))
 
 
 def test_a_run_that_leaves_the_bounds_is_finished_by_the_reference(

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 from flotilla.common.plant.current import NO_CURRENT, Current, Vec2
 from flotilla.common.plant.disturbance import Disturbance, NoDisturbance
-from flotilla.common.plant.hull import Hull, Surroundings
+from flotilla.common.plant.hull import Hull, SeaAt, Surroundings
 from flotilla.common.plant.model import Vec3, VesselState
 from flotilla.common.plant.wind import RHO_AIR, Wind, wind_force
 
@@ -43,6 +43,12 @@ class Environment:
 
     def delta(self, t: float) -> Vec3:
         return self.disturbance(t)
+
+    def sea_at(self, t: float) -> SeaAt:
+        """Everything above at t, as values (hull.hull_rk4_stages takes them so)."""
+        wind = (0.0, 0.0) if self.wind is None else self.wind.velocity(t)
+        return SeaAt(self.current.velocity(t), self.current.rate(t), wind,
+                     self.wind is not None, self.rho_air, self.disturbance(t))
 
 
 CALM = Environment()

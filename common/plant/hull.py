@@ -41,11 +41,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
+from flotilla.common.kernel import kernel
 from flotilla.common.plant.current import Vec2
 from flotilla.common.plant.model import Vec3, VesselParams, VesselState
-from flotilla.common.plant.wind import Windage
+from flotilla.common.plant.wind import Windage, wind_force
 
 Derivative = tuple[float, float, float, float, float, float]
 
@@ -256,6 +257,7 @@ def top_speed(h: Hull) -> float:
     return u
 
 
+@kernel
 def hull_derivative(
     h: Hull,
     s: VesselState,
@@ -305,13 +307,19 @@ def hull_derivative(
 class Surroundings(Protocol):
     """What a hull's integrator asks of its sea at time t (environment.Environment is one)."""
 
-    def current_velocity(self, t: float) -> Vec2: ...
+    def sea_at(self, t: float) -> SeaAt: ...
 
-    def current_rate(self, t: float) -> Vec2: ...
 
-    def wind_force(self, hull: Hull, t: float, s: VesselState) -> Vec3: ...
+class SeaAt(NamedTuple):
+    """A hull's sea at one instant: the current's map-frame velocity and rate, the wind's
+    map-frame velocity (with_wind False: no air at all, as eq. 1 has it) and eq. 1's delta."""
 
-    def delta(self, t: float) -> Vec3: ...
+    current: Vec2
+    current_rate: Vec2
+    wind: Vec2
+    with_wind: bool
+    rho_air: float
+    delta: Vec3
 
 
 def hull_rk4_step(
@@ -325,31 +333,53 @@ def hull_rk4_step(
 ) -> VesselState:
     """One classical RK4 step over [t, t + dt] with force and moment held over the step.
 
-    The current and delta are functions of time alone, so the two midpoint stages share one
-    evaluation; the wind's force depends on the heading and velocity and is taken per stage.
-    """
+    The sea is a function of time alone, so the two midpoint stages share one evaluation; the
+    wind's force depends on the heading and velocity and is taken per stage."""
     e = environment
+    return hull_rk4_stages(h, h.windage, s, force, moment, dt, e.sea_at(t),
+                           e.sea_at(t + 0.5 * dt), e.sea_at(t + dt))
+
+
+@kernel
+def hull_derivative_in(
+    h: Hull, windage: Windage, s: VesselState, force: float, moment: float, sea: SeaAt
+) -> Derivative:
+    """hull_derivative in the sea `sea`, the wind's force on the hull at s taken from it."""
+    wind = wind_force(sea.wind, s, windage, sea.rho_air) if sea.with_wind else (0.0, 0.0, 0.0)
+    return hull_derivative(h, s, force, moment, sea.current, sea.current_rate, wind, sea.delta)
+
+
+@kernel
+def hull_rk4_stages(
+    h: Hull,
+    windage: Windage,
+    s: VesselState,
+    force: float,
+    moment: float,
+    dt: float,
+    sea1: SeaAt,
+    sea_half: SeaAt,
+    sea4: SeaAt,
+) -> VesselState:
+    """hull_rk4_step in the sea at the step's start, midpoint and end."""
     h2 = 0.5 * dt
-    tm = t + h2
-    t4 = t + dt
-    c1, r1, d1 = e.current_velocity(t), e.current_rate(t), e.delta(t)
-    cm, rm, dm = e.current_velocity(tm), e.current_rate(tm), e.delta(tm)
-    c4, r4, d4 = e.current_velocity(t4), e.current_rate(t4), e.delta(t4)
-
-    def plus(a: VesselState, k: float, b: Derivative) -> VesselState:
-        return VesselState(*(ai + k * bi for ai, bi in zip(a, b, strict=True)))
-
-    k1 = hull_derivative(h, s, force, moment, c1, r1, e.wind_force(h, t, s), d1)
-    s2 = plus(s, h2, k1)
-    k2 = hull_derivative(h, s2, force, moment, cm, rm, e.wind_force(h, tm, s2), dm)
-    s3 = plus(s, h2, k2)
-    k3 = hull_derivative(h, s3, force, moment, cm, rm, e.wind_force(h, tm, s3), dm)
-    s4 = plus(s, dt, k3)
-    k4 = hull_derivative(h, s4, force, moment, c4, r4, e.wind_force(h, t4, s4), d4)
+    x, y, th, u, v, r = s
+    k1 = hull_derivative_in(h, windage, s, force, moment, sea1)
+    s2 = VesselState(x + h2 * k1[0], y + h2 * k1[1], th + h2 * k1[2], u + h2 * k1[3],
+                     v + h2 * k1[4], r + h2 * k1[5])
+    k2 = hull_derivative_in(h, windage, s2, force, moment, sea_half)
+    s3 = VesselState(x + h2 * k2[0], y + h2 * k2[1], th + h2 * k2[2], u + h2 * k2[3],
+                     v + h2 * k2[4], r + h2 * k2[5])
+    k3 = hull_derivative_in(h, windage, s3, force, moment, sea_half)
+    s4 = VesselState(x + dt * k3[0], y + dt * k3[1], th + dt * k3[2], u + dt * k3[3],
+                     v + dt * k3[4], r + dt * k3[5])
+    k4 = hull_derivative_in(h, windage, s4, force, moment, sea4)
     g = dt / 6.0
     return VesselState(
-        *(
-            a + g * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-            for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4, strict=True)
-        )
+        x + g * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0]),
+        y + g * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1]),
+        th + g * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2]),
+        u + g * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3]),
+        v + g * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4]),
+        r + g * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5]),
     )

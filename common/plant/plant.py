@@ -11,7 +11,7 @@ from typing import Protocol
 
 from flotilla.common.plant.disturbance import Disturbance, NoDisturbance
 from flotilla.common.plant.environment import Environment
-from flotilla.common.plant.hull import Hull, as_eq1, hull_derivative, hull_rk4_step, nominal
+from flotilla.common.plant.hull import Hull, as_eq1, hull_derivative_in, hull_rk4_step, nominal
 from flotilla.common.plant.model import (
     Vec3,
     VesselParams,
@@ -72,12 +72,9 @@ class HullPlant:
     moment_per_tau2: float
 
     def derivative(self, s: VesselState, tau1: float, tau2: float, t: float) -> Derivative:
-        env = self.environment
-        return hull_derivative(
-            self.hull, s, tau1 * self.force_per_tau1, tau2 * self.moment_per_tau2,
-            env.current_velocity(t), env.current_rate(t), env.wind_force(self.hull, t, s),
-            env.delta(t),
-        )
+        h = self.hull
+        return hull_derivative_in(h, h.windage, s, tau1 * self.force_per_tau1,
+                                  tau2 * self.moment_per_tau2, self.environment.sea_at(t))
 
     def step(self, s: VesselState, tau1: float, tau2: float, t: float, dt: float) -> VesselState:
         return hull_rk4_step(

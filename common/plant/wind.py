@@ -31,6 +31,7 @@ import random
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from flotilla.common.kernel import kernel
 from flotilla.common.plant.current import Vec2
 from flotilla.common.plant.model import Vec3, VesselState
 
@@ -154,6 +155,7 @@ class Wind:
 NO_WIND = Wind()  # still air: a hull moving through it still feels the air's resistance
 
 
+@kernel
 def wind_force(
     wind_velocity: Vec2, s: VesselState, windage: Windage, rho_air: float = RHO_AIR
 ) -> Vec3:

@@ -36,6 +36,7 @@ from flotilla.common.link.plausibility import (
     message_reason,
     state_reason,
 )
+from flotilla.common.plant.hull import Hull, SeaAt, hull_derivative_in, hull_rk4_stages
 from flotilla.common.plant.model import VesselParams, VesselState, derivative, rk4_stages
 
 # the columns of a follower's memory row (FollowerMemory, flattened): state, prev_psi, the
@@ -53,6 +54,7 @@ HYBRID_CODE = 1.0  # record.LAW_CODE["hybrid"]; "sliding" is 0
 # defined here by name so that numba's cache finds the same types in every process
 GainsRecord = namedtuple("GainsRecord", [f.name for f in fields(ControllerParams)])  # type: ignore[misc]
 BoundsRecord = namedtuple("BoundsRecord", [f.name for f in fields(Bounds)])  # type: ignore[misc]
+HullRecord = namedtuple("HullRecord", [f.name for f in fields(Hull)])  # type: ignore[misc]
 
 
 def gains_record(gains: ControllerParams) -> Any:
@@ -63,6 +65,10 @@ def gains_record(gains: ControllerParams) -> Any:
 
 def bounds_record(bounds: Bounds) -> Any:
     return BoundsRecord(*(_plain(getattr(bounds, f.name)) for f in fields(Bounds)))
+
+
+def hull_record(hull: Hull) -> Any:
+    return HullRecord(*(_plain(getattr(hull, f.name)) for f in fields(Hull)))
 
 
 def _plain(v: Any) -> Any:
@@ -79,7 +85,7 @@ def kernel_hash() -> str:
     """A hash of every kernel function's source and of this module's: what the compiled code
     was made from."""
     h = hashlib.sha256()
-    for f in [*KERNEL, fleet_steps]:
+    for f in [*KERNEL, fleet_steps, _sea, _memory, _store]:
         h.update(inspect.getsource(f).encode())
     return h.hexdigest()[:16]
 
@@ -92,13 +98,17 @@ def fleet_steps(
     models: np.ndarray,
     gains: tuple[Any, ...],
     gains_of: np.ndarray,
+    hulls: tuple[Any, ...],
+    windages: tuple[Any, ...],
+    hull_of: np.ndarray,
+    thrust: np.ndarray,
     bounds: Any,
     edge_start: np.ndarray,
     edge_neighbour: np.ndarray,
     edge_weight: np.ndarray,
     slots: np.ndarray,
     slot_heading: np.ndarray,
-    delta: np.ndarray,
+    sea: np.ndarray,
     memory: np.ndarray,
     out: np.ndarray,
 ) -> int:
@@ -109,11 +119,13 @@ def fleet_steps(
     which a follower's state or a message left the plausibility bounds (the loop stops there).
 
     leader: (steps + 1, 15) its message rows; models: (n, 6) each follower's eq. 1 model (the
-    controller's, and its plant: the engine runs eq. 1 plants only); gains: the fleet's
-    distinct gains (a tuple: its length, 1 in most fleets, is part of the compiled type, a
-    fleet's size is not), gains_of (n,) each follower's index into them; slots: (steps + 1, E, 8)
-    each edge's slot and its three rates (common.formation.changes), slot_heading (E,) its
-    heading offset; delta: (steps + 1, n, 3, 3) each plant's disturbance at t, t + dt/2, t + dt.
+    controller's); gains: the fleet's distinct gains (a tuple: its length, 1 in most fleets, is
+    part of the compiled type, a fleet's size is not), gains_of (n,) each follower's index into
+    them; hulls, windages: the distinct hulls of the plants that are not eq. 1 itself, hull_of
+    (n,) each follower's index into them (-1: its plant is eq. 1 with its model), thrust (n, 2)
+    the force and moment per unit of tau1 and tau2; slots: (steps + 1, E, 8) each edge's slot
+    and its three rates (common.formation.changes), slot_heading (E,) its heading offset; sea:
+    (steps + 1, n, 3, SEA_COLUMNS) each plant's sea (hull.SeaAt) at t, t + dt/2, t + dt.
     """
     n = models.shape[0]
     steps = leader.shape[0] - 1
@@ -149,8 +161,12 @@ def fleet_steps(
                 ))
             out_i = decide(model, g, mem, neighbours, dt)
             s = mem.state
-            d = derivative(model, s, out_i.tau1, out_i.tau2,
-                           (delta[k, i, 0, 0], delta[k, i, 0, 1], delta[k, i, 0, 2]))
+            if hull_of[i] < 0:
+                d = derivative(model, s, out_i.tau1, out_i.tau2, _sea(sea[k, i, 0]).delta)
+            else:
+                d = hull_derivative_in(hulls[hull_of[i]], windages[hull_of[i]], s,
+                                       out_i.tau1 * thrust[i, 0], out_i.tau2 * thrust[i, 1],
+                                       _sea(sea[k, i, 0]))
             mem = FollowerMemory(mem.state, mem.prev_psi, mem.jerk, mem.estimate,
                                  out_i.heading.own)
             qd, qdd, mem = measure(model, g, mem, out_i.tau1, out_i.tau2, d, dt, out_i.psi)
@@ -171,11 +187,30 @@ def fleet_steps(
                 model = VesselParams(models[i, 0], models[i, 1], models[i, 2], models[i, 3],
                                      models[i, 4], models[i, 5])
                 r = row[1 + i]
-                dk = delta[k, i]
-                s = rk4_stages(model, mem.state, r[15], r[16], dt, (dk[0, 0], dk[0, 1], dk[0, 2]),
-                               (dk[1, 0], dk[1, 1], dk[1, 2]), (dk[2, 0], dk[2, 1], dk[2, 2]))
+                sk = sea[k, i]
+                if hull_of[i] < 0:
+                    s = rk4_stages(model, mem.state, r[15], r[16], dt, _sea(sk[0]).delta,
+                                   _sea(sk[1]).delta, _sea(sk[2]).delta)
+                else:
+                    s = hull_rk4_stages(hulls[hull_of[i]], windages[hull_of[i]], mem.state,
+                                        r[15] * thrust[i, 0], r[16] * thrust[i, 1], dt,
+                                        _sea(sk[0]), _sea(sk[1]), _sea(sk[2]))
                 memory[i, 0:6] = s
     return -1
+
+
+SEA_COLUMNS = 11  # a SeaAt flattened: current, its rate, wind, with_wind, rho_air, delta
+
+
+def _sea(a: np.ndarray) -> SeaAt:
+    return SeaAt((a[0], a[1]), (a[2], a[3]), (a[4], a[5]), a[6] != 0.0, a[7],
+                 (a[8], a[9], a[10]))
+
+
+def sea_row(sea: SeaAt) -> tuple[float, ...]:
+    """A SeaAt as SEA_COLUMNS floats (plan's arrays; _sea reads them back)."""
+    return (*sea.current, *sea.current_rate, *sea.wind, float(sea.with_wind), sea.rho_air,
+            *sea.delta)
 
 
 def _memory(m: np.ndarray) -> FollowerMemory:
@@ -211,7 +246,7 @@ def compiled_fleet_steps() -> Callable[..., int]:
     overload(math.remainder)(_remainder)
     for f in KERNEL:
         register_jitable(f)
-    for f in (_memory, _store):
+    for f in (_memory, _store, _sea):
         register_jitable(f)
     return numba.njit(cache=bool(base))(fleet_steps)  # type: ignore[no-any-return]
 

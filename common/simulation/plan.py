@@ -9,15 +9,17 @@ at the three times an RK4 step evaluates it.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import numpy as np
 
 from flotilla.common.formation.graph import Edge
-from flotilla.common.plant.disturbance import NoDisturbance
-from flotilla.common.plant.plant import Eq1Plant
+from flotilla.common.plant.disturbance import ConstantDisturbance, NoDisturbance
+from flotilla.common.plant.hull import SeaAt
+from flotilla.common.plant.plant import Eq1Plant, HullPlant
+from flotilla.common.plant.wind import Windage
 from flotilla.common.results.record import RunRecord, Track
 from flotilla.common.scenario.message_bounds import bounds_of
 from flotilla.common.scenario.scenario import Scenario
@@ -26,8 +28,11 @@ from flotilla.common.simulation.compiled import (
     LAW_AT,
     MEMORY_COLUMNS,
     MESSAGE_COLUMNS,
+    SEA_COLUMNS,
     bounds_record,
     gains_record,
+    hull_record,
+    sea_row,
 )
 from flotilla.common.simulation.vessels import LeaderStepper, follower_setup
 from flotilla.common.wire.messages import LAWS, Diagnostics, StateMessage
@@ -40,8 +45,8 @@ def unsupported(scenario: Scenario) -> str | None:
     for v in scenario.formation.followers:
         if scenario.channels(v):
             return "network impairments"
-        if not isinstance(follower_setup(scenario, v).plant, Eq1Plant):
-            return "a plant other than eq. 1 (a hull, a current, wind or a model error)"
+        if not isinstance(follower_setup(scenario, v).plant, Eq1Plant | HullPlant):
+            return "a plant of its own kind"
     return None
 
 
@@ -55,13 +60,17 @@ class FleetPlan:
     models: np.ndarray
     gains: tuple[Any, ...]  # the distinct gains, and each follower's index into them
     gains_of: np.ndarray
+    hulls: tuple[Any, ...]  # the distinct hull plants, their windages, each follower's index
+    windages: tuple[Any, ...]
+    hull_of: np.ndarray
+    thrust: np.ndarray
     bounds: Any
     edge_start: np.ndarray
     edge_neighbour: np.ndarray
     edge_weight: np.ndarray
     slots: np.ndarray
     slot_heading: np.ndarray
-    delta: np.ndarray
+    sea: np.ndarray
     memory: np.ndarray  # each follower's memory at the start
 
 
@@ -91,6 +100,11 @@ def fleet_plan(scenario: Scenario, like: tuple[Scenario, FleetPlan] | None = Non
     else:
         slots, slot_heading = _slots(sc, edges)
     distinct = list(dict.fromkeys(gains_record(s.gains) for s in setups))
+    plants = [s.plant for s in setups]
+    hulls = list(dict.fromkeys(hull_record(p.hull) for p in plants if isinstance(p, HullPlant)))
+    hull_index = {h: i for i, h in enumerate(hulls)}
+    # none: one that no follower uses, as the compiled loop's types need one
+    hull_types = hulls or [hull_record(sc.model_vessel)]
     return FleetPlan(
         vessels,
         dt,
@@ -98,13 +112,19 @@ def fleet_plan(scenario: Scenario, like: tuple[Scenario, FleetPlan] | None = Non
         np.array([tuple(s.model) for s in setups], dtype=float).reshape(-1, 6),
         tuple(distinct),
         np.array([distinct.index(gains_record(s.gains)) for s in setups], dtype=np.int64),
+        tuple(hull_types),
+        tuple(_windage(h) for h in hull_types),
+        np.array([hull_index[hull_record(p.hull)] if isinstance(p, HullPlant) else -1
+                  for p in plants], dtype=np.int64),
+        np.array([(p.force_per_tau1, p.moment_per_tau2) if isinstance(p, HullPlant) else (1, 1)
+                  for p in plants], dtype=float).reshape(-1, 2),
         bounds_record(bounds_of(sc)),
         edge_start,
         np.array([column[e.neighbour] for e in edges], dtype=np.int64),
         np.array([e.weight for e in edges], dtype=float),
         slots,
         slot_heading,
-        _disturbances(sc, setups),
+        _seas(sc, plants),
         start_memory(sc),
     )
 
@@ -164,19 +184,38 @@ def _leader_rows(sc: Scenario) -> np.ndarray:
     return rows
 
 
-def _disturbances(sc: Scenario, setups: list[Any]) -> np.ndarray:
-    """Each plant's disturbance at t, t + dt/2 and t + dt of every step, at the times the
-    reference's RK4 step computes them (t = k dt)."""
-    out = np.zeros((sc.steps + 1, len(setups), 3, 3))
+def _windage(h: Any) -> Windage:
+    return Windage(h.frontal_area_m2, h.lateral_area_m2, h.length_m, h.wind_cx, h.wind_cy,
+                   h.wind_cn)
+
+
+def _seas(sc: Scenario, plants: list[Any]) -> np.ndarray:
+    """Each plant's sea (hull.SeaAt) at t, t + dt/2 and t + dt of every step, at the times the
+    reference's RK4 step takes it (t = k dt); evaluated once where it does not change."""
+    out = np.zeros((sc.steps + 1, len(plants), 3, SEA_COLUMNS))
     dt = sc.dt
-    for i, s in enumerate(setups):
-        fn = s.plant.disturbance
-        if isinstance(fn, NoDisturbance):
-            continue
+    for i, p in enumerate(plants):
+        if isinstance(p, Eq1Plant):
+            at = _eq1_sea(p)
+            if isinstance(p.disturbance, NoDisturbance | ConstantDisturbance):
+                out[:, i] = sea_row(at(0.0))
+                continue
+        else:
+            env = p.environment
+            at = env.sea_at
+            if (env.current.variation is None and env.wind is None
+                    and isinstance(env.disturbance, NoDisturbance | ConstantDisturbance)):
+                out[:, i] = sea_row(at(0.0))
+                continue
         for k in range(sc.steps + 1):
             t = k * dt
-            out[k, i] = fn(t), fn(t + 0.5 * dt), fn(t + dt)
+            out[k, i] = sea_row(at(t)), sea_row(at(t + 0.5 * dt)), sea_row(at(t + dt))
     return out
+
+
+def _eq1_sea(p: Eq1Plant) -> Callable[[float], SeaAt]:
+    """Eq. 1's sea: its disturbance alone."""
+    return lambda t: SeaAt((0.0, 0.0), (0.0, 0.0), (0.0, 0.0), False, 0.0, p.disturbance(t))
 
 
 def compiled_blocks(
@@ -203,9 +242,10 @@ def run_plan(plan: FleetPlan, k0: int, k1: int, rows: np.ndarray) -> int:
     from flotilla.common.simulation.compiled import compiled_fleet_steps
 
     return int(compiled_fleet_steps()(
-        k0, k1, plan.dt, plan.leader, plan.models, plan.gains, plan.gains_of, plan.bounds,
-        plan.edge_start, plan.edge_neighbour, plan.edge_weight, plan.slots,
-        plan.slot_heading, plan.delta, plan.memory, rows,
+        k0, k1, plan.dt, plan.leader, plan.models, plan.gains, plan.gains_of, plan.hulls,
+        plan.windages, plan.hull_of, plan.thrust, plan.bounds, plan.edge_start,
+        plan.edge_neighbour, plan.edge_weight, plan.slots, plan.slot_heading, plan.sea,
+        plan.memory, rows,
     ))
 
 
