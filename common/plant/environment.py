@@ -47,8 +47,8 @@ class Environment:
     def sea_at(self, t: float) -> SeaAt:
         """Everything above at t, as values (hull.hull_rk4_stages takes them so)."""
         wind = (0.0, 0.0) if self.wind is None else self.wind.velocity(t)
-        return SeaAt(self.current.velocity(t), self.current.rate(t), wind,
-                     self.wind is not None, self.rho_air, self.disturbance(t))
+        return SeaAt(self.current_velocity(t), self.current_rate(t), wind,
+                     self.wind is not None, self.rho_air, self.delta(t))
 
 
 CALM = Environment()
