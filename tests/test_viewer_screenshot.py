@@ -142,10 +142,20 @@ def test_viewer_screenshot_of_a_flotilla_run(chromium: str, tmp_path: Path) -> N
 
     r = flotilla("simulate", "paper", "--out", str(tmp_path))
     assert r.returncode == 0, r.stderr
+
+    def every_vessel_drawn(png: Path | bytes) -> bool:
+        return all(colour_share(png, rgb(v)) > 0.0001 for v in (1, 2, 3, 4))
+
     # 1000 x 625: the software rasterizer draws a frame of this recording in some 4 s at this
-    # size, 12-16 s at 1600 x 1000, and a loaded 2-core machine takes twice that
+    # size, 12-16 s at 1600 x 1000, and a loaded 2-core machine takes twice that. The viewer
+    # plays the recording as it loads, so an early frame shows short trails: wait for all four.
     shot = screenshot_recording(
-        tmp_path / "recording.rrd", tmp_path / "paper.png", width=1000, height=625, timeout=150.0
+        tmp_path / "recording.rrd",
+        tmp_path / "paper.png",
+        width=1000,
+        height=625,
+        timeout=150.0,
+        shows=every_vessel_drawn,
     )
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     (ARTIFACTS / "paper-viewer.png").write_bytes(shot.read_bytes())

@@ -42,6 +42,7 @@ import subprocess
 import tempfile
 import time
 import urllib.parse
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -162,7 +163,7 @@ def image_is_not_blank(png: Path) -> bool:
     return _passes(image_stats(png))
 
 
-def colour_share(png: Path, rgb: tuple[int, int, int], tolerance: int = 40) -> float:
+def colour_share(png: Path | bytes, rgb: tuple[int, int, int], tolerance: int = 40) -> float:
     """Share of the pixels within ``tolerance`` (per channel) of the colour ``rgb``.
 
     Lets a test check that something it logged in a known colour was actually drawn (the
@@ -416,11 +417,17 @@ def viewer_url(web_port: int, grpc_port: int) -> str:
     return f"http://127.0.0.1:{web_port}/?{query}"
 
 
-def _wait_for_render(cdp: _Cdp, session: str, deadline: float, failed_png: Path) -> bytes:
-    """Capture until a picture passes the blank check and the next one is the same.
+def _wait_for_render(
+    cdp: _Cdp,
+    session: str,
+    deadline: float,
+    failed_png: Path,
+    shows: Callable[[bytes], bool],
+) -> bytes:
+    """Capture until a picture passes the blank check and ``shows``, and the next one is the same.
 
     If the view keeps changing (e.g. a timeline playing) a picture is still accepted once four
-    captures in a row have passed the check.
+    captures in a row have passed the checks.
     """
     previous: bytes | None = None
     last: bytes | None = None
@@ -438,7 +445,7 @@ def _wait_for_render(cdp: _Cdp, session: str, deadline: float, failed_png: Path)
                 raise
             break
         last = base64.b64decode(shot["data"])
-        if _passes(image_stats(last)):
+        if _passes(image_stats(last)) and shows(last):
             passing += 1
             if (previous is not None and _same_picture(previous, last)) or passing >= 4:
                 return last
@@ -460,12 +467,14 @@ def screenshot_recording(
     width: int = 1600,
     height: int = 1000,
     timeout: float = 90.0,
+    shows: Callable[[bytes], bool] = lambda _: True,
 ) -> Path:
     """Render ``rrd`` in the Rerun web viewer and write a ``width`` x ``height`` PNG to ``png``.
 
-    Returns ``png``. Waits until a capture passes :func:`image_is_not_blank` and the next one
-    (0.75 s later) is identical, i.e. the viewer has drawn the data and settled. Raises
-    :class:`ViewerScreenshotError` (with the page's console errors and both programs' logs)
+    Returns ``png``. Waits until a capture passes :func:`image_is_not_blank` and ``shows`` (what
+    the caller needs to see: a viewer still loading or playing a recording draws only part of it)
+    and the next one (0.75 s later) is identical, i.e. the viewer has drawn the data and settled.
+    Raises :class:`ViewerScreenshotError` (with the page's console errors and both programs' logs)
     if Chromium is missing or nothing is drawn within ``timeout`` seconds; the last capture is
     then kept next to ``png`` as ``<name>.failed.png``.
     """
@@ -534,7 +543,7 @@ def screenshot_recording(
             )
             cdp.call("Page.navigate", {"url": viewer_url(web_port, grpc_port)}, session=session)
             failed_png = png.with_name(png.stem + ".failed.png")
-            png.write_bytes(_wait_for_render(cdp, session, deadline, failed_png))
+            png.write_bytes(_wait_for_render(cdp, session, deadline, failed_png, shows))
             return png
         except ViewerScreenshotError as err:
             details = [str(err)]
