@@ -21,9 +21,9 @@ from flotilla.common.results.record import merge_tracks
 from flotilla.common.scenario.montecarlo import PoseBox, draw_initial_poses
 from flotilla.common.scenario.parse import parse_scenario
 from flotilla.common.scenario.scenario import Scenario, with_initial_poses
-from flotilla.common.simulation import fleet, plan
+from flotilla.common.simulation import fleet, plan, vessels
 from flotilla.common.simulation.batch import batch_tracks
-from flotilla.common.simulation.compiled import kernel_hash
+from flotilla.common.simulation.compiled import STATUS_CODE, kernel_hash
 from flotilla.common.simulation.fleet import simulate_records, simulate_steps
 from flotilla.common.wire.messages import StateMessage
 from tests.cli_helpers import flotilla, variant
@@ -32,12 +32,16 @@ from tests.conftest import scenario_data
 Steps = list[Mapping[int, StateMessage]]
 
 
-def scenario(name: str, duration: float, **tables: dict[str, Any]) -> Scenario:
-    """Bundled scenario `name`, shortened to `duration`, with its tables updated."""
+def scenario(name: str, duration: float, **tables: dict[str, Any] | list[Any]) -> Scenario:
+    """Bundled scenario `name`, shortened to `duration`, with its tables updated (an array of
+    tables, such as [[fault]], set)."""
     data = scenario_data(name)
     data["duration"] = duration
     for table, values in tables.items():
-        data.setdefault(table, {}).update(values)
+        if isinstance(values, list):
+            data[table] = values
+        else:
+            data.setdefault(table, {}).update(values)
     return parse_scenario(data, name)
 
 
@@ -96,6 +100,18 @@ CASES = {
     ),
     "a current and gusty wind on hull plants": lambda: scenario("paper_current", 10.0),
     "a model error of 30 %": lambda: scenario("paper", 8.0, plant={"error": 0.3}),
+    "lossy links: stale, lost, re-weighted, hold": lambda: scenario(
+        "paper", 8.0, network={"loss": 0.6, "lost_after_s": 0.1}
+    ),
+    "delays with jitter, duplicates and reordering": lambda: scenario(
+        "straight_line", 8.0, network={"delay_ms": 60.0, "jitter_ms": 40.0, "duplicate": 0.2,
+                                       "reorder": 0.2, "reorder_ms": 30.0}
+    ),
+    "delay compensation, a burst, a cut": lambda: scenario(
+        "paper", 8.0, network={"delay_ms": 80.0, "compensate": True,
+                               "burst": {"p_enter": 0.05, "p_exit": 0.3}},
+        fault=[{"vessel": 2, "kind": "cut", "at_s": 3.0, "duration_s": 1.5}],
+    ),
 }
 
 
@@ -117,9 +133,15 @@ def test_compiled_equals_interpreted(runs: dict[str, tuple[Scenario, Steps, Step
 
 
 def test_the_cases_reach_every_branch(runs: dict[str, tuple[Scenario, Steps, Steps]]) -> None:
-    """Both laws, the blend between them, and both inputs at their limits."""
-    laws, blended, saturated = set(), False, set()
+    """Both laws, the blend between them, both inputs at their limits; and over impaired links
+    every status a neighbour can have, a message held back behind a newer one, and a follower
+    that has heard no one and holds."""
+    laws, blended, saturated, statuses, late = set(), False, set(), set(), False
     for sc, compiled, _ in runs.values():
+        links = plan.link_tables(sc, len(sc.formation.vessels))
+        statuses |= set(np.unique(links.status).tolist())
+        k = np.arange(sc.steps + 1)
+        late |= bool((links.newest < k - 1).any())  # a link that delivers an older message
         for sent in compiled:
             for v, m in sent.items():
                 d = m.diagnostics
@@ -134,15 +156,27 @@ def test_the_cases_reach_every_branch(runs: dict[str, tuple[Scenario, Steps, Ste
                 # law_switch "own": the sliding law blends in over |w| - eps in (0, blend)
                 turn = abs(m.nu[2]) - g.singularity_eps
                 blended |= g.law_switch == "own" and d.law == "sliding" and turn < g.switch_blend
-    assert laws == {"sliding", "hybrid"}
+    assert laws == {"sliding", "hybrid", "hold"}
     assert saturated == {"tau1", "tau2"} and blended
+    assert statuses == set(STATUS_CODE.values()) and late
 
 
-def test_what_it_does_not_model_is_left_to_the_reference() -> None:
-    lossy = scenario("paper", 1.0, network={"loss": 0.2})
-    assert plan.unsupported(lossy) == "network impairments"
-    # and simulate runs it all the same, interpreted
-    assert_same_run(list(simulate_steps(lossy)), list(simulate_steps(lossy, "scalar")))
+def test_a_plant_of_its_own_kind_is_left_to_the_reference(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A plant the kernel does not know (a user's own, through plant.Plant) runs interpreted."""
+
+    class Own:  # eq. 1 behind a class of its own
+        def __init__(self, plant: Any) -> None:
+            self.plant = plant
+
+        def __getattr__(self, name: str) -> Any:
+            return getattr(self.plant, name)
+
+    real = vessels.follower_setup
+    monkeypatch.setattr(plan, "follower_setup",
+                        lambda s, v: dataclasses.replace(real(s, v), plant=Own(real(s, v).plant)))
+    sc = scenario("paper", 1.0)
+    assert plan.unsupported(sc) == "a plant of its own kind"
+    assert_same_run(list(simulate_steps(sc)), list(simulate_steps(sc, "scalar")))
 
 
 def test_a_run_that_leaves_the_bounds_is_finished_by_the_reference(
@@ -176,12 +210,19 @@ def test_a_plan_lent_to_a_draw_is_the_draw_s_own_plan() -> None:
                      for p in draw_initial_poses(sorted(sc.followers), box, seed=1, draws=2))
     lent = plan.fleet_plan(second, (first, plan.fleet_plan(first)))
     own = plan.fleet_plan(second)
-    for f in dataclasses.fields(own):
-        a, b = getattr(lent, f.name), getattr(own, f.name)
-        if isinstance(a, np.ndarray):
-            np.testing.assert_array_equal(a, b, err_msg=f.name)
+    assert_same_arrays(lent, own)
+
+
+def assert_same_arrays(a: Any, b: Any, name: str = "") -> None:
+    """Dataclasses of arrays and values, field by field, alike."""
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray):
+            np.testing.assert_array_equal(x, y, err_msg=name + f.name)
+        elif dataclasses.is_dataclass(x):
+            assert_same_arrays(x, y, f"{name}{f.name}.")
         else:
-            assert a == b, f.name
+            assert x == y, name + f.name
 
 
 def test_every_draw_of_a_batch_is_its_own_simulate_run() -> None:

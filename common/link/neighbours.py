@@ -22,6 +22,7 @@ from collections.abc import Mapping, Set
 from dataclasses import dataclass, field
 
 from flotilla.common.formation.graph import Edge
+from flotilla.common.kernel import kernel
 from flotilla.common.link.impairments import LinkChannel
 from flotilla.common.link.plausibility import Bounds, check
 from flotilla.common.plant.model import Vec3
@@ -38,20 +39,29 @@ class LinkPolicy:
 
 
 def predict(m: StateMessage, h: float) -> StateMessage:
-    """The neighbour h seconds after its message, by a cubic Taylor expansion of q: as of its
-    message's t + h."""
+    """The neighbour h seconds after its message: as of its message's t + h."""
     if h == 0.0:
         return m
+    q, qd, qdd = predicted_motion(m.pose, m.qd, m.qdd, m.qddd, h)
+    return m._replace(t=m.t + h, pose=q, qd=qd, qdd=qdd)
+
+
+@kernel
+def predicted_motion(
+    q: Vec3, qd: Vec3, qdd: Vec3, qddd: Vec3, h: float
+) -> tuple[Vec3, Vec3, Vec3]:
+    """q, q' and q'' h seconds on, by the cubic Taylor expansion of q that the message's rates
+    give (its jerk held)."""
     h2, h3 = h * h / 2.0, h * h * h / 6.0
-    q = tuple(p + h * v + h2 * a + h3 * j for p, v, a, j in zip(m.pose, m.qd, m.qdd, m.qddd,
-                                                                 strict=True))
-    qd = tuple(v + h * a + h2 * j for v, a, j in zip(m.qd, m.qdd, m.qddd, strict=True))
-    qdd = tuple(a + h * j for a, j in zip(m.qdd, m.qddd, strict=True))
-    return m._replace(t=m.t + h, pose=_v3(q), qd=_v3(qd), qdd=_v3(qdd))
-
-
-def _v3(t: tuple[float, ...]) -> Vec3:
-    return (t[0], t[1], t[2])
+    return (
+        (q[0] + h * qd[0] + h2 * qdd[0] + h3 * qddd[0],
+         q[1] + h * qd[1] + h2 * qdd[1] + h3 * qddd[1],
+         q[2] + h * qd[2] + h2 * qdd[2] + h3 * qddd[2]),
+        (qd[0] + h * qdd[0] + h2 * qddd[0],
+         qd[1] + h * qdd[1] + h2 * qddd[1],
+         qd[2] + h * qdd[2] + h2 * qddd[2]),
+        (qdd[0] + h * qddd[0], qdd[1] + h * qddd[1], qdd[2] + h * qddd[2]),
+    )
 
 
 @dataclass
@@ -147,6 +157,11 @@ class NeighbourView:
                 self.counters[j].out_of_order += 1
             return
         link.newest, link.arrived = m, at
+
+    def newest_step(self, j: int) -> int:
+        """The step of in-neighbour j's newest message delivered so far; -1: none yet."""
+        m = self.links[j].newest
+        return -1 if m is None else m.step
 
     def status(self, j: int, now: float, alive: Set[int] | None = None) -> str:
         return self._status(j, self.links[j], now, alive)

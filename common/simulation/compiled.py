@@ -4,7 +4,10 @@ around it, for `simulate` and the batch engine.
 The loop is simulation.fleet's, over arrays: each step, the virtual leader's message (computed
 ahead, common.simulation.plan, as it depends on nothing the followers do), then every follower
 in topological order (neighbour_input, decide, measure: the kernel functions a vessel process
-runs interpreted), then every plant. What the loop does not model it refuses before it starts
+runs interpreted), then every plant. A follower takes each in-neighbour's message of the same
+step, or over an impaired link the one the link has delivered by then (plan.LinkTables: the
+reference's neighbour view, ahead), predicted forward where it is stale, and holds where it
+has heard no one. What the loop does not model it refuses before it starts
 (plan.unsupported) or, where only the run can tell, stops and says at which step: a state or a
 message outside the plausibility bounds (the shell then runs the reference instead).
 
@@ -30,6 +33,7 @@ from flotilla.common.control.controller import ControllerParams, JerkFilter, Own
 from flotilla.common.control.disturbance_estimate import DisturbanceEstimate
 from flotilla.common.control.follower import FollowerMemory, decide, measure, neighbour_input
 from flotilla.common.kernel import KERNEL
+from flotilla.common.link.neighbours import FRESH, LOST, STALE, predicted_motion
 from flotilla.common.link.plausibility import (
     NO_REASON,
     Bounds,
@@ -38,6 +42,7 @@ from flotilla.common.link.plausibility import (
 )
 from flotilla.common.plant.hull import Hull, SeaAt, hull_derivative_in, hull_rk4_stages
 from flotilla.common.plant.model import VesselParams, VesselState, derivative, rk4_stages
+from flotilla.common.wire.messages import LAWS
 
 # the columns of a follower's memory row (FollowerMemory, flattened): state, prev_psi, the
 # jerk filter's last q'' and jerk, the estimate's current, surge and yaw, the own heading
@@ -47,7 +52,10 @@ MESSAGE_COLUMNS = 27
 DIAGNOSTICS_AT = 15
 LAW_AT = 26
 LEADER_CODE = -1.0  # the law column of a message without diagnostics (record.NO_LAW)
-HYBRID_CODE = 1.0  # record.LAW_CODE["hybrid"]; "sliding" is 0
+SLIDING_CODE, HYBRID_CODE, HOLD_CODE = (float(LAWS.index(w)) for w in ("sliding", "hybrid", "hold"))
+# a link's status in plan.LinkTables (common.link.neighbours)
+STATUS_CODE = {FRESH: 0, STALE: 1, LOST: 2}
+FRESH_CODE, STALE_CODE, LOST_CODE = STATUS_CODE[FRESH], STATUS_CODE[STALE], STATUS_CODE[LOST]
 
 
 # ControllerParams and Bounds as numba compiles them: NamedTuples of the dataclasses' fields,
@@ -110,6 +118,11 @@ def fleet_steps(
     slot_heading: np.ndarray,
     sea: np.ndarray,
     memory: np.ndarray,
+    edge_link: np.ndarray,
+    link_newest: np.ndarray,
+    link_status: np.ndarray,
+    compensate: bool,
+    history: np.ndarray,
     out: np.ndarray,
 ) -> int:
     """Steps k0 .. k1 - 1 of the fleet, writing each vessel's message row into out[k - k0]
@@ -125,7 +138,10 @@ def fleet_steps(
     (n,) each follower's index into them (-1: its plant is eq. 1 with its model), thrust (n, 2)
     the force and moment per unit of tau1 and tau2; slots: (steps + 1, E, 8) each edge's slot
     and its three rates (common.formation.changes), slot_heading (E,) its heading offset; sea:
-    (steps + 1, n, 3, SEA_COLUMNS) each plant's sea (hull.SeaAt) at t, t + dt/2, t + dt.
+    (steps + 1, n, 3, SEA_COLUMNS) each plant's sea (hull.SeaAt) at t, t + dt/2, t + dt;
+    edge_link, link_newest, link_status, compensate: the links as plan.LinkTables holds them,
+    and history (depth, 1 + n, MESSAGE_COLUMNS) the message rows of the last depth steps, in
+    row k % depth (what a delayed link delivers late).
     """
     n = models.shape[0]
     steps = leader.shape[0] - 1
@@ -142,45 +158,79 @@ def fleet_steps(
             model = VesselParams(models[i, 0], models[i, 1], models[i, 2], models[i, 3],
                                  models[i, 4], models[i, 5])
             g = gains[gains_of[i]]
-            neighbours = []
-            for e in range(edge_start[i], edge_start[i + 1]):
+            e0, e1 = edge_start[i], edge_start[i + 1]
+            heard, total = 0, 0.0  # the in-neighbours not lost, and their weights' sum
+            for e in range(e0, e1):
                 m = row[edge_neighbour[e]]
+                if message_reason(bounds, k, t, (m[0], m[1], m[2]), (m[3], m[4], m[5]),
+                                  (m[6], m[7], m[8]), (m[9], m[10], m[11]),
+                                  (m[12], m[13], m[14])) != NO_REASON:
+                    return k
+                if edge_link[e] < 0 or link_status[edge_link[e], k] != LOST_CODE:
+                    heard += 1
+                    total += edge_weight[e]
+            neighbours = []
+            for e in range(e0, e1):
+                link = edge_link[e]
+                sent, status = k, FRESH_CODE  # a nominal link: the message of this very step
+                if link >= 0:
+                    sent, status = link_newest[link, k], link_status[link, k]
+                    if status == LOST_CODE:
+                        continue
+                m = row[edge_neighbour[e]] if sent == k else history[
+                    sent % history.shape[0], edge_neighbour[e]]
                 pose = (m[0], m[1], m[2])
                 qd, qdd, qddd = (m[6], m[7], m[8]), (m[9], m[10], m[11]), (m[12], m[13], m[14])
-                if message_reason(bounds, k, t, pose, (m[3], m[4], m[5]), qd, qdd,
-                                  qddd) != NO_REASON:
-                    return k
+                m_t = sent * dt
+                if status == STALE_CODE or compensate:  # as of now (neighbours.predict)
+                    h = t - m_t
+                    if h != 0.0:
+                        pose, qd, qdd = predicted_motion(pose, qd, qdd, qddd, h)
+                        m_t = m_t + h
                 crab = (0.0, 0.0, 0.0)
                 if m[LAW_AT] != LEADER_CODE:
                     crab = (m[DIAGNOSTICS_AT + 8], m[DIAGNOSTICS_AT + 9], m[DIAGNOSTICS_AT + 10])
+                weight = edge_weight[e] if heard == e1 - e0 else edge_weight[e] / total
                 sl = slots[k, e]
                 slot = ((sl[0], sl[1]), (sl[2], sl[3]), (sl[4], sl[5]), (sl[6], sl[7]))
                 neighbours.append(neighbour_input(
-                    edge_weight[e], mem.state, pose, qd, qdd, qddd, 0.0, crab, slot,
+                    weight, mem.state, pose, qd, qdd, qddd, t - m_t, crab, slot,
                     slot_heading[e],
                 ))
-            out_i = decide(model, g, mem, neighbours, dt)
             s = mem.state
+            estimate = (mem.estimate.current[0], mem.estimate.current[1])  # what the controls used
+            if heard > 0:
+                out_i = decide(model, g, mem, neighbours, dt)
+                tau1, tau2, psi = out_i.tau1, out_i.tau2, out_i.psi
+                law = HYBRID_CODE if out_i.law == "hybrid" else SLIDING_CODE
+                surfaces = (out_i.z1, out_i.z2, out_i.z3, out_i.s)
+                crabs = out_i.heading.crab
+                mem = FollowerMemory(mem.state, mem.prev_psi, mem.jerk, mem.estimate,
+                                     out_i.heading.own)
+            else:  # no neighbour heard: no thrust, the vessel drifts (follower.follower_hold)
+                tau1, tau2, psi, law = 0.0, 0.0, math.nan, HOLD_CODE
+                surfaces = (0.0, 0.0, 0.0, 0.0)
+                crabs = (0.0, 0.0, 0.0)
             if hull_of[i] < 0:
-                d = derivative(model, s, out_i.tau1, out_i.tau2, _sea(sea[k, i, 0]).delta)
+                d = derivative(model, s, tau1, tau2, _sea(sea[k, i, 0]).delta)
             else:
                 d = hull_derivative_in(hulls[hull_of[i]], windages[hull_of[i]], s,
-                                       out_i.tau1 * thrust[i, 0], out_i.tau2 * thrust[i, 1],
+                                       tau1 * thrust[i, 0], tau2 * thrust[i, 1],
                                        _sea(sea[k, i, 0]))
-            mem = FollowerMemory(mem.state, mem.prev_psi, mem.jerk, mem.estimate,
-                                 out_i.heading.own)
-            qd, qdd, mem = measure(model, g, mem, out_i.tau1, out_i.tau2, d, dt, out_i.psi)
+            qd, qdd, mem = measure(model, g, mem, tau1, tau2, d, dt, psi)
             r = row[1 + i]
             r[0], r[1], r[2], r[3], r[4], r[5] = s
             r[6], r[7], r[8] = qd
             r[9], r[10], r[11] = qdd
             r[12], r[13], r[14] = mem.jerk.jerk
-            r[15], r[16], r[17], r[18] = out_i.tau1, out_i.tau2, out_i.z1, out_i.z2
-            r[19], r[20] = out_i.z3, out_i.s
-            r[21], r[22] = memory[i, 13], memory[i, 14]  # the estimate the controls used
-            r[23], r[24], r[25] = out_i.heading.crab
-            r[LAW_AT] = HYBRID_CODE if out_i.law == "hybrid" else 0.0
+            r[15], r[16] = tau1, tau2
+            r[17], r[18], r[19], r[20] = surfaces
+            r[21], r[22] = estimate
+            r[23], r[24], r[25] = crabs
+            r[LAW_AT] = law
             _store(memory[i], mem)
+        if history.shape[0] > 1:
+            history[k % history.shape[0]] = row
         if k < steps:
             for i in range(n):
                 mem = _memory(memory[i])

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from flotilla.common.formation.graph import Edge
+from flotilla.common.link.neighbours import LOST, NeighbourView
 from flotilla.common.plant.disturbance import ConstantDisturbance, NoDisturbance
 from flotilla.common.plant.hull import SeaAt
 from flotilla.common.plant.plant import Eq1Plant, HullPlant
@@ -29,6 +30,7 @@ from flotilla.common.simulation.compiled import (
     MEMORY_COLUMNS,
     MESSAGE_COLUMNS,
     SEA_COLUMNS,
+    STATUS_CODE,
     bounds_record,
     gains_record,
     hull_record,
@@ -40,11 +42,7 @@ from flotilla.common.wire.messages import LAWS, Diagnostics, StateMessage
 
 def unsupported(scenario: Scenario) -> str | None:
     """Why the compiled engine cannot run `scenario` (the reference then does), or None."""
-    if scenario.faults:
-        return "faults"
     for v in scenario.formation.followers:
-        if scenario.channels(v):
-            return "network impairments"
         if not isinstance(follower_setup(scenario, v).plant, Eq1Plant | HullPlant):
             return "a plant of its own kind"
     return None
@@ -72,6 +70,7 @@ class FleetPlan:
     slot_heading: np.ndarray
     sea: np.ndarray
     memory: np.ndarray  # each follower's memory at the start
+    links: LinkTables
 
 
 def fleet_plan(scenario: Scenario, like: tuple[Scenario, FleetPlan] | None = None) -> FleetPlan:
@@ -82,7 +81,8 @@ def fleet_plan(scenario: Scenario, like: tuple[Scenario, FleetPlan] | None = Non
     plan's time."""
     sc = scenario
     if like is not None and starts_alone_differ(sc, like[0]):
-        return replace(like[1], bounds=bounds_record(bounds_of(sc)), memory=start_memory(sc))
+        return replace(like[1], bounds=bounds_record(bounds_of(sc)), memory=start_memory(sc),
+                       links=replace(like[1].links, history=np.zeros_like(like[1].links.history)))
     followers = sc.formation.followers
     vessels = (0, *followers)
     column = {v: c for c, v in enumerate(vessels)}
@@ -126,7 +126,70 @@ def fleet_plan(scenario: Scenario, like: tuple[Scenario, FleetPlan] | None = Non
         slot_heading,
         _seas(sc, plants),
         start_memory(sc),
+        link_tables(sc, len(vessels)),
     )
+
+
+@dataclass(frozen=True)
+class LinkTables:
+    """The followers' links as the compiled loop reads them (compiled.fleet_steps)."""
+
+    edge_link: np.ndarray  # (E,) each edge's row below; -1: its follower's links are nominal
+    newest: np.ndarray  # (L, steps + 1) the step of the link's newest delivered message, or -1
+    status: np.ndarray  # (L, steps + 1) its status then (compiled.STATUS_CODE)
+    compensate: bool  # the neighbour policy's: predict every message forward by its age
+    history: np.ndarray  # (depth, vessels, MESSAGE_COLUMNS) the messages of the last steps
+
+
+def link_tables(sc: Scenario, columns: int) -> LinkTables:
+    """What each follower's links do, at every step, ahead of the run: which message of each
+    in-neighbour it holds as its newest and whether that neighbour is fresh, stale or lost.
+
+    It is the reference's own NeighbourView that says so, fed the run's send times: what an
+    impaired link does to a message (lost, delayed, duplicated, reordered) depends on when it
+    was sent alone, never on what it says. A follower whose links are all nominal has no rows:
+    it takes its in-neighbours' messages of the same step, as they are sent."""
+    steps, dt = sc.steps, sc.dt
+    edge_link: list[int] = []
+    newest: list[list[int]] = []
+    status: list[list[int]] = []
+    depth = 1  # the history kept: the current step, and as many before as a link reaches back
+    for v in sc.formation.followers:
+        in_edges = sc.formation.in_edges[v]
+        channels = sc.channels(v)
+        if not channels:
+            edge_link += [-1] * len(in_edges)
+            continue
+        view = NeighbourView(in_edges, channels, sc.network.policy, quantum=dt)
+        rows = range(len(newest), len(newest) + len(in_edges))
+        edge_link += rows
+        newest += [[] for _ in in_edges]
+        status += [[] for _ in in_edges]
+        for k in range(steps + 1):
+            now = k * dt
+            for e in in_edges:
+                view.receive(_sent(e.neighbour, k, now), now)
+            view.release(now)
+            for r, e in zip(rows, in_edges, strict=True):
+                code = STATUS_CODE[view.status(e.neighbour, now)]
+                step = view.newest_step(e.neighbour)
+                newest[r].append(step)
+                status[r].append(code)
+                if code != STATUS_CODE[LOST]:
+                    depth = max(depth, k - step + 1)
+    return LinkTables(
+        np.array(edge_link, dtype=np.int64),
+        np.array(newest, dtype=np.int64).reshape(-1, steps + 1),
+        np.array(status, dtype=np.int64).reshape(-1, steps + 1),
+        sc.network.policy.compensate,
+        np.zeros((depth, columns, MESSAGE_COLUMNS)),
+    )
+
+
+def _sent(vessel: int, step: int, t: float) -> StateMessage:
+    """A message as a link sees it: who sent it, and when."""
+    zero = (0.0, 0.0, 0.0)
+    return StateMessage(vessel, step, t, 0.0, zero, zero, zero, zero, zero, None)
 
 
 def start_memory(sc: Scenario) -> np.ndarray:
@@ -245,7 +308,8 @@ def run_plan(plan: FleetPlan, k0: int, k1: int, rows: np.ndarray) -> int:
         k0, k1, plan.dt, plan.leader, plan.models, plan.gains, plan.gains_of, plan.hulls,
         plan.windages, plan.hull_of, plan.thrust, plan.bounds, plan.edge_start,
         plan.edge_neighbour, plan.edge_weight, plan.slots, plan.slot_heading, plan.sea,
-        plan.memory, rows,
+        plan.memory, plan.links.edge_link, plan.links.newest, plan.links.status,
+        plan.links.compensate, plan.links.history, rows,
     ))
 
 
