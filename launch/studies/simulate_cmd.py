@@ -10,7 +10,6 @@ import statistics
 import time
 from collections import Counter
 from collections.abc import Iterable, Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, TypeVar
@@ -47,10 +46,9 @@ from flotilla.launch.results.merge import report
 from flotilla.launch.results.run_dir import MONTE_CARLO_FILES, RUN_FILES, add_force_argument, claim
 from flotilla.launch.results.sea_summary import current_document, plus_minus
 from flotilla.launch.results.study_figures import MONTE_CARLO_PNG, write_monte_carlo_figure
-from flotilla.launch.studies.progress import Progress
+from flotilla.launch.studies.batch_pool import MAX_JOBS, batch_runs
 
 MAX_DRAWS = 100_000  # --monte-carlo
-MAX_JOBS = 256  # --jobs: processes at once
 
 
 def add_parser(sub: Any) -> None:
@@ -262,18 +260,6 @@ def _timed(items: Iterable[_T], times: Timings, name: str) -> Iterator[_T]:
         yield item
 
 
-# draws a worker takes at a time: few enough that the progress moves, enough that a worker's
-# start (numba's cache, the leader's messages) is paid once for many
-CHUNK_DRAWS = 25
-
-
-def draw_chunks(draws: int, jobs: int) -> list[range]:
-    """The draw numbers in chunks: at least two per job (so that a slow chunk does not keep a
-    core idle at the end), at most CHUNK_DRAWS each."""
-    size = max(1, min(CHUNK_DRAWS, -(-draws // (2 * jobs))))
-    return [range(lo, min(draws, lo + size)) for lo in range(0, draws, size)]
-
-
 def run_draws(
     scenario: Scenario, plan: DrawPlan, which: range, batch: Batch
 ) -> list[dict[str, Any]]:
@@ -300,40 +286,10 @@ def run_draws(
     return [r for r in out if r is not None]
 
 
-_WORKER: tuple[Scenario, DrawPlan, Batch] | None = None  # a study's, in each of its workers
-
-
-def _worker(scenario: Scenario, plan: DrawPlan, engine: Engine) -> None:
-    """A study's worker, given the study once: its chunks share one scenario and one batch."""
-    global _WORKER
-    _WORKER = (scenario, plan, Batch(engine))
-
-
-def _worker_draws(which: range) -> list[dict[str, Any]]:
-    assert _WORKER is not None
-    return run_draws(*_WORKER[:2], which, _WORKER[2])
-
-
 def monte_carlo(scenario: Scenario, out: Path, plan: DrawPlan, jobs: int, engine: Engine) -> int:
     draws = draw_scenarios(scenario, plan)
     start = time.perf_counter()
-    chunks = draw_chunks(plan.draws, jobs)
-    results: list[dict[str, Any]] = [{}] * plan.draws
-    progress = Progress(plan.draws, "draws")
-    if jobs == 1:
-        batch = Batch(engine)
-        for which in chunks:
-            results[which.start:which.stop] = run_draws(scenario, plan, which, batch)
-            progress.advance(len(which))
-    else:
-        with ProcessPoolExecutor(max_workers=min(jobs, len(chunks)), initializer=_worker,
-                                 initargs=(scenario, plan, engine)) as pool:
-            futures = {pool.submit(_worker_draws, which): which for which in chunks}
-            for f in as_completed(futures):
-                which = futures[f]
-                results[which.start:which.stop] = f.result()
-                progress.advance(len(which))
-    progress.close()
+    results = batch_runs(run_draws, (scenario, plan), plan.draws, jobs, engine, "draws")
     wall = time.perf_counter() - start
     settles = [r["settle_time_s"] for r in results if r["converged"]]
     rate = len(settles) / plan.draws
