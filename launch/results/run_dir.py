@@ -41,7 +41,7 @@ RUN_FILES = (
 # and recording.rrd if it makes one; an export of the results it replaces would be stale
 MERGE_FILES = (METRICS_JSON, TRAJECTORY_CSV, *FIGURES, RUN_MCAP)
 MONTE_CARLO_FILES = ("monte_carlo.json", "monte_carlo.png")
-SWEEP_FILES = ("sweep.csv", "sweep.json", "sweep.md")
+SWEEP_FILES = ("sweep.csv", "sweep.json", "sweep.md", "sweep.png")
 VESSELS = "vessels"
 # what the vessels, the observer and the launcher write in DIR/vessels: logs, figures, stderr
 _VESSEL_FILE = re.compile(r"(\d+\.(msgs|json)|[\w.-]+\.stderr|viewer\.log)(\.partial)?")

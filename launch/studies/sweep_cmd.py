@@ -1,5 +1,10 @@
-"""`flotilla sweep`: the formation under a grid of network conditions and currents, in
-parallel."""
+"""`flotilla sweep`: the formation under a grid of network conditions and currents, on every core.
+
+The grid's conditions run on the batch engine (launch.studies.batch_pool), as a Monte Carlo's
+draws do: compiled where the compiled engine models a condition, interpreted elsewhere, each
+condition its own `simulate` run. `--engine lockstep` runs a `flotilla run` fleet of processes
+per condition instead.
+"""
 
 from __future__ import annotations
 
@@ -12,7 +17,8 @@ import subprocess
 import sys
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+from collections import Counter
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -20,13 +26,16 @@ from typing import Any
 from flotilla.agents import atomic_file
 from flotilla.common.scenario.bounds import FIELDS, SEED
 from flotilla.common.scenario.scenario import Scenario, with_network
+from flotilla.common.simulation.batch import Batch
 from flotilla.launch.errors import UsageError
 from flotilla.launch.inputs.flags import count
 from flotilla.launch.inputs.scenario_file import load_scenario, resolve
 from flotilla.launch.inputs.sea_flags import check_sea, in_current
-from flotilla.launch.results.files import run_metrics, simulated_track
+from flotilla.launch.results.files import run_metrics
 from flotilla.launch.results.run_dir import SWEEP_FILES, add_force_argument, claim
-from flotilla.launch.studies.simulate_cmd import MAX_JOBS
+from flotilla.launch.results.study_figures import SWEEP_PNG, write_sweep_figure
+from flotilla.launch.studies.batch_pool import MAX_JOBS, batch_runs
+from flotilla.launch.studies.progress import Progress
 
 
 @dataclass(frozen=True)
@@ -46,6 +55,7 @@ class Outcome:
     final_error_m: float
     max_error_m: float
     converged: bool
+    engine: str  # what ran it: compiled, scalar (interpreted) or lockstep (Batch.last_engine)
 
 
 def add_parser(sub: Any) -> None:
@@ -54,7 +64,8 @@ def add_parser(sub: Any) -> None:
         help="run the formation over a grid of network conditions and currents",
         description="Run the scenario under every combination of delay, loss, jitter, "
         "compensation and current (lockstep semantics, deterministic, in parallel up to the "
-        "cores) and print and write a table: settle time, final and maximum error, converged.",
+        "cores) and print and write a table (settle time, final and maximum error, converged) "
+        "and its heat map, DIR/sweep.png.",
     )
     p.add_argument("scenario", help="scenario file, or the name of a bundled one")
     p.add_argument("--delay", default="0", metavar="MS,...", help="delays, ms (default 0)")
@@ -92,11 +103,12 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument(
         "--engine",
-        choices=("simulate", "lockstep"),
-        default="simulate",
-        help="simulate: the in-process reference with the same per-link "
-        "impairments (equal to lockstep, tested); lockstep: one `flotilla run` "
-        "fleet of processes per condition (default simulate)",
+        choices=("compiled", "scalar", "lockstep"),
+        default="compiled",
+        help="compiled: each condition as `flotilla simulate` runs it, many at a time, "
+        "compiled where the compiled engine models it (the default); scalar: interpreted, one "
+        "vessel step at a time, as a vessel process runs it (the same numbers); lockstep: one "
+        "`flotilla run` fleet of processes per condition (equal to simulate, tested)",
     )
     p.add_argument(
         "--out", type=Path, default=None, help="output directory (default runs/NAME-sweep)"
@@ -144,12 +156,35 @@ def _switches(text: str) -> list[bool]:
     return out
 
 
-def _simulate(args: tuple[Scenario, Condition, int]) -> Outcome:
-    scenario, c, seed = args
+def condition_scenario(scenario: Scenario, c: Condition, seed: int) -> Scenario:
+    """The scenario under condition `c`: what `flotilla simulate` makes of it with the flags
+    --delay, --jitter, --loss, --compensate, --net-seed and --current."""
     sc = with_network(scenario, c.delay_ms, c.jitter_ms, c.loss, c.compensate, seed)
-    sc = in_current(sc, c.current_m_s, c.towards_deg)
-    m = run_metrics(sc, simulated_track(sc))
-    return Outcome(c, m.settle_time_s, m.final_error_m, m.max_error_m, m.converged)
+    return in_current(sc, c.current_m_s, c.towards_deg)
+
+
+def run_conditions(
+    scenario: Scenario, grid: list[Condition], seed: int, which: range, batch: Batch
+) -> list[Outcome]:
+    """The outcomes of conditions `which` of the grid, one after another on `batch`."""
+    out = []
+    for c in (grid[i] for i in which):
+        sc = condition_scenario(scenario, c, seed)
+        m = run_metrics(sc, batch.track(sc))
+        out.append(Outcome(c, m.settle_time_s, m.final_error_m, m.max_error_m, m.converged,
+                           batch.last_engine))
+    return out
+
+
+def _lockstep_all(path: Path, grid: list[Condition], seed: int, jobs: int) -> list[Outcome]:
+    """Every condition as a fleet of processes, `jobs` fleets at a time."""
+    progress = Progress(len(grid), "conditions")
+    with tempfile.TemporaryDirectory() as tmp, ThreadPoolExecutor(max_workers=jobs) as pool:
+        futures = [pool.submit(_lockstep, path, c, seed, Path(tmp)) for c in grid]
+        for _ in as_completed(futures):
+            progress.advance(1)
+    progress.close()
+    return [f.result() for f in futures]
 
 
 def _lockstep(path: Path, c: Condition, seed: int, tmp: Path) -> Outcome:
@@ -194,6 +229,7 @@ def _lockstep(path: Path, c: Condition, seed: int, tmp: Path) -> Outcome:
         doc["final_error_m"] or inf,
         doc["max_error_m"] or inf,
         doc["converged"],
+        "lockstep",
     )
 
 
@@ -217,21 +253,27 @@ def run(args: argparse.Namespace) -> int:
     claim(out, SWEEP_FILES, args.force)
     start = time.perf_counter()
     jobs = min(args.jobs, len(grid))
-    if args.engine == "simulate":
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            outcomes = list(pool.map(_simulate, [(scenario, c, args.seed) for c in grid]))
+    if args.engine == "lockstep":
+        outcomes = _lockstep_all(resolve(args.scenario), grid, args.seed, jobs)
     else:
-        path = resolve(args.scenario)
-        with tempfile.TemporaryDirectory() as tmp, ThreadPoolExecutor(max_workers=jobs) as pool:
-            outcomes = list(pool.map(lambda c: _lockstep(path, c, args.seed, Path(tmp)), grid))
+        outcomes = batch_runs(run_conditions, (scenario, grid, args.seed), len(grid), jobs,
+                              args.engine, "conditions")
     wall = time.perf_counter() - start
     table = markdown_table(outcomes)
     print(table)
-    print(f"{len(grid)} conditions in {wall:.1f} s ({args.engine}, {jobs} at a time)")
-    _write(out, scenario, outcomes, args)
+    print(f"{len(grid)} conditions in {wall:.1f} s, {jobs} at a time ({engines_text(outcomes)})")
+    doc = _write(out, scenario, outcomes, args, wall)
     atomic_file.write_text(out / "sweep.md", table + "\n")
-    print(f"wrote {out / 'sweep.csv'}, {out / 'sweep.json'} and {out / 'sweep.md'}")
+    write_sweep_figure(doc, out / SWEEP_PNG)
+    print(f"wrote {out / 'sweep.csv'}, {out / 'sweep.json'}, {out / 'sweep.md'} and "
+          f"{out / SWEEP_PNG}")
     return 0
+
+
+def engines_text(outcomes: list[Outcome]) -> str:
+    """Which engines ran the conditions: "3 compiled, 9 scalar"."""
+    ran = Counter(o.engine for o in outcomes)
+    return ", ".join(f"{n} {engine}" for engine, n in sorted(ran.items()))
 
 
 def _mm(x: float | None) -> str:
@@ -243,8 +285,8 @@ def _mm(x: float | None) -> str:
 def markdown_table(outcomes: list[Outcome]) -> str:
     lines = [
         "| delay (ms) | loss | jitter (ms) | compensation | current (m/s) | towards (deg) "
-        "| settle (s) | final (mm) | max (m) | converged |",
-        "|---:|---:|---:|:---:|---:|---:|---:|---:|---:|:---:|",
+        "| settle (s) | final (mm) | max (m) | converged | engine |",
+        "|---:|---:|---:|:---:|---:|---:|---:|---:|---:|:---:|:---|",
     ]
     for o in outcomes:
         c = o.condition
@@ -253,7 +295,7 @@ def markdown_table(outcomes: list[Outcome]) -> str:
             f"| {c.delay_ms:g} | {c.loss:.0%} | {c.jitter_ms:g} | "
             f"{'on' if c.compensate else 'off'} | {c.current_m_s:g} | {c.towards_deg:g} | "
             f"{settle} | {_mm(o.final_error_m)} | {o.max_error_m:.2f} | "
-            f"{'yes' if o.converged else 'no'} |"
+            f"{'yes' if o.converged else 'no'} | {o.engine} |"
         )
     return "\n".join(lines)
 
@@ -268,24 +310,23 @@ COLUMNS = (*(f.name for f in fields(Condition)),
 
 
 def _write(
-    out: Path, scenario: Scenario, outcomes: list[Outcome], args: argparse.Namespace
-) -> None:
+    out: Path, scenario: Scenario, outcomes: list[Outcome], args: argparse.Namespace,
+    wall: float,
+) -> dict[str, Any]:
+    """sweep.csv and sweep.json; sweep.json's document, which the figure is drawn from."""
     with atomic_file.writing(out / "sweep.csv") as partial, partial.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(COLUMNS)
         for o in outcomes:
             row = _row(o)
             w.writerow([row[k] for k in COLUMNS])
-    atomic_file.write_text(
-        out / "sweep.json",
-        json.dumps(
-            {
-                "scenario": scenario.name,
-                "engine": args.engine,
-                "seed": args.seed,
-                "conditions": [_row(o) for o in outcomes],
-            },
-            indent=2,
-        )
-        + "\n",
-    )
+    doc = {
+        "scenario": scenario.name,
+        "engine": args.engine,  # asked for; each condition says what ran it
+        "seed": args.seed,
+        "tolerance_m": scenario.metrics.tolerance_m,
+        "wall_time_s": wall,
+        "conditions": [_row(o) for o in outcomes],
+    }
+    atomic_file.write_text(out / "sweep.json", json.dumps(doc, indent=2) + "\n")
+    return doc
