@@ -55,7 +55,7 @@ class Outcome:
     final_error_m: float
     max_error_m: float
     converged: bool
-    engine: str  # what ran it: compiled, scalar (interpreted) or lockstep (Batch.last_engine)
+    engine: str  # what ran it: compiled or scalar (Batch.last_engine), or lockstep
 
 
 def add_parser(sub: Any) -> None:
