@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -87,29 +88,48 @@ class LogRead:
 
 def read_log_checked(out: Path, vessel: int) -> LogRead:
     """The messages of a vessel's log and, per reason, how many records were left out."""
-    path = log_path(out, vessel)
     read = LogRead([])
+    for part in read_log_blocks(out, vessel):
+        read.messages += part.messages
+        read.bad.update(part.bad)
+    return read
+
+
+READ_BLOCK = 10_000  # messages decoded at a time: some 20 MB of message objects
+
+
+def read_log_blocks(out: Path, vessel: int, block: int = READ_BLOCK) -> Iterator[LogRead]:
+    """The vessel's log as read_log_checked reads it, `block` messages at a time, each with the
+    records left out since the one before: a long log is never held whole, as bytes or as
+    messages (msgpack refuses to be fed more than 100 MiB at once: an hour of realtime)."""
     try:
-        data = path.read_bytes()
+        f = log_path(out, vessel).open("rb")
     except FileNotFoundError:
-        return read
-    unpacker = msgpack.Unpacker(raw=False)
-    unpacker.feed(data)
-    while True:
-        try:
-            item = unpacker.unpack()
-        except msgpack.OutOfData:
-            if unpacker.tell() != len(data):
-                read.bad[CUT_SHORT] += 1
-            return read
-        except (ValueError, msgpack.UnpackException):  # FormatError, StackError, ExtraData
-            # a msgpack stream cannot be re-synchronised after a bad byte
-            read.bad[UNREADABLE] += 1
-            return read
-        try:
-            read.messages.append(decode(item))
-        except (MessageError, ValueError, TypeError, OverflowError):
-            read.bad[NOT_A_MESSAGE] += 1
+        return
+    with f:
+        unpacker = msgpack.Unpacker(f, raw=False)
+        read, whole = LogRead([]), 0
+        while True:
+            try:
+                item = unpacker.unpack()
+            except msgpack.OutOfData:
+                if whole != f.tell():
+                    read.bad[CUT_SHORT] += 1
+                break
+            except (ValueError, msgpack.UnpackException):  # FormatError, StackError, ExtraData
+                # a msgpack stream cannot be re-synchronised after a bad byte
+                read.bad[UNREADABLE] += 1
+                break
+            whole = unpacker.tell()
+            try:
+                read.messages.append(decode(item))
+            except (MessageError, ValueError, TypeError, OverflowError):
+                read.bad[NOT_A_MESSAGE] += 1
+            if len(read.messages) >= block:
+                yield read
+                read = LogRead([])
+        if read.messages or read.bad:
+            yield read
 
 
 def write_stats(out: Path, vessel: int, stats: dict[str, Any]) -> None:

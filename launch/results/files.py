@@ -16,12 +16,14 @@ from flotilla.agents import atomic_file
 from flotilla.common.results.metrics import FleetMetrics, as_track, fleet_metrics
 from flotilla.common.results.proximity import ClosestApproach, closest_approach
 from flotilla.common.results.record import (
+    BLOCK_MESSAGES,
     DIAGNOSTICS,
     LAW_CODE,
     NO_LAW,
     Columns,
     RecordBuilder,
     RunRecord,
+    Runtime,
     Track,
     merge_tracks,
     messages,
@@ -61,6 +63,20 @@ _LAW = COLUMNS.index("law")
 def write_trajectory(path: Path, rows: RunRecord | Iterable[StateMessage]) -> None:
     with TrajectoryWriter(path) as w:
         w.write(rows if isinstance(rows, RunRecord) else record_of(rows))
+
+
+def step_blocks(record: RunRecord, block_messages: int = BLOCK_MESSAGES) -> Iterator[RunRecord]:
+    """The record as views of consecutive steps, about `block_messages` messages each: the
+    blocks a simulation's records come in (common.results.record.record_blocks), so that a
+    whole record is written as a simulation's is."""
+    tr, rt = record.track, record.runtime
+    n = max(1, block_messages // max(1, len(tr.vessels)))
+    for lo in range(0, len(tr.steps), n):
+        s = slice(lo, lo + n)
+        track = Track(tr.vessels, tr.steps[s], tr.present[s], tr.t[s], tr.pose[s])
+        runtime = None if rt is None else Runtime(rt.links, rt.deadline_misses[s],
+                                                  rt.link_age_s[s])
+        yield RunRecord(track, record.nu[s], record.diagnostics[s], record.law[s], runtime)
 
 
 class TrajectoryWriter:

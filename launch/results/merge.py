@@ -7,27 +7,45 @@ import argparse
 import math
 import sys
 from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
-from flotilla.agents.vessel_log import read_log_checked, read_stats, stats_path
+import numpy as np
+
+from flotilla.agents.vessel_log import read_log_blocks, read_stats, stats_path
 from flotilla.common.formation.graph import LEADER
-from flotilla.common.results.record import RecordBuilder, RunRecord, merge
+from flotilla.common.results.record import (
+    DIAGNOSTICS,
+    NO_LAW,
+    RunRecord,
+    Track,
+    message_columns,
+)
 from flotilla.common.scenario.scenario import Scenario
+from flotilla.common.wire.messages import StateMessage
 from flotilla.launch.errors import UsageError
 from flotilla.launch.inputs.network_flags import add_network_arguments, apply_network_arguments
 from flotilla.launch.inputs.scenario_file import keep_with_run, load_scenario
 from flotilla.launch.inputs.sea_flags import add_sea_arguments, apply_sea_arguments
 from flotilla.launch.results.bad_rows import UNUSABLE_STATS, screen, usable_stats
 from flotilla.launch.results.files import (
+    TrajectoryWriter,
     metrics_document,
     run_approach,
     run_metrics,
+    step_blocks,
     summary_table,
     write_metrics,
-    write_trajectory,
 )
-from flotilla.launch.results.run_dir import MERGE_FILES, RECORDING_RRD, add_force_argument, claim
+from flotilla.launch.results.run_dir import (
+    MERGE_FILES,
+    RECORDING_RRD,
+    TRAJECTORY_CSV,
+    add_force_argument,
+    claim,
+)
 
 MISSES_WARN = 0.01  # realtime: the summary warns above this share of missed deadlines
 RECORDING = RECORDING_RRD
@@ -63,37 +81,19 @@ def merge_run(
     vessels' logs; None if there are none. A vessel's rows that cannot be of this run are left
     out, counted per vessel and reason on stderr and in metrics.json's `bad_rows`. `partial`:
     the run was stopped, so it is not converged whatever its errors."""
-    vessels = scenario.formation.vessels
-    builder = RecordBuilder(vessels)
-    blocks: list[RunRecord] = []
-    last_sent = -math.inf
-    stats: dict[int, dict[str, Any]] = {}
-    bad: dict[int, Counter[str]] = {}
-    for v in vessels:
-        # a vessel's log at a time: its messages are turned into columns, then dropped
-        read = read_log_checked(out, v)
-        mine, bad[v] = screen(scenario, v, read.messages)
-        bad[v].update(read.bad)
-        if mine:
-            last_sent = max(last_sent, max(m.sent_wall for m in mine))
-            builder.add(mine)
-            blocks.append(builder.take())
-        s = read_stats(out, v)
-        if s is not None and usable_stats(s):
-            stats[v] = s
-        elif stats_path(out, v).exists():
-            bad[v][UNUSABLE_STATS] += 1
-    bad_rows = {str(v): {"total": sum(c.values()), **c} for v, c in bad.items() if c}
+    logs = gather_logs(scenario, out)
+    bad_rows = {str(v): {"total": sum(c.values()), **c} for v, c in logs.bad.items() if c}
     for name, c in bad_rows.items():
         reasons = ", ".join(f"{n} {why}" for why, n in c.items() if why != "total")
         print(f"merge: vessel {name}: left out {c['total']} bad rows ({reasons})", file=sys.stderr)
-    if not blocks:
+    record = logs.columns.record()
+    if record is None:
         return None
-    record = merge(blocks)
+    stats, last_sent = logs.stats, logs.last_sent
     clock = clock or next((s["clock"] for s in stats.values()), "lockstep")
     # the metrics last: a run killed while merging has no metrics.json (trajectory.csv and
     # recording.rrd are renamed into place whole, agents.atomic_file)
-    write_trajectory(out / "trajectory.csv", record)
+    write_record(out, scenario, record, recording)
     counts = dict(zip(record.vessels, record.present.sum(axis=0).tolist(), strict=True))
     complete = all(n == scenario.steps + 1 for n in counts.values())
     firsts = [s["first_step_wall"] for s in stats.values() if s.get("first_step_wall")]
@@ -135,14 +135,108 @@ def merge_run(
     )
     if partial or not complete:
         doc["converged"] = False
-    if recording:
-        from flotilla.observer.rerun_log import close_recording, open_recording
-
-        logger = open_recording(scenario, out / RECORDING)
-        logger.log(record)
-        close_recording(logger)
     write_metrics(out / "metrics.json", doc)
     return doc
+
+
+class RunColumns:
+    """A run as arrays [step, vessel] of every step of the scenario, allocated before the first
+    log is read and filled a vessel's messages at a time: what a merge holds is these arrays
+    (some 150 bytes a message) and one block of one vessel's messages, never every vessel's
+    messages, nor a copy of the run per vessel."""
+
+    def __init__(self, vessels: Sequence[int], steps: int) -> None:
+        self.vessels = tuple(sorted(vessels))
+        self.column = {v: c for c, v in enumerate(self.vessels)}
+        shape = (steps + 1, len(self.vessels))
+        self.present = np.zeros(shape, dtype=bool)
+        self.t = np.full(shape, np.nan)
+        self.pose = np.full((*shape, 3), np.nan)
+        self.nu = np.full((*shape, 3), np.nan)
+        self.diagnostics = np.full((*shape, len(DIAGNOSTICS)), np.nan)
+        self.law = np.full(shape, NO_LAW, dtype=np.int8)
+
+    def fill(self, vessel: int, msgs: Sequence[StateMessage]) -> None:
+        """Put messages of `vessel`, of steps 0 .. steps, in its column. A step given again
+        replaces the one before (a resumed vessel re-sends the steps after its last flush)."""
+        m = message_columns(msgs)
+        # of each step the last given: its first in the reversed order
+        _, first = np.unique(m.step[::-1], return_index=True)
+        last = len(m.step) - 1 - first
+        r, c = m.step[last], self.column[vessel]
+        self.present[r, c] = True
+        self.t[r, c] = m.t[last]
+        self.pose[r, c] = m.pose[last]
+        self.nu[r, c] = m.nu[last]
+        self.diagnostics[r, c] = m.diagnostics[last]
+        self.law[r, c] = m.law[last]
+
+    def record(self) -> RunRecord | None:
+        """The record of the steps some vessel gave (a view of the arrays unless a step in
+        between is missing from every log); None if no vessel gave any."""
+        rows = np.flatnonzero(self.present.any(axis=1))
+        if len(rows) == 0:
+            return None
+        lo, hi = int(rows[0]), int(rows[-1]) + 1
+        pick: slice | np.ndarray = slice(lo, hi) if hi - lo == len(rows) else rows
+        steps = np.arange(len(self.present), dtype=np.int64)[pick]
+        track = Track(self.vessels, steps, self.present[pick], self.t[pick], self.pose[pick])
+        return RunRecord(track, self.nu[pick], self.diagnostics[pick], self.law[pick])
+
+
+@dataclass
+class GatheredLogs:
+    """Every vessel's log and figures of a run, as a merge reads them."""
+
+    columns: RunColumns
+    bad: dict[int, Counter[str]] = field(default_factory=dict)  # rows left out, per reason
+    stats: dict[int, dict[str, Any]] = field(default_factory=dict)  # the usable figures
+    last_sent: float = -math.inf  # the wall time of the last message kept
+
+
+def gather_logs(scenario: Scenario, out: Path) -> GatheredLogs:
+    """Read DIR/vessels/<id>.msgs and .json of every vessel of the scenario, a block of one
+    vessel's messages at a time, into one RunColumns."""
+    vessels = scenario.formation.vessels
+    logs = GatheredLogs(RunColumns(vessels, scenario.steps))
+    for v in vessels:
+        # the rows screened out first, then the records unread, as one counter per vessel
+        screened: Counter[str] = Counter()
+        unread: Counter[str] = Counter()
+        for part in read_log_blocks(out, v):
+            mine, bad = screen(scenario, v, part.messages)
+            screened.update(bad)
+            unread.update(part.bad)
+            if mine:
+                logs.last_sent = max(logs.last_sent, max(m.sent_wall for m in mine))
+                logs.columns.fill(v, mine)
+        logs.bad[v] = screened + unread
+        s = read_stats(out, v)
+        if s is not None and usable_stats(s):
+            logs.stats[v] = s
+        elif stats_path(out, v).exists():
+            logs.bad[v][UNUSABLE_STATS] += 1
+    return logs
+
+
+def write_record(out: Path, scenario: Scenario, record: RunRecord, recording: bool) -> None:
+    """trajectory.csv, and with `recording` recording.rrd, from the record a block of steps at
+    a time, as `simulate` writes them: the text and Rerun columns of a block are all that is
+    made at once."""
+    logger = None
+    if recording:
+        from flotilla.observer.rerun_log import open_recording
+
+        logger = open_recording(scenario, out / RECORDING)
+    with TrajectoryWriter(out / TRAJECTORY_CSV) as csv_out:
+        for block in step_blocks(record):
+            csv_out.write(block)
+            if logger is not None:
+                logger.log(block)
+    if logger is not None:
+        from flotilla.observer.rerun_log import close_recording
+
+        close_recording(logger)
 
 
 def rejection_lines(doc: dict[str, Any]) -> list[str]:
