@@ -72,7 +72,9 @@ def measure(argv: list[str]) -> dict[str, Any]:
     lines = r.stdout.strip().splitlines()
     if r.returncode != 0 or not lines:
         raise RuntimeError(f"flotilla {' '.join(argv)}: exit {r.returncode}: {r.stderr[-2000:]}")
-    return json.loads(lines[-1])  # type: ignore[no-any-return]
+    out: dict[str, Any] = json.loads(lines[-1])
+    out["why"] = (r.stderr.strip().splitlines() or [""])[-1]  # of a run that failed
+    return out
 
 
 def size(followers: int, duration: float, clock: str, tmp: Path) -> dict[str, Any]:
@@ -113,7 +115,7 @@ def main() -> None:
                 f"{run['peak_mb']:8.0f} {'-' if before is None else f'{before:.0f}':>14} | "
                 f"{run['peak_mb'] / sim['peak_mb']:5.2f} | {run['peak_mb'] / (n + 1):9.2f} | "
                 f"{run['wall_s']:7.0f}s"
-                + ("" if run["rc"] in (0, 1) else f"  (run exit {run['rc']})"),
+                + ("" if run["rc"] in (0, 1) else f"  (run exit {run['rc']}: {run['why']})"),
                 flush=True,
             )
     print("ratio: the launcher's peak over simulate's; before results: the launcher's peak "

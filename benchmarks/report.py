@@ -31,6 +31,7 @@ BENCHES: dict[str, tuple[list[str], str]] = {
     "latency": (["bench_latency.py"], "one hop of a state message against bare Zenoh"),
     "scale": (["bench_scale.py"], "realtime fleets of 4 to 100 followers, one process each"),
     "results": (["bench_results.py"], "`simulate` with its results at 20, 100, 1,000 followers"),
+    "memory": (["bench_memory.py"], "the launcher's peak memory after a run, against `simulate`'s"),
     "observer": (["bench_observer.py", "--minutes", "2"], "the observer's cost per message"),
     "soak": (["bench_soak.py"], "ten minutes of realtime: memory and recording over time"),
     "netfaults": (["bench_netfaults.py"], "real network faults between hosts (root: namespaces)"),

@@ -14,7 +14,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from flotilla.agents.vessel_log import read_log_blocks, read_stats, stats_path
+from flotilla.agents.vessel_log import READ_BLOCK, read_log_blocks, read_stats, stats_path
 from flotilla.common.formation.graph import LEADER
 from flotilla.common.results.record import (
     DIAGNOSTICS,
@@ -194,16 +194,16 @@ class GatheredLogs:
     last_sent: float = -math.inf  # the wall time of the last message kept
 
 
-def gather_logs(scenario: Scenario, out: Path) -> GatheredLogs:
-    """Read DIR/vessels/<id>.msgs and .json of every vessel of the scenario, a block of one
-    vessel's messages at a time, into one RunColumns."""
+def gather_logs(scenario: Scenario, out: Path, block: int = READ_BLOCK) -> GatheredLogs:
+    """Read DIR/vessels/<id>.msgs and .json of every vessel of the scenario, `block` messages
+    of one vessel at a time, into one RunColumns."""
     vessels = scenario.formation.vessels
     logs = GatheredLogs(RunColumns(vessels, scenario.steps))
     for v in vessels:
         # the rows screened out first, then the records unread, as one counter per vessel
         screened: Counter[str] = Counter()
         unread: Counter[str] = Counter()
-        for part in read_log_blocks(out, v):
+        for part in read_log_blocks(out, v, block):
             mine, bad = screen(scenario, v, part.messages)
             screened.update(bad)
             unread.update(part.bad)
