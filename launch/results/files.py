@@ -113,7 +113,9 @@ class TrajectoryWriter:
 
 
 _EOL = "\r\n"
-_BLOCK_ROWS = 1 << 16
+# rows turned into text, or read back from it, at a time: their strings (some 2 kB a row)
+# are what a block costs, so 8,192 rows hold some 16 MB whatever the run (65,536: 130 MB)
+_BLOCK_ROWS = 1 << 13
 _NO_DIAGNOSTICS = "," * (len(COLUMNS) - 9)
 
 
