@@ -97,8 +97,12 @@ def test_a_built_wheel_installs_and_runs_in_a_fresh_venv(tmp_path: Path) -> None
         cwd=tmp_path, capture_output=True, text=True, timeout=60,
     )
     assert where.stdout.strip().startswith(str(venv)), (where.stdout, where.stderr)
+    # the interpreted engine: numba keys its cache by the source file's path, so the compiled
+    # one would compile the kernel afresh here (half a minute of a loaded core), and it is the
+    # same package's code either way
     sim = subprocess.run(
-        [str(fresh), "-m", "flotilla.launch", "simulate", "paper", "--out", str(tmp_path / "p")],
+        [str(fresh), "-m", "flotilla.launch", "simulate", "paper", "--engine", "scalar",
+         "--out", str(tmp_path / "p")],
         cwd=tmp_path, capture_output=True, text=True, timeout=240,
     )
     assert sim.returncode == 0, sim.stderr
