@@ -53,13 +53,14 @@ def edge_series(
     for e in formation.edges:
         i, j = col[e.follower], col[e.neighbour]
         both = track.present[:, i] & track.present[:, j]
-        t = track.t[both, i]
+        kept: slice | np.ndarray = slice(None) if both.all() else both  # views, not copies
+        t = track.t[kept, i]
         offset = (
             np.asarray(e.offset)
             if schedule is None or schedule.static
             else schedule.offsets_at(e.follower, e.neighbour, t)
         )
-        position, heading = edge_errors(track.pose[both, i] - track.pose[both, j] - offset)
+        position, heading = edge_errors(track.pose[kept, i] - track.pose[kept, j] - offset)
         out.append(EdgeSeries(e.name, t, position, heading))
     return out
 

@@ -348,10 +348,8 @@ def record_of_rows(plan: FleetPlan, k0: int, rows: np.ndarray) -> RunRecord:
 def track_of_rows(plan: FleetPlan, k0: int, rows: np.ndarray, ordered: bool = False) -> Track:
     """Where every vessel was at steps k0, k0 + 1, ... (rows already in vessel order if
     `ordered`)."""
-    if not ordered:
-        rows = rows[:, np.argsort(plan.vessels)]
+    pose = rows[:, :, 0:3] if ordered else rows[:, np.argsort(plan.vessels), 0:3]
     n, nv = rows.shape[0], rows.shape[1]
     steps = np.arange(k0, k0 + n, dtype=np.int64)
     t = np.repeat((steps * plan.dt)[:, None], nv, axis=1)
-    return Track(tuple(sorted(plan.vessels)), steps, np.ones((n, nv), dtype=bool), t,
-                 rows[:, :, 0:3])
+    return Track(tuple(sorted(plan.vessels)), steps, np.ones((n, nv), dtype=bool), t, pose)
