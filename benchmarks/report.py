@@ -30,6 +30,7 @@ BENCHES: dict[str, tuple[list[str], str]] = {
     "processes": (["bench_processes.py"], "lockstep against `simulate`, in the same run"),
     "latency": (["bench_latency.py"], "one hop of a state message against bare Zenoh"),
     "scale": (["bench_scale.py"], "realtime fleets of 4 to 100 followers, one process each"),
+    "floor": (["bench_floor.py"], "a vessel process's CPU per step against bare Zenoh's"),
     "results": (["bench_results.py"], "`simulate` with its results at 20, 100, 1,000 followers"),
     "memory": (["bench_memory.py"], "the launcher's peak memory after a run, against `simulate`'s"),
     "observer": (["bench_observer.py", "--minutes", "2"], "the observer's cost per message"),
