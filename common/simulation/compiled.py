@@ -24,7 +24,7 @@ import math
 from collections import namedtuple
 from collections.abc import Callable
 from dataclasses import fields
-from functools import cache
+from functools import cache, lru_cache
 from typing import Any
 
 import numpy as np
@@ -284,9 +284,32 @@ def _store(row: np.ndarray, mem: FollowerMemory) -> None:
     row[17], row[18] = mem.own_heading
 
 
+def run_fleet_steps(*args: Any) -> int:
+    """fleet_steps(*args) compiled, called without numba's dispatch where it can be: typing
+    the call's tuples of records (gains, hulls, windages, bounds) is a millisecond a call, a
+    tenth of a paper draw's, and a batch's draws pass the same records again and again."""
+    steps = compiled_fleet_steps()
+    signature = tuple(
+        _tuple_type(tuple(map(type, a)), a) if isinstance(a, tuple) else steps.typeof_pyval(a)
+        for a in args
+    )
+    compiled = steps.overloads.get(signature)
+    if compiled is None:  # the first call of these types: numba compiles or loads them
+        return int(steps(*args))
+    return int(compiled.entry_point(*args))
+
+
+@lru_cache(maxsize=1024)
+def _tuple_type(classes: tuple[type, ...], t: tuple[Any, ...]) -> Any:
+    """The numba type of a tuple of records, by its value and its items' classes (tuples
+    compare equal whatever their class): equal ones have the same type."""
+    return compiled_fleet_steps().typeof_pyval(t)
+
+
 @cache
-def compiled_fleet_steps() -> Callable[..., int]:
-    """fleet_steps compiled: once a process, from numba's cache where it holds this kernel."""
+def compiled_fleet_steps() -> Any:
+    """fleet_steps compiled (a numba dispatcher): once a process, from numba's cache where it
+    holds this kernel."""
     import numba
     from numba.extending import overload, register_jitable
 
@@ -298,7 +321,7 @@ def compiled_fleet_steps() -> Callable[..., int]:
         register_jitable(f)
     for f in (_memory, _store, _sea):
         register_jitable(f)
-    return numba.njit(cache=bool(base))(fleet_steps)  # type: ignore[no-any-return]
+    return numba.njit(cache=bool(base))(fleet_steps)
 
 
 def _remainder(x: float, y: float) -> Callable[[float, float], float]:

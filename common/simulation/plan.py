@@ -302,15 +302,15 @@ def compiled_blocks(
 def run_plan(plan: FleetPlan, k0: int, k1: int, rows: np.ndarray) -> int:
     """Steps k0 .. k1 - 1 of `plan`, compiled, into `rows` (its memory moved on): -1, or the
     step at which the run left the plausibility bounds."""
-    from flotilla.common.simulation.compiled import compiled_fleet_steps
+    from flotilla.common.simulation.compiled import run_fleet_steps
 
-    return int(compiled_fleet_steps()(
+    return run_fleet_steps(
         k0, k1, plan.dt, plan.leader, plan.models, plan.gains, plan.gains_of, plan.hulls,
         plan.windages, plan.hull_of, plan.thrust, plan.bounds, plan.edge_start,
         plan.edge_neighbour, plan.edge_weight, plan.slots, plan.slot_heading, plan.sea,
         plan.memory, plan.links.edge_link, plan.links.newest, plan.links.status,
         plan.links.compensate, plan.links.history, rows,
-    ))
+    )
 
 
 def messages_of(plan: FleetPlan, k0: int, rows: np.ndarray) -> Iterator[Mapping[int, StateMessage]]:
