@@ -183,6 +183,9 @@ CLI_CASES: list[tuple[str, str, Any, str]] = [
     ("paper", "controller.k1", 1e308, "controller.k1: 1e+308 is out of range"),
     ("paper", "metrics.final_window_s", 60.0, "metrics.final_window_s: 60 s is longer than"),
     ("paper", "name", "../outside", "name: '../outside' is not a plain name"),
+    # a surge limit too small for the paper ship's cruise speed: the hull it makes cannot be
+    ("paper", "controller.tau1_max", 0.01, "controller: tau1_max = 0.01, tau2_max = 2 make "
+     "[model] a vessel that cannot be: hull 'paper': cruise_speed_m_s = 0.875 exceeds the top"),
 ]
 
 

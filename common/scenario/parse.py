@@ -141,7 +141,13 @@ def parse_scenario(
     leader = _parse_leader(top.table("leader"))
     types = parse_vessel_types(top.raw("vessel_types", {}))
     type_gains = _parse_type_gains(controller, gains, types, dt)
-    default_type = model_vessel(model, gains.tau1_max, gains.tau2_max)
+    try:
+        default_type = model_vessel(model, gains.tau1_max, gains.tau2_max)
+    except ValueError as exc:  # the [model] vessel with these limits is no vessel (hull.py)
+        raise ScenarioError(
+            "controller", f"tau1_max = {gains.tau1_max:g}, tau2_max = {gains.tau2_max:g} make "
+            f"[model] a vessel that cannot be: {exc}"
+        ) from None
     sea = Sea(
         parse_current(top.table("current", optional=True)),
         parse_wind(top.table("wind", optional=True)),
