@@ -171,9 +171,10 @@ def fleet(followers: int, tmp: Path, *flags: str) -> dict[str, Any]:
         name = "paper"
     else:
         name = str(tmp / f"tree-{followers}.toml")
+        # --force: the secure run takes the file the insecure one made
         subprocess.run([sys.executable, "-m", "flotilla.launch", "generate", str(followers),
-                        "--duration", str(DURATION_S), "--out", name], cwd=ROOT, check=True,
-                       capture_output=True)
+                        "--duration", str(DURATION_S), "--out", name, "--force"], cwd=ROOT,
+                       check=True, capture_output=True)
     out = tmp / f"run-{followers}-{len(flags)}"
     subprocess.run([sys.executable, "-m", "flotilla.launch", "run", name, "--clock", "realtime",
                     "--viewer", "none", "--out", str(out),
