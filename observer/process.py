@@ -27,12 +27,13 @@ from pathlib import Path
 import numpy as np
 
 from flotilla.agents import atomic_file, transport
-from flotilla.common.results.record import RecordBuilder, RunRecord
+from flotilla.common.results.record import RunRecord
 from flotilla.common.scenario.scenario import Scenario
 from flotilla.common.wire import keys
-from flotilla.common.wire.messages import MessageError, decode_batch
 from flotilla.observer.rerun_log import FleetLogger, close_recording, open_recording
 from flotilla.observer.ros2_bridge import Ros2Bridge
+from flotilla.observer.telemetry_columns import TelemetryColumns
+from flotilla.observer.telemetry_record import TelemetryRecords
 
 TAKE_EVERY_S = 0.1
 RECORDING = "recording.rrd"
@@ -45,19 +46,25 @@ class Ingest:
         self.scenario = scenario
         self.logger = logger
         fm = scenario.formation
-        self.builder = RecordBuilder(fm.vessels, [(e.follower, e.neighbour) for e in fm.edges])
-        self.bad = 0
-        self.last_step = np.full(len(self.builder.vessels), -1, dtype=np.int64)
+        links = [(e.follower, e.neighbour) for e in fm.edges]
+        self.decoder = TelemetryColumns(links)
+        self.records = TelemetryRecords(fm.vessels, links)
+        self.last_step = np.full(len(self.records.vessels), -1, dtype=np.int64)
+
+    @property
+    def bad(self) -> int:
+        """Payloads that broke the schema (MessageError), left out."""
+        return self.decoder.bad
 
     def payload(self, data: bytes) -> None:
-        try:
-            self.builder.add(decode_batch(data))
-        except MessageError:
-            self.bad += 1
+        """Take a payload; its messages are read with the others at the next log()."""
+        self.decoder.add(data)
 
     def log(self) -> RunRecord:
         """Log what has arrived since the last call; return it."""
-        block = self.builder.take()
+        if not len(self.decoder):
+            return RunRecord.empty(self.records.vessels)
+        block = self.records.record(self.decoder.take())
         if len(block):
             self.logger.log(block)
             latest = np.where(block.present, block.steps[:, None], -1).max(axis=0)
@@ -72,7 +79,7 @@ class Ingest:
         return {
             "logged": {str(v): n for v, n in sorted(self.logger.logged_by_vessel().items())},
             "bad_messages": self.bad,
-            "other_vessels_messages": self.builder.ignored,
+            "other_vessels_messages": self.records.ignored,
             "viewer": viewer,
         }
 
@@ -104,7 +111,8 @@ def observe(o: ObserverOptions) -> int:
 
         threading.Thread(target=watch, daemon=True).start()
 
-    logger = open_recording(o.scenario, o.out / RECORDING, o.viewer_url)
+    # no footer: Rerun would hold its index of every chunk for as long as the run (rerun_log)
+    logger = open_recording(o.scenario, o.out / RECORDING, o.viewer_url, footer=False)
     ingest = Ingest(o.scenario, logger)
     inbox: queue.SimpleQueue[bytes] = queue.SimpleQueue()
     bridge: Ros2Bridge | None = None

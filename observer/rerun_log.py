@@ -29,10 +29,11 @@ Entities (2D, metres, the inertial frame):
                            than the safety distance, cleared at the first step it is not
 Timelines: `sim_time` (s) and `step`.
 
-How it is written. Rerun costs about 1.2 KB and 50-100 us of CPU per chunk (one entity's rows
-sent at once), whatever its size, so rows are buffered per stream and sent in chunks spanning
-simulated time: FILE_CHUNK_S for the file (about 28 B per scalar row); for a live viewer, on a
-stream of its own, LIVE_CHUNK_S for the map and LIVE_SERIES_CHUNK_S for the time series.
+How it is written. Rerun costs about 1.2 KB and 80 us of CPU per chunk (one entity's rows sent
+at once: some 40 us to take it in, as much again to write it), whatever its size, so rows are
+buffered per stream and sent in chunks spanning simulated time: FILE_CHUNK_S for the file (about
+28 B per scalar row); for a live viewer, on a stream of its own, LIVE_CHUNK_S for the map and
+LIVE_SERIES_CHUNK_S for the time series.
 Entities of one kind whose rows share their steps go to Rerun as one Arrow record batch, built
 here from numpy and cut into chunks by Rerun: one call for a kind, not one per entity. Nothing
 is ever re-logged, so a recording grows linearly with the run.
@@ -74,14 +75,17 @@ TRAIL_EVERY = 10  # steps between trail points
 SHAPE_EVERY = 10  # steps between formation polygon / graph rows
 MISSES_EVERY = 10  # steps between deadline-miss rows (besides the steps it changes)
 KEEP_STEPS = 256  # steps an incomplete step is kept waiting for the ends of its edges
-FILE_CHUNK_S = 5.0  # simulated seconds per chunk in the file
+# simulated seconds per chunk in the file: some 12 entities a vessel at 100 steps a second make
+# a chunk per 40 messages at 5 s, 2 us of each message's CPU; at 20 s, 0.5 us, for some 0.6 MB
+# a vessel of rows held (docs/viewing.md)
+FILE_CHUNK_S = 20.0
 # ... and to a live viewer: the map at 0.2 s, the time series (four fifths of the entities)
 # at 1 s, as every chunk costs some 50 us of CPU
 LIVE_CHUNK_S = 0.2
 LIVE_SERIES_CHUNK_S = 1.0
 MAP_KINDS = frozenset({"hull", "trail", "slots", "formation", "graph", "too_close"})
-# rows buffered per stream before they are sent whatever their span: at a thousand vessels a
-# chunk of FILE_CHUNK_S would hold half a million vessel-steps
+# rows buffered per stream before they are sent whatever their span (some 60 MB): a chunk of
+# FILE_CHUNK_S holds 2,000 steps of every vessel
 MAX_ROWS = 2 << 20
 LIVE_FLUSH_TIMEOUT_S = 2.0  # a live viewer's time to take the last of the stream
 # a live viewer's time to take the connection and the blueprint: Rerun's set_sinks can block
@@ -787,15 +791,21 @@ def open_recording(
     file_chunk_s: float = FILE_CHUNK_S,
     live_chunk_s: float = LIVE_CHUNK_S,
     live_series_chunk_s: float = LIVE_SERIES_CHUNK_S,
+    footer: bool = True,
 ) -> FleetLogger:
     """A logger writing `path` and, given a viewer's gRPC address, streaming to it live, its
     static entities logged. Close it with close_recording(), which renames the file, written
-    as PATH.partial, to PATH: a killed process leaves no recording.rrd that looks whole."""
+    as PATH.partial, to PATH: a killed process leaves no recording.rrd that looks whole.
+
+    `footer`: end the file with Rerun's footer, an index of every chunk, for random access
+    (rerun.chunk.RrdReader.store). Rerun holds that index in memory until the file is closed,
+    1-2 KB a chunk: a process that records for as long as the fleet runs (the observer)
+    writes without it, and its memory stays flat (docs/viewing.md)."""
     # one recording, whichever way it is seen: the file and the live view share its id
     recording_id = str(uuid.uuid4())
     bp = blueprint(scenario)
     file = rr.RecordingStream(APP_ID, recording_id=recording_id)
-    file.save(atomic_file.partial_path(path), default_blueprint=bp)
+    file.save(atomic_file.partial_path(path), default_blueprint=bp, write_footer=footer)
     steps = _steps(scenario, file_chunk_s)
     streams = [Stream(file, steps, steps)]
     abandoned: list[rr.RecordingStream] = []

@@ -3,35 +3,43 @@
 from __future__ import annotations
 
 import subprocess
+import warnings
 from collections import Counter
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 
-def temporal_rows(rrd: Path) -> Counter[str]:
-    """Rows per entity path over the recording's temporal (non-static) chunks."""
+def chunks(rrd: Path) -> Iterator[Any]:
+    """Every chunk of the recording, in the file's order. The observer writes its recording
+    without Rerun's footer (observer/rerun_log.py, open_recording): the reader's warning that
+    a file has none says nothing here."""
     from rerun.chunk import RrdReader
 
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="RRD file has no footer")
+        reader = RrdReader(rrd)
+    yield from reader.stream()
+
+
+def temporal_rows(rrd: Path) -> Counter[str]:
+    """Rows per entity path over the recording's temporal (non-static) chunks."""
     rows: Counter[str] = Counter()
-    for chunk in RrdReader(rrd).stream():
+    for chunk in chunks(rrd):
         if not chunk.is_static:
             rows[str(chunk.entity_path)] += chunk.num_rows
     return rows
 
 
 def static_entities(rrd: Path) -> set[str]:
-    from rerun.chunk import RrdReader
-
-    return {str(c.entity_path) for c in RrdReader(rrd).stream() if c.is_static}
+    return {str(c.entity_path) for c in chunks(rrd) if c.is_static}
 
 
 def temporal_values(rrd: Path, entity: str, component: str) -> list[tuple[int, Any]]:
     """(step, value) of every temporal row of `entity`'s `component` (e.g. "Scalars:scalars"),
     in step order."""
-    from rerun.chunk import RrdReader
-
     out = []
-    for chunk in RrdReader(rrd).stream():
+    for chunk in chunks(rrd):
         if chunk.is_static or str(chunk.entity_path) != entity:
             continue
         batch = chunk.to_record_batch()
@@ -44,9 +52,11 @@ def temporal_values(rrd: Path, entity: str, component: str) -> list[tuple[int, A
     return sorted(out, key=lambda sv: sv[0])
 
 
-def verify(rrd: Path) -> subprocess.CompletedProcess[str]:
-    """`rerun rrd verify FILE`, with the viewer binary that rerun-sdk ships."""
+def verify(rrd: Path, footer: bool = True) -> subprocess.CompletedProcess[str]:
+    """`rerun rrd verify FILE`, with the viewer binary that rerun-sdk ships; `footer`: that
+    the file ends with Rerun's footer too (the observer writes none)."""
     from flotilla.launch.viewing.viewer import rerun_executable
 
-    return subprocess.run([rerun_executable(), "rrd", "verify", str(rrd)], capture_output=True,
-                          text=True, timeout=120)
+    args = [] if footer else ["--check-footers", "false"]
+    return subprocess.run([rerun_executable(), "rrd", "verify", *args, str(rrd)],
+                          capture_output=True, text=True, timeout=120)

@@ -25,7 +25,7 @@ from flotilla.common.wire.messages import StateMessage, encode, encode_batch
 from flotilla.observer.rerun_log import MISSES_EVERY, SHAPE_EVERY, TRAIL_EVERY
 from tests.cli_helpers import ROOT, flotilla, variant
 from tests.conftest import scenario_data
-from tests.rrd_helpers import static_entities, temporal_rows, temporal_values, verify
+from tests.rrd_helpers import chunks, static_entities, temporal_rows, temporal_values, verify
 
 
 def expected_entities(sc: Scenario) -> set[str]:
@@ -226,7 +226,9 @@ def test_realtime_run_records_every_entity(tmp_path: Path, paper: Scenario) -> N
                  "--quiet")
     assert r.returncode in (0, 1), r.stderr  # 8 s may be too short to converge
     rrd = out / "recording.rrd"
-    assert verify(rrd).returncode == 0
+    # whole, and without Rerun's footer: its index of the chunks grows in memory with the run
+    assert verify(rrd, footer=False).returncode == 0
+    assert verify(rrd).returncode != 0
     seen = json.loads((out / "observer.json").read_text())["logged"]
     sent = [m for v in paper.formation.vessels for m in read_log(out, v)]
     steps = round(8.0 / paper.dt) + 1
@@ -362,8 +364,6 @@ def test_the_command_line_does_not_import_rerun() -> None:
 
 
 def test_a_pass_too_close_is_drawn_red_and_cleared(tmp_path: Path) -> None:
-    from rerun.chunk import RrdReader
-
     from flotilla.common.scenario.parse import parse_scenario
 
     sc = parse_scenario(scenario_data("crossing"), "crossing")
@@ -390,7 +390,7 @@ def test_a_pass_too_close_is_drawn_red_and_cleared(tmp_path: Path) -> None:
     assert strip == [pytest.approx(pose[1][:2], abs=1e-5), pytest.approx(pose[2][:2], abs=1e-5)]
     clears = [
         s
-        for c in RrdReader(rrd).stream()
+        for c in chunks(rrd)
         if str(c.entity_path) == "/map/too_close" and not c.is_static
         for b in [c.to_record_batch()]
         if "Clear:is_recursive" in b.schema.names

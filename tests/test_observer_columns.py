@@ -1,0 +1,247 @@
+"""The observer's reading of telemetry (observer/telemetry_columns.py, telemetry_record.py)
+against the reference: decode_batch and RecordBuilder, payload by payload. Whatever a payload
+is, both must take it or refuse it alike, and give the same record."""
+
+from __future__ import annotations
+
+import math
+import random
+import struct
+from collections.abc import Sequence
+from typing import Any
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from flotilla.common.results.record import Links, RecordBuilder, RunRecord, message_columns
+from flotilla.common.scenario.scenario import Scenario
+from flotilla.common.wire.messages import (
+    SCHEMA_VERSION,
+    Diagnostics,
+    MessageError,
+    RuntimeInfo,
+    StateMessage,
+    decode_batch,
+    encode,
+    encode_batch,
+)
+from flotilla.observer.telemetry_columns import FAST_BOUND, TelemetryColumns
+from flotilla.observer.telemetry_record import TelemetryRecords
+
+VESSELS = (0, 1, 2, 3, 4)
+LINKS = ((1, 0), (2, 1), (3, 0), (4, 2), (4, 3))
+IN = {f: tuple(j for i, j in LINKS if i == f) for f in VESSELS}
+
+
+def message(vessel: int, step: int, law: str = "sliding", misses: int = 0) -> StateMessage:
+    """A message as a realtime vessel sends it, its values drawn from its vessel and step."""
+    x = vessel + step * 1e-3
+    diag = None if vessel == 0 else Diagnostics(
+        0.1 * x, -0.2, 0.01 * x, 0.02, -0.03, 0.04 * x, law, 0.05, -0.06, 0.07, 0.08, -0.09
+    )
+    ages = tuple((j, 0.01 + 1e-4 * (step % 7) + 1e-5 * j) for j in IN.get(vessel, (0,)))
+    return StateMessage(
+        vessel, step, step * 0.01, 1.7e9 + step * 0.01, (x, -x, 0.1 * x), (0.5, 0.0, 0.01 * x),
+        (0.1, 0.2, 0.3), (0.0, 0.1, 0.0), (0.0, 0.0, 0.01), diag, RuntimeInfo(misses, ages),
+    )
+
+
+def batch(msgs: Sequence[StateMessage]) -> bytes:
+    return encode_batch([encode(m) for m in msgs])
+
+
+def raw_batch(raws: Sequence[object]) -> bytes:
+    """A batch of messages given as their msgpack values (to write what encode() would not)."""
+    return encode_batch([msgpack.packb(r, use_bin_type=True) for r in raws])
+
+
+def raw(m: StateMessage) -> list[Any]:
+    """A message as the values encode() writes, to be changed before packing."""
+    out: list[Any] = msgpack.unpackb(encode(m))
+    return out
+
+
+def reference(payloads: Sequence[bytes]) -> tuple[RunRecord, int]:
+    """The record and the count of refused payloads, as decode_batch and RecordBuilder make
+    them (an integer too large for a column refuses its payload too)."""
+    builder, links = RecordBuilder(VESSELS, LINKS), Links(LINKS)
+    bad = 0
+    for p in payloads:
+        try:
+            builder.add_columns(message_columns(decode_batch(p), links))
+        except (MessageError, OverflowError):
+            bad += 1
+    return builder.take(), bad
+
+
+def observed(payloads: Sequence[bytes]) -> tuple[RunRecord, int]:
+    decoder = TelemetryColumns(LINKS)
+    for p in payloads:
+        decoder.add(p)
+    return TelemetryRecords(VESSELS, LINKS).record(decoder.take()), decoder.bad
+
+
+def assert_same(payloads: Sequence[bytes]) -> RunRecord:
+    (want, want_bad), (got, got_bad) = reference(payloads), observed(payloads)
+    assert got_bad == want_bad
+    assert np.array_equal(got.steps, want.steps)
+    assert np.array_equal(got.present, want.present)
+    pairs = [
+        (got.track.t, want.track.t), (got.track.pose, want.track.pose), (got.nu, want.nu),
+        (got.diagnostics, want.diagnostics), (got.law, want.law),
+    ]
+    if len(want):
+        assert got.runtime is not None and want.runtime is not None
+        pairs += [
+            (got.runtime.deadline_misses, want.runtime.deadline_misses),
+            (got.runtime.link_age_s, want.runtime.link_age_s),
+        ]
+    for a, b in pairs:
+        assert a.shape == b.shape and a.dtype == b.dtype
+        assert np.array_equal(a, b, equal_nan=True)
+    return got
+
+
+def test_a_simulated_run_reads_as_the_reference_reads_it(
+    paper: Scenario, paper_rows: list[StateMessage]
+) -> None:
+    """The paper's run as realtime vessels send it: each vessel's messages in batches of any
+    size, some vessels behind others, read a block at a time."""
+    rng = random.Random(3)
+    streams: dict[int, list[StateMessage]] = {}
+    for m in paper_rows[: 600 * len(VESSELS)]:
+        ages = tuple((j, 0.01 + rng.random() * 0.002) for j in IN[m.vessel])
+        streams.setdefault(m.vessel, []).append(m._replace(runtime=RuntimeInfo(m.step // 97, ages)))
+    payloads = []
+    for ms in streams.values():
+        behind, i = rng.random() * 50, 0
+        while i < len(ms):
+            n = rng.randint(1, 17)
+            payloads.append((ms[i].step + behind, batch(ms[i : i + n])))
+            i += n
+    payloads.sort(key=lambda p: p[0])
+    for start in range(0, len(payloads), 40):
+        record = assert_same([p for _, p in payloads[start : start + 40]])
+        assert len(record) > 0
+
+
+def _replaced(m: StateMessage, at: int, value: object) -> list[object]:
+    r = raw(m)
+    r[at] = value
+    return r
+
+
+def _diag_law(m: StateMessage, law: object) -> list[object]:
+    r = raw(m)
+    diag = list(r[10])
+    diag[6] = law
+    r[10] = diag
+    return r
+
+
+def _float32_t(m: StateMessage) -> bytes:
+    """The message with its time written as a float32 (valid msgpack: a float all the same)."""
+    b = encode(m)
+    at = b.index(b"\xcb" + struct.pack(">d", m.t))
+    return encode_batch([b[:at] + b"\xca" + struct.pack(">f", m.t) + b[at + 9 :]])
+
+
+M = message(2, 300)
+DEVIATIONS = {
+    "garbage": b"not msgpack at all \xc1",
+    "empty batch": encode_batch([]),
+    "one message, no batch": encode(M),
+    "truncated": batch([M, message(2, 301)])[:-5],
+    "a byte past the end": batch([M]) + b"\x00",
+    "a map": msgpack.packb({"a": 1}),
+    "an integer where a float goes": raw_batch([_replaced(M, 3, 3)]),
+    "a bool where a float goes": raw_batch([_replaced(M, 3, True)]),
+    "NaN": batch([M._replace(pose=(math.nan, 0.0, 0.0))]),
+    "infinity in a derivative": batch([M._replace(qdd=(0.0, math.inf, 0.0))]),
+    "past the fast bound, still finite": batch([M._replace(nu=(FAST_BOUND * 10, 0.0, 0.0))]),
+    "values whose sum overflows": batch([M._replace(pose=(1e308, 1e308, 0.0))]),
+    "an unknown law": raw_batch([_diag_law(M, "drifting")]),
+    "a law that is no string": raw_batch([_diag_law(M, 7)]),
+    "a law that is a list": raw_batch([_diag_law(M, [1, 2])]),
+    "schema version 3": raw_batch([_replaced(M, 0, 3)]),
+    "schema version 2.0": raw_batch([_replaced(M, 0, float(SCHEMA_VERSION))]),
+    "a negative step": raw_batch([_replaced(M, 2, -1)]),
+    "a step past int64": raw_batch([_replaced(M, 2, 1 << 63)]),
+    "a step as a float": raw_batch([_replaced(M, 2, 300.0)]),
+    "a vessel as a string": raw_batch([_replaced(M, 1, "2")]),
+    "a float32": _float32_t(M),
+    "no runtime figures": batch([M._replace(runtime=None)]),
+    "runtime figures on some only": batch([M, message(2, 301)._replace(runtime=None)]),
+    "the leader": batch([message(0, k) for k in range(5)]),
+    "a vessel outside the fleet": batch([message(9, 300)]),
+    "a link age of no link": batch([M._replace(runtime=RuntimeInfo(1, ((4, 0.01),)))]),
+    "sixteen link ages": batch([M._replace(runtime=RuntimeInfo(1, ((1, 0.01),) * 16))]),
+    "the law changes": batch([message(2, k, law) for k, law in
+                              enumerate(["sliding", "hybrid", "late", "down", "hold", "sliding"])]),
+    "the step's width changes": batch([message(3, k) for k in range(120, 136)]),
+    "... and again": batch([message(3, k) for k in range(250, 260)]),
+    "... and past 65535": batch([message(3, k) for k in range(65530, 65540)]),
+    "deadline misses past 127": batch([message(1, 400, misses=m) for m in (126, 127, 128, 300)]),
+}
+
+
+@pytest.mark.parametrize("name", list(DEVIATIONS))
+def test_a_payload_that_deviates_is_taken_or_refused_as_the_reference_does(name: str) -> None:
+    good = [batch([message(v, 299)]) for v in VESSELS]
+    assert_same([*good, DEVIATIONS[name], batch([message(4, 302)])])
+
+
+def test_the_last_given_of_a_vessel_and_step_is_kept_whichever_way_it_was_read() -> None:
+    """A message given twice is kept once, the last given: the order holds between payloads
+    read here and those the reference reads (an integer where a float goes)."""
+    first = message(1, 50)
+    other = first._replace(pose=(9.0, 9.0, 0.0), runtime=RuntimeInfo(7, ((0, 0.5),)))
+    slow = raw_batch([_replaced(other, 3, 0)])  # t an integer: read by the reference
+    for payloads in ([batch([first]), slow], [slow, batch([first])],
+                     [batch([first]), batch([other])]):
+        record = assert_same(payloads)
+        kept = (first if payloads[-1] == batch([first]) else other).pose
+        assert tuple(record.track.pose[0, 1]) == kept
+
+
+PAYLOADS = [
+    batch([message(2, k) for k in range(300, 310)]),
+    batch([message(0, k) for k in range(126, 130)]),
+    batch([message(4, k, law) for k, law in enumerate(["hybrid", "sliding", "hold"])]),
+]
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    which=st.integers(0, len(PAYLOADS) - 1),
+    at=st.floats(0.0, 1.0, exclude_max=True),
+    byte=st.integers(0, 255),
+)
+def test_a_payload_with_any_byte_changed_is_read_as_the_reference_reads_it(
+    which: int, at: float, byte: int
+) -> None:
+    payload = bytearray(PAYLOADS[which])
+    payload[int(at * len(payload))] = byte
+    assert_same([bytes(payload), batch([message(3, 400)])])
+
+
+# what a byte of msgpack may say: fixints, nil, bools, floats, unsigned and signed integers,
+# strings, arrays, maps
+MARKERS = (0x00, 0x02, 0x7F, 0x80, 0x90, 0x92, 0x93, 0x9C, 0xA4, 0xA7, 0xC0, 0xC3, 0xCA, 0xCB,
+           0xCC, 0xCD, 0xCE, 0xCF, 0xD0, 0xD3, 0xDC, 0xE0, 0xFF)
+
+
+# a link age's neighbour made a huge integer: the reference's columns cast it, and say so
+@pytest.mark.filterwarnings("ignore:invalid value encountered in cast:RuntimeWarning")
+def test_every_byte_of_a_payload_changed_to_any_marker_is_read_as_the_reference_reads_it() -> None:
+    """Each byte of a batch of two messages alike (a follower's, with its law and a link age),
+    in turn, made each of MARKERS: the second message is only ever read in bulk."""
+    payload = batch([message(1, 5, "hybrid"), message(1, 6, "hybrid")])
+    for at in range(len(payload)):
+        for byte in MARKERS:
+            changed = bytearray(payload)
+            changed[at] = byte
+            assert_same([bytes(changed)])
