@@ -1,16 +1,22 @@
 """Benchmark: the launcher's peak memory after a fleet run, against `flotilla simulate`'s.
 
 For generated fleets (grid formation, binary-tree graph) of 20, 50, 100 and 200 followers, 20 s
-each, in lockstep: the peak RSS of the `flotilla run` launcher process (its own ru_maxrss, not
-its children's: the launcher runs in a fresh process of this script, which reads its own
-rusage when the command returns), the same process's peak before the results were gathered,
-and the peak RSS of `flotilla simulate` of the same scenario (the same way); their ratio, and
-the launcher's peak per vessel. The vessel processes and the observer are the launcher's
-children: their memory is not counted. Prints a table with the calibration loop; asserts
-nothing.
+each, in lockstep (or --clock realtime), each command in a fresh process of this script, which
+reads its own peak RSS (VmHWM, its ru_maxrss) when the command returns:
+
+- `flotilla simulate` of the scenario;
+- `flotilla run` of it: the launcher's peak, and its peak when the vessels were done, before it
+  gathered their logs (the vessel processes and the observer are its children: not counted);
+- `flotilla merge` of the same fleet's logs as its vessels write them (agents.vessel_log,
+  from the simulation, which lockstep equals): the launcher's results alone, the same code
+  (launch/results/merge.py), at sizes whose processes this machine cannot run (--no-run skips
+  the runs).
+
+Prints each peak, their ratios to simulate's, and what the results add per vessel; with the
+calibration loop. Asserts nothing.
 
     .venv/bin/python benchmarks/bench_memory.py [--sizes 20 50 100 200] [--duration 20]
-        [--clock lockstep|realtime]
+        [--clock lockstep|realtime] [--no-run]
 """
 
 from __future__ import annotations
@@ -34,6 +40,11 @@ RUN_TIMEOUT_S = 3600.0
 
 
 def peak_rss_mb() -> float:
+    """This process's peak RSS since it was started: VmHWM. (ru_maxrss also counts the parent's
+    RSS when it was started: Linux carries the parent's high-water mark over fork and exec.)"""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
@@ -77,7 +88,23 @@ def measure(argv: list[str]) -> dict[str, Any]:
     return out
 
 
-def size(followers: int, duration: float, clock: str, tmp: Path) -> dict[str, Any]:
+def write_logs(scenario: Path, out: Path) -> None:
+    """DIR/vessels/<id>.msgs of the scenario's fleet, each as its vessel writes it."""
+    from flotilla.agents.vessel_log import VesselLog
+    from flotilla.common.simulation.fleet import simulate_steps
+    from flotilla.common.wire.messages import encode
+    from flotilla.launch.inputs.scenario_file import load_scenario
+
+    sc = load_scenario(str(scenario), check_reference=False)
+    logs = {v: VesselLog(out, v) for v in sc.formation.vessels}
+    for step in simulate_steps(sc):
+        for v, m in step.items():
+            logs[v].append(encode(m))
+    for log in logs.values():
+        log.close()
+
+
+def size(followers: int, duration: float, clock: str, runs: bool, tmp: Path) -> dict[str, Any]:
     scenario = tmp / f"tree-{followers}.toml"
     subprocess.run(
         [sys.executable, "-m", "flotilla.launch", "generate", str(followers), "--duration",
@@ -85,9 +112,15 @@ def size(followers: int, duration: float, clock: str, tmp: Path) -> dict[str, An
         cwd=ROOT, check=True, capture_output=True,
     )
     sim = measure(["simulate", str(scenario), "--out", str(tmp / f"sim-{followers}")])
-    run = measure(["run", str(scenario), "--clock", clock, "--viewer", "none", "--quiet",
-                   "--out", str(tmp / f"run-{followers}")])
-    return {"followers": followers, "duration": duration, "simulate": sim, "run": run}
+    logs = tmp / f"merge-{followers}"
+    subprocess.run([sys.executable, __file__, "--logs", str(scenario), str(logs)], cwd=ROOT,
+                   check=True)
+    merged = measure(["merge", str(scenario), str(logs)])
+    run = None
+    if runs:
+        run = measure(["run", str(scenario), "--clock", clock, "--viewer", "none", "--quiet",
+                       "--out", str(tmp / f"run-{followers}")])
+    return {"simulate": sim, "merge": merged, "run": run}
 
 
 def main() -> None:
@@ -95,31 +128,46 @@ def main() -> None:
     ap.add_argument("--sizes", type=int, nargs="*", default=list(SIZES))
     ap.add_argument("--duration", type=float, default=DURATION_S)
     ap.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
+    ap.add_argument("--no-run", action="store_true", help="simulate and merge only")
     ap.add_argument("--one", help=argparse.SUPPRESS)
+    ap.add_argument("--logs", nargs=2, type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one:
         print(json.dumps(one(json.loads(args.one))))
         return
-    print(f"calibration loop: {calibration_s() * 1e3:.0f} ms; clock {args.clock}; "
-          "peak RSS of the launcher process alone (not its children), MB", flush=True)
-    print(f"{'followers':>9} {'steps':>5} | {'simulate':>8} | {'launcher':>8} "
-          f"{'before results':>14} | {'ratio':>5} | {'MB/vessel':>9} | {'run wall':>8}",
-          flush=True)
+    if args.logs:
+        write_logs(*args.logs)
+        return
+    print(f"calibration loop: {calibration_s() * 1e3:.0f} ms; `run --clock {args.clock}`; "
+          f"{args.duration:g} s runs; peak RSS of each command's own process, MB", flush=True)
+    print(f"{'followers':>9} | {'simulate':>8} | {'run':>6} {'before results':>14} "
+          f"{'results/vessel':>14} | {'merge':>6} | {'run/sim':>7} {'merge/sim':>9} | "
+          f"{'run wall':>8}", flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         for n in args.sizes:
-            r = size(n, args.duration, args.clock, Path(tmp))
-            sim, run = r["simulate"], r["run"]
-            before = run["before_results_mb"]
+            r = size(n, args.duration, args.clock, not args.no_run, Path(tmp))
+            sim, merged, run = r["simulate"]["peak_mb"], r["merge"]["peak_mb"], r["run"]
+            cells = ["-", "-", "-", "-", "-"]
+            failed = ""
+            if run is not None:
+                before = run["before_results_mb"]
+                cells = [
+                    f"{run['peak_mb']:.0f}",
+                    "-" if before is None else f"{before:.0f}",
+                    "-" if before is None else f"{(run['peak_mb'] - before) / (n + 1):.2f}",
+                    f"{run['peak_mb'] / sim:.2f}",
+                    f"{run['wall_s']:.0f}s",
+                ]
+                if run["rc"] not in (0, 1):
+                    failed = f"  (run exit {run['rc']}: {run['why']})"
             print(
-                f"{n:>9} {round(args.duration / 0.01):>5} | {sim['peak_mb']:8.0f} | "
-                f"{run['peak_mb']:8.0f} {'-' if before is None else f'{before:.0f}':>14} | "
-                f"{run['peak_mb'] / sim['peak_mb']:5.2f} | {run['peak_mb'] / (n + 1):9.2f} | "
-                f"{run['wall_s']:7.0f}s"
-                + ("" if run["rc"] in (0, 1) else f"  (run exit {run['rc']}: {run['why']})"),
+                f"{n:>9} | {sim:8.0f} | {cells[0]:>6} {cells[1]:>14} {cells[2]:>14} | "
+                f"{merged:6.0f} | {cells[3]:>7} {merged / sim:9.2f} | {cells[4]:>8}{failed}",
                 flush=True,
             )
-    print("ratio: the launcher's peak over simulate's; before results: the launcher's peak "
-          "when the vessels were done, before it gathered their logs")
+    print("before results: the launcher's peak when its vessels were done; results/vessel: "
+          "what gathering the results added to it, per vessel; merge: `flotilla merge` of "
+          "the fleet's logs")
 
 
 if __name__ == "__main__":
