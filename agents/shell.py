@@ -293,7 +293,7 @@ class Shell:
             "rerun_imported": "rerun" in sys.modules,
             "cpu_s": round(usage.ru_utime + usage.ru_stime, 3),
             "first_step_cpu_s": round(self.first_step_cpu, 3),
-            "max_rss_mb": round(usage.ru_maxrss / 1024, 1),
+            "max_rss_mb": round(peak_rss_mb(), 1),
             "thread_cpu_s": thread_cpu(),
             "received_from": {str(v): n for v, n in sorted(self.received_from.items())},
             "zenoh_peers": len(self.peers),
@@ -315,6 +315,19 @@ class Shell:
     def close(self) -> None:
         self.log.close()
         write_stats(self.o.out, self.o.vessel, self.stats())
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident memory since it started, MB: the kernel's high-water mark
+    of its own address space (VmHWM). ru_maxrss would not do: after fork and exec it still
+    holds the parent's peak at the fork, so every vessel reported its launcher's."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:  # not Linux
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def thread_cpu() -> dict[str, float]:
