@@ -17,7 +17,6 @@ ratio to the floor. Prints figures with the machine's calibration; asserts nothi
 from __future__ import annotations
 
 import json
-import resource
 import statistics
 import subprocess
 import sys
@@ -57,6 +56,7 @@ def bare_vessel(spec: dict[str, Any]) -> None:
     import zenoh
 
     from flotilla.agents import transport
+    from flotilla.agents.shell import peak_rss_mb
     from flotilla.common.wire import keys
 
     opts = transport.ZenohOptions("peer", tuple(spec["listen"]), tuple(spec["connect"]))
@@ -86,10 +86,9 @@ def bare_vessel(spec: dict[str, Any]) -> None:
             if k % TELEMETRY_EVERY == TELEMETRY_EVERY - 1:
                 telemetry.put(batch)
         cpu = time.process_time() - first_cpu
-    usage = resource.getrusage(resource.RUSAGE_SELF)
     Path(spec["out"]).write_text(json.dumps({
         "vessel": spec["vessel"], "cpu_us_per_step": cpu / (spec["steps"] + 1) * 1e6,
-        "received": received, "max_rss_mb": usage.ru_maxrss / 1024,
+        "received": received, "max_rss_mb": peak_rss_mb(),
     }))
 
 
