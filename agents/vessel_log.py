@@ -95,7 +95,7 @@ def read_log_checked(out: Path, vessel: int) -> LogRead:
     return read
 
 
-READ_BLOCK = 10_000  # messages decoded at a time: some 20 MB of message objects
+READ_BLOCK = 10_000  # messages decoded at a time: some 14 MB of message objects
 
 
 def read_log_blocks(out: Path, vessel: int, block: int = READ_BLOCK) -> Iterator[LogRead]:
