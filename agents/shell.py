@@ -40,7 +40,7 @@ PROGRESS_EVERY = 25  # steps between progress reports
 STALL_REPORT_S = 5.0  # report a wait this long on stderr (and again every as long)
 STOP_GRACE_S = 3.0  # after a stop request, how long before the process exits regardless
 PEERS_EVERY = 10  # progress reports between looks at the linked Zenoh peers
-START_WAIT_S = 120.0  # how long to wait for the launcher's start
+START_WAIT_S = 120.0  # how long a vessel started by hand waits for the start
 REALTIME_FLUSH_EVERY = 10  # realtime: steps between writes of the vessel's own log
 
 
@@ -208,12 +208,16 @@ class Shell:
 
     def wait_start(self) -> float:
         """The run's start on the wall clock: --start-at, or the launcher's start message, which
-        it sends once every vessel is up (realtime: the time to start at; lockstep: go)."""
+        it sends once every vessel is up (realtime: the time to start at; lockstep: go).
+
+        A vessel its launcher started waits as long as the launcher lives: the launcher knows
+        how long a fleet of its size may take to come up (launch.fleet.watch), and its going
+        away ends the vessel (--exit-with-parent). One started by hand waits START_WAIT_S."""
         deadline = time.monotonic() + START_WAIT_S
         while self.start_wall is None:
             if self.start_sub is None:
                 return time.time()  # lockstep, started by hand: no one to wait for
-            if time.monotonic() > deadline:
+            if self.o.exit_with_parent is None and time.monotonic() > deadline:
                 raise Stopped(f"no start time received in {START_WAIT_S:.0f} s")
             for payload in transport.take_payloads(self.start_sub):
                 try:
