@@ -48,6 +48,20 @@ def hand_fleet(tmp_path: Path) -> Iterator[Any]:
         fleet.close()
 
 
+# The tests that are not on the wall clock yield the CPU (nice) to those that are, which run
+# beside them on another worker: a realtime fleet's steps are then not late for a test that
+# merely computes. Raising a priority back needs root, as CI runs; elsewhere every test keeps
+# the priority it was started with.
+YIELDING_NICE = 10
+
+
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    if os.geteuid() != 0:
+        return
+    on_the_clock = any(item.get_closest_marker(m) is not None for m in ("serial", "exclusive"))
+    os.setpriority(os.PRIO_PROCESS, 0, 0 if on_the_clock else YIELDING_NICE)
+
+
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """The tests marked serial depend on the wall clock (realtime fleets, the network lab, a
     deliberately loaded machine): under pytest-xdist they all go to one worker, one at a time,
