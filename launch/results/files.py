@@ -6,6 +6,7 @@ import csv
 import itertools
 import json
 import math
+import time
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
@@ -110,6 +111,47 @@ class TrajectoryWriter:
         else:  # an unfinished file is not a result
             self.f.close()
             atomic_file.discard(self.path)
+
+
+class RunFilesWriter:
+    """trajectory.csv and, with a recording, recording.rrd, written a block of steps at a time
+    as a run's records come (simulate as it steps, the launcher's merge as it reads the logs):
+    the text and the Rerun columns of one block are all that is made at once. It keeps the
+    time each file took (csv_s, recording_s)."""
+
+    def __init__(self, out: Path, scenario: Scenario, recording: bool) -> None:
+        from flotilla.launch.results.run_dir import RECORDING_RRD, TRAJECTORY_CSV
+
+        self.csv_s = self.recording_s = 0.0
+        self.logger = None
+        if recording:
+            from flotilla.observer.rerun_log import open_recording
+
+            self.logger = open_recording(scenario, out / RECORDING_RRD)
+        self.csv = TrajectoryWriter(out / TRAJECTORY_CSV)
+
+    def write(self, block: RunRecord) -> None:
+        t0 = time.perf_counter()
+        self.csv.write(block)
+        t1 = time.perf_counter()
+        if self.logger is not None:
+            self.logger.log(block)
+        self.csv_s += t1 - t0
+        self.recording_s += time.perf_counter() - t1
+
+    def __enter__(self) -> RunFilesWriter:
+        return self
+
+    def __exit__(self, exc_type: object, *rest: object) -> None:
+        t0 = time.perf_counter()
+        self.csv.__exit__(exc_type, *rest)
+        t1 = time.perf_counter()
+        if exc_type is None and self.logger is not None:
+            from flotilla.observer.rerun_log import close_recording
+
+            close_recording(self.logger)
+        self.csv_s += t1 - t0
+        self.recording_s += time.perf_counter() - t1
 
 
 _EOL = "\r\n"

@@ -31,7 +31,7 @@ from flotilla.launch.inputs.scenario_file import keep_with_run, load_scenario
 from flotilla.launch.inputs.sea_flags import add_sea_arguments, apply_sea_arguments
 from flotilla.launch.results.bad_rows import UNUSABLE_STATS, screen, usable_stats
 from flotilla.launch.results.files import (
-    TrajectoryWriter,
+    RunFilesWriter,
     metrics_document,
     run_approach,
     run_metrics,
@@ -42,7 +42,6 @@ from flotilla.launch.results.files import (
 from flotilla.launch.results.run_dir import (
     MERGE_FILES,
     RECORDING_RRD,
-    TRAJECTORY_CSV,
     add_force_argument,
     claim,
 )
@@ -221,22 +220,10 @@ def gather_logs(scenario: Scenario, out: Path, block: int = READ_BLOCK) -> Gathe
 
 def write_record(out: Path, scenario: Scenario, record: RunRecord, recording: bool) -> None:
     """trajectory.csv, and with `recording` recording.rrd, from the record a block of steps at
-    a time, as `simulate` writes them: the text and Rerun columns of a block are all that is
-    made at once."""
-    logger = None
-    if recording:
-        from flotilla.observer.rerun_log import open_recording
-
-        logger = open_recording(scenario, out / RECORDING)
-    with TrajectoryWriter(out / TRAJECTORY_CSV) as csv_out:
+    a time, as `simulate` writes them."""
+    with RunFilesWriter(out, scenario, recording) as files:
         for block in step_blocks(record):
-            csv_out.write(block)
-            if logger is not None:
-                logger.log(block)
-    if logger is not None:
-        from flotilla.observer.rerun_log import close_recording
-
-        close_recording(logger)
+            files.write(block)
 
 
 def rejection_lines(doc: dict[str, Any]) -> list[str]:

@@ -36,7 +36,7 @@ from flotilla.launch.inputs.sea_flags import (
     in_current,
 )
 from flotilla.launch.results.files import (
-    TrajectoryWriter,
+    RunFilesWriter,
     metrics_document,
     run_approach,
     run_metrics,
@@ -208,27 +208,13 @@ def simulate_to(
     """Simulate, writing trajectory.csv, recording.rrd and metrics.json as the steps come: a
     block of steps at a time, so that what is kept is the fleet's track alone. Each is written
     under a temporary name and renamed when whole, metrics.json last: killed, it leaves none."""
-    from flotilla.observer.rerun_log import close_recording, open_recording
-
     times = Timings()
-    logger = open_recording(scenario, out / "recording.rrd") if recording else None
     tracks = []
-    with TrajectoryWriter(out / "trajectory.csv") as csv_out:
+    with RunFilesWriter(out, scenario, recording) as files:
         for block in _timed(simulate_records(scenario, engine), times, "stepping"):
             tracks.append(block.track)
-            t0 = time.perf_counter()
-            csv_out.write(block)
-            t1 = time.perf_counter()
-            if logger is not None:
-                logger.log(block)
-            times.csv += t1 - t0
-            times.recording += time.perf_counter() - t1
-        t0 = time.perf_counter()
-    times.csv += time.perf_counter() - t0
-    t0 = time.perf_counter()
-    if logger is not None:
-        close_recording(logger)
-    times.recording += time.perf_counter() - t0
+            files.write(block)
+    times.csv, times.recording = files.csv_s, files.recording_s
     t0 = time.perf_counter()
     track = merge_tracks(tracks)
     metrics = run_metrics(scenario, track)
