@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+import gc
 import signal
 import sys
 
@@ -33,6 +34,11 @@ def run_process(opts: ProcessOptions, stepper: Stepper) -> int:
     try:
         with transport.session_scope(opts.zenoh) as session:
             shell = Shell(opts, stepper, session, stop)
+            # What start-up made (modules, the scenario, Zenoh's objects) lives for the whole
+            # run: frozen, the collector's passes stop walking it every few steps, a fifth of
+            # a step's time. A step makes no reference cycles; what it allocates is freed by
+            # reference counting as before.
+            gc.freeze()
             signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGCONT})
             try:
                 (run_lockstep if opts.clock == "lockstep" else run_realtime)(shell)
