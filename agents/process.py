@@ -35,9 +35,9 @@ def run_process(opts: ProcessOptions, stepper: Stepper) -> int:
         with transport.session_scope(opts.zenoh) as session:
             shell = Shell(opts, stepper, session, stop)
             # What start-up made (modules, the scenario, Zenoh's objects) lives for the whole
-            # run: frozen, the collector's passes stop walking it every few steps, a fifth of
-            # a step's time. A step makes no reference cycles; what it allocates is freed by
-            # reference counting as before.
+            # run: frozen, the collector's passes stop walking all of it every few steps. A
+            # step makes no reference cycles; what it allocates is freed by reference counting
+            # as before.
             gc.freeze()
             signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGCONT})
             try:
