@@ -2,7 +2,8 @@
 
 Samples, every SAMPLE_S, the resident memory of every process of the run (launcher, observer,
 each vessel) and the size of the recording, to show whether anything grows with the run's
-length. Prints figures; asserts nothing.
+length: each process's slope, MB per minute by least squares over the samples after the first
+WARM_S (buffers and caches filled). Prints figures; asserts nothing.
 """
 
 from __future__ import annotations
@@ -16,11 +17,15 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from flotilla.agents.atomic_file import partial_path
 from flotilla.launch.inputs.scenario_file import resolve
 from flotilla.launch.inputs.toml_text import to_toml
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE_S = 30.0
+WARM_S = 60.0
 
 
 def rss_mb(pid: int) -> float | None:
@@ -53,7 +58,7 @@ def main(minutes: float = 10.0) -> dict[str, Any]:
             if not pids_file.exists():
                 continue
             pids = json.loads(pids_file.read_text())
-            rec = out / "recording.rrd"
+            rec = partial_path(out / "recording.rrd")  # renamed into place when closed
             rss = {n: rss_mb(p) for n, p in pids.items()}
             if all(v is not None for v in rss.values()):
                 samples.append({
@@ -75,9 +80,23 @@ def main(minutes: float = 10.0) -> dict[str, Any]:
     for s in samples:
         print(f"{s['t_s']:>6} {s['recording_mb']:>7.1f} MB "
               + " ".join(f"{s['rss_mb'][n]:>6.1f} MB" for n in names))
+    slopes = {
+        n: slope_mb_per_min([(s["t_s"], s["rss_mb"][n]) for s in samples if s["t_s"] > WARM_S])
+        for n in names
+    }
+    print(f"{'MB/min':>6} {'':>10} " + " ".join(f"{slopes[n]:>+9.2f}" for n in names)
+          + f"  (least squares after the first {WARM_S:.0f} s)")
     return {"minutes": minutes, "vessels": vessels, "converged": doc["converged"],
             "final_error_m": doc["final_error_m"], "deadline_miss_rate": doc["deadline_miss_rate"],
-            "recording_mb": final_mb, "samples": samples}
+            "recording_mb": final_mb, "samples": samples, "slopes_mb_per_min": slopes}
+
+
+def slope_mb_per_min(points: list[tuple[float, float]]) -> float:
+    """Least-squares slope of (s, MB) points, in MB per minute (bench_observer's too)."""
+    if len(points) < 3:
+        return float("nan")
+    t, mb = np.array(points).T
+    return float(np.polyfit(t / 60.0, mb, 1)[0])
 
 
 if __name__ == "__main__":

@@ -5,10 +5,10 @@ never import rerun; the observer only listens to their `telemetry` keys (congest
 DROP, no flow control), so a slow or absent viewer never slows a vessel down.
 
 Each telemetry payload is a batch of messages, of any size. Zenoh's callback only queues the
-payload; the main loop decodes what has arrived, and every TAKE_EVERY_S turns it into columns
-(common.results.record) and hands it to the logger, which sends chunks of seconds to the file
-and of a fraction of a second to a live viewer. What it holds is bounded by those spans, however
-long the run.
+payload; every TAKE_EVERY_S the main loop reads what has arrived into columns
+(observer.telemetry_columns) and a record (common.results.record) and hands it to the logger,
+which sends chunks of seconds to the file and of a fraction of a second to a live viewer. What
+it holds is bounded by those spans, however long the run.
 """
 
 from __future__ import annotations
@@ -35,7 +35,9 @@ from flotilla.observer.ros2_bridge import Ros2Bridge
 from flotilla.observer.telemetry_columns import TelemetryColumns
 from flotilla.observer.telemetry_record import TelemetryRecords
 
-TAKE_EVERY_S = 0.1
+# as long as a live viewer's chunk of the map (rerun_log.LIVE_CHUNK_S), since taking more often
+# sends a viewer nothing sooner, while each take costs a millisecond or two whatever it holds
+TAKE_EVERY_S = 0.2
 RECORDING = "recording.rrd"
 
 

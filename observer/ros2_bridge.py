@@ -1,10 +1,11 @@
 """The observer's ROS 2 view: the fleet's telemetry republished as ROS 2 messages over Zenoh.
 
-Each block of telemetry the observer takes (every 0.1 s) goes out as the standard messages of
-common/ros2/view.py, CDR-encoded, one key per ROS topic under keys.ros2_prefix (the layout
-zenoh-bridge-ros2dds maps topics to). Only every LIVE_PERIOD_S of simulated time: a view for
-RViz and Foxglove, not a log (`flotilla export --mcap` has every step). A follower's slot and
-errors go out for a step once it and its in-neighbours are in the same block.
+Each block of telemetry the observer takes (every process.TAKE_EVERY_S) goes out as the
+standard messages of common/ros2/view.py, CDR-encoded, one key per ROS topic under
+keys.ros2_prefix (the layout zenoh-bridge-ros2dds maps topics to). Only every LIVE_PERIOD_S of
+simulated time: a view for RViz and Foxglove, not a log (`flotilla export --mcap` has every
+step). A follower's slot and errors go out for a step once it and its in-neighbours are in the
+same block.
 
 Why in the observer and not in each vessel: the observer already receives every vessel's
 telemetry and is the one process allowed to see the whole fleet; publishing there needs one

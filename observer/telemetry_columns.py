@@ -30,9 +30,11 @@ import numpy as np
 from flotilla.common.results.record import Columns, Links, message_columns
 from flotilla.common.wire.messages import LAWS, SCHEMA_VERSION, MessageError, decode_batch
 
-# a float read here is below this in magnitude: a message has under 50, so their sum (which the
-# reference checks for overflow) is finite
-FAST_BOUND = 1e300
+# a float read here is below this in magnitude (about 1.3e300): a message has under 50, so their
+# sum (which the reference checks for overflow) is finite. Checked on the float's exponent bits.
+FAST_BOUND = 2.0**997
+_EXPONENT = np.uint64(0x7FF0000000000000)
+_FAST_EXPONENT = np.uint64((1023 + 997) << 52)
 _INT64 = (1 << 63) - 1
 _UINT = {0xCC: 1, 0xCD: 2, 0xCE: 4, 0xCF: 8}  # msgpack's unsigned integers: marker -> bytes
 _FLOAT64, _NIL = 0xCB, 0xC0
@@ -95,8 +97,7 @@ class TelemetryColumns:
             if run is None:
                 run = self._runs[shape] = _Run(shape)
             run.bytes.append(data[start : start + n * length])
-            run.payload += [index] * n
-            run.row += range(self._rows, self._rows + n)
+            run.spans.append((index, self._rows, n))
             self._rows += n
 
     def take(self) -> Telemetry:
@@ -108,9 +109,10 @@ class TelemetryColumns:
         out = _Filling.empty(n)
         failed: set[int] = set()
         for run in runs.values():
-            rows = np.array(run.row, dtype=np.int64)
+            payload, rows = run.rows()
             ok = _read(run, out, rows, self.links)
-            failed.update(np.unique(np.array(run.payload)[~ok]).tolist())
+            if not ok.all():
+                failed.update(np.unique(payload[~ok]).tolist())
         valid = np.ones(n, dtype=bool)
         for i in sorted(failed):  # read again by the reference, into the payload's rows
             end = first[i + 1] if i + 1 < len(first) else n
@@ -192,12 +194,18 @@ class _Filling:
 
 @dataclass(eq=False)
 class _Run:
-    """Messages of one shape, as given: their bytes, the payload and the row of each."""
+    """Messages of one shape, as given: their bytes, and for each piece of them the payload it
+    is from, its first row and its number of messages."""
 
     shape: Shape
     bytes: list[bytes] = field(default_factory=list)
-    payload: list[int] = field(default_factory=list)
-    row: list[int] = field(default_factory=list)
+    spans: list[tuple[int, int, int]] = field(default_factory=list)
+
+    def rows(self) -> tuple[np.ndarray, np.ndarray]:
+        """The payload and the row of each message."""
+        payload, first, n = np.array(self.spans, dtype=np.int64).T
+        offset = np.repeat(first - (np.cumsum(n) - n), n)
+        return np.repeat(payload, n), offset + np.arange(int(n.sum()))
 
 
 # --- reading a payload's shapes -----------------------------------------------------------
@@ -305,6 +313,15 @@ class _Layout:
     law: tuple[int, int] | None = None
 
     @cached_property
+    def checks(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The bytes to check (offsets), the bits of each that count, and what they must be:
+        the bytes the shape fixes, whole; the top bit of a positive fixint, clear."""
+        at = np.array(self.fixed + self.fixints, dtype=np.int64)
+        mask = np.array([0xFF] * len(self.fixed) + [0x80] * len(self.fixints), dtype=np.uint8)
+        want = np.array(self.values + [0] * len(self.fixints), dtype=np.uint8)
+        return at, mask, want
+
+    @cached_property
     def float_runs(self) -> list[tuple[int, int]]:
         """The floats as runs of adjacent ones (9 bytes apart): (offset, count)."""
         runs: list[tuple[int, int]] = []
@@ -383,16 +400,17 @@ def _read(run: _Run, fill: _Filling, rows: np.ndarray, links: Links) -> np.ndarr
         """The values at byte `at` of every message (`count` of them, `stride` apart)."""
         return np.ndarray((n, count), dtype, buf, at, (lay.length, stride))
 
-    m = column(0, "u1", lay.length, 1)
-    ok = (m[:, lay.fixed] == np.array(lay.values, dtype=np.uint8)).all(axis=1)
-    ok &= (m[:, lay.fixints] < 0x80).all(axis=1)
-    floats = np.concatenate([column(at, ">f8", c, 9) for at, c in lay.float_runs], axis=1)
-    floats = floats.astype(np.float64)
-    ok &= (np.abs(floats) < FAST_BOUND).all(axis=1)
+    checked, mask, want = lay.checks
+    ok = (column(0, "u1", lay.length, 1)[:, checked] & mask == want).all(axis=1)
+    floats = np.concatenate(
+        [column(at, ">f8", c, 9) for at, c in lay.float_runs], axis=1, dtype=np.float64
+    )
+    ok &= ((floats.view(np.uint64) & _EXPONENT) < _FAST_EXPONENT).all(axis=1)
     ints = np.concatenate(
         [column(at, f">u{w}" if w else "u1") for at, w in lay.ints], axis=1, dtype=np.uint64
     )
-    ok &= (ints <= _INT64).all(axis=1)
+    if any(w == 8 for _, w in lay.ints):
+        ok &= (ints <= _INT64).all(axis=1)
     ints = ints.astype(np.int64)
     out.vessel[rows], out.step[rows] = ints[:, 0], ints[:, 1]
     out.t[rows] = floats[:, 0]
