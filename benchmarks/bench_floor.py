@@ -56,7 +56,7 @@ def bare_vessel(spec: dict[str, Any]) -> None:
     import zenoh
 
     from flotilla.agents import transport
-    from flotilla.agents.shell import peak_rss_mb
+    from flotilla.agents.usage import peak_rss_mb
     from flotilla.common.wire import keys
 
     opts = transport.ZenohOptions("peer", tuple(spec["listen"]), tuple(spec["connect"]))

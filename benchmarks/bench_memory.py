@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
 import subprocess
 import sys
 import tempfile
@@ -33,19 +32,14 @@ from typing import Any
 
 from report import calibration_s
 
+from flotilla.agents.usage import peak_rss_mb
+
 ROOT = Path(__file__).resolve().parents[1]
 SIZES = (20, 50, 100, 200)
 DURATION_S = 20.0
 RUN_TIMEOUT_S = 3600.0
 
 
-def peak_rss_mb() -> float:
-    """This process's peak RSS since it was started: VmHWM. (ru_maxrss also counts the parent's
-    RSS when it was started: Linux carries the parent's high-water mark over fork and exec.)"""
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith("VmHWM:"):
-            return int(line.split()[1]) / 1024
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def one(argv: list[str]) -> dict[str, Any]:

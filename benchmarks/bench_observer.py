@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import gc
 import random
-import resource
 import subprocess
 import sys
 import tempfile
@@ -32,6 +31,7 @@ from report import calibration_s
 
 from flotilla.agents.atomic_file import partial_path
 from flotilla.agents.transport import free_tcp_port
+from flotilla.agents.usage import peak_rss_mb
 from flotilla.common.scenario.fleets import generate_fleet
 from flotilla.common.scenario.parse import parse_scenario
 from flotilla.common.scenario.scenario import Scenario
@@ -191,7 +191,7 @@ def main() -> None:
             server.terminate()
             server.wait(10)
     warm = [s for s in rss if s[0] > WARM_S]
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    peak = peak_rss_mb()
     print(
         f"memory: RSS {rss[0][1]:.0f} MB at the start, {rss[-1][1]:.0f} MB at {rss[-1][0]:.0f} s,"
         f" {closed_rss:.0f} MB closed; after the first {WARM_S:.0f} s "

@@ -14,13 +14,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+from flotilla.agents.usage import peak_rss_mb
 from flotilla.common.scenario.fleets import generate_fleet
 from flotilla.common.scenario.parse import parse_scenario
 from flotilla.common.scenario.scenario import Scenario
@@ -57,7 +57,7 @@ def one(followers: int, duration: float, results: bool) -> dict[str, float]:
         for _ in simulate_steps(sc):
             pass
         out["wall"] = out["stepping"] = time.perf_counter() - start
-    out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    out["peak_rss_mb"] = peak_rss_mb()
     return out
 
 

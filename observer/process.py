@@ -13,6 +13,7 @@ it holds is bounded by those spans, however long the run.
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import queue
@@ -27,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from flotilla.agents import atomic_file, transport
+from flotilla.agents.usage import peak_rss_mb
 from flotilla.common.results.record import RunRecord
 from flotilla.common.scenario.scenario import Scenario
 from flotilla.common.wire import keys
@@ -128,6 +130,9 @@ def observe(o: ObserverOptions) -> int:
                 print(f"observer: ROS 2 view on {keys.ros2_prefix(o.fleet)}/<topic>",
                       file=sys.stderr, flush=True)
             token = transport.declare_token(session, keys.observer_key(o.fleet))
+            # as in a vessel process (agents/process.py): what start-up made lives for the
+            # whole run, and the collector's passes need not walk it every few takes
+            gc.freeze()
             # woken every TAKE_EVERY_S, not by every payload: at 100 vessels a wake-up per
             # payload (thread switch, GIL hand-over) cost more than decoding it
             next_log = time.monotonic() + TAKE_EVERY_S
@@ -150,7 +155,7 @@ def observe(o: ObserverOptions) -> int:
             **ingest.summary(o.viewer_url),
             **({"ros2_published": bridge.published} if bridge is not None else {}),
             "cpu_s": round(usage.ru_utime + usage.ru_stime, 3),
-            "max_rss_mb": round(usage.ru_maxrss / 1024, 1),
+            "max_rss_mb": round(peak_rss_mb(), 1),
         }
         atomic_file.write_text(o.out / "observer.json", json.dumps(doc, indent=2) + "\n")
     print(

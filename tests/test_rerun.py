@@ -328,16 +328,21 @@ def test_view_of_a_directory_without_a_recording(tmp_path: Path) -> None:
     assert r.returncode == 2 and "no recording.rrd" in r.stderr
 
 
+OBSERVER_S_AGENTS = ("flotilla.agents.transport", "flotilla.agents.atomic_file",
+                     "flotilla.agents.usage")
+
+
 def test_the_observer_imports_only_common_and_the_transport() -> None:
-    """... and agents.atomic_file, which writes its results whole: a leaf of the standard
-    library alone (checked here), shared with the vessels and the launcher."""
+    """... and agents.atomic_file, which writes its results whole, and agents.usage, its peak
+    memory: leaves of the standard library alone (checked here), shared with the vessels."""
     import ast
 
-    for node in ast.walk(ast.parse((ROOT / "agents" / "atomic_file.py").read_text())):
-        if isinstance(node, ast.ImportFrom) and node.module:
-            assert node.module.split(".")[0] != "flotilla", node.module
-        if isinstance(node, ast.Import):
-            assert all(a.name.split(".")[0] != "flotilla" for a in node.names)
+    for leaf in ("atomic_file.py", "usage.py"):
+        for node in ast.walk(ast.parse((ROOT / "agents" / leaf).read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                assert node.module.split(".")[0] != "flotilla", (leaf, node.module)
+            if isinstance(node, ast.Import):
+                assert all(a.name.split(".")[0] != "flotilla" for a in node.names), leaf
     for path in (ROOT / "observer").glob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.Import):
@@ -349,9 +354,7 @@ def test_the_observer_imports_only_common_and_the_transport() -> None:
             for name in names:
                 room = name.split(".")[1] if name.startswith("flotilla.") else None
                 assert room not in {"launch", "leader"}, (path.name, name)
-                assert room != "agents" or name.startswith(
-                    ("flotilla.agents.transport", "flotilla.agents.atomic_file")
-                ), (path.name, name)
+                assert room != "agents" or name.startswith(OBSERVER_S_AGENTS), (path.name, name)
 
 
 def test_the_command_line_does_not_import_rerun() -> None:
