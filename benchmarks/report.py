@@ -7,6 +7,9 @@ loop to compare machines by, Python and library versions) and how long each one 
 from a different machine are only comparable through that header. Asserts nothing.
 
     .venv/bin/python benchmarks/report.py [--out BENCHMARKS.md] [--only reference scale ...]
+
+`--only` runs the benchmarks named and keeps the file's other sections as they were; every
+section says when it was measured, at what calibration and load.
 """
 
 from __future__ import annotations
@@ -90,6 +93,10 @@ def header() -> str:
 
 def run(name: str) -> str:
     args, what = BENCHES[name]
+    # each section carries its own calibration and load: `--only` replaces sections of a file
+    # written on another day, and a benchmark's figures compare only through its own
+    calibration = calibration_s() * 1e3
+    load = os.getloadavg()[0]
     started = time.perf_counter()
     r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / args[0]), *args[1:]],
                        cwd=ROOT, capture_output=True, text=True)
@@ -98,16 +105,28 @@ def run(name: str) -> str:
     if r.returncode != 0:
         body += f"\n\n(exit {r.returncode})\n" + r.stderr.rstrip()[-3000:]
     print(f"{name}: {took:.0f} s, exit {r.returncode}", file=sys.stderr)
-    return (f"## {name}: {what}\n\n`benchmarks/{' '.join(args)}`, {took:.0f} s\n\n"
-            f"```\n{body}\n```\n")
+    return (f"## {name}: {what}\n\n`benchmarks/{' '.join(args)}`, {took:.0f} s; "
+            f"{datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC, calibration "
+            f"{calibration:.0f} ms, load {load:.2f} at its start\n\n```\n{body}\n```\n")
+
+
+def sections(text: str) -> dict[str, str]:
+    """The sections of a BENCHMARKS.md by benchmark name, each from its heading on."""
+    out: dict[str, str] = {}
+    for part in text.split("\n## ")[1:]:
+        out[part.split(":", 1)[0]] = "## " + part.rstrip("\n") + "\n"
+    return out
 
 
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", type=Path, default=ROOT / "BENCHMARKS.md")
-    ap.add_argument("--only", nargs="*", choices=sorted(BENCHES), default=list(BENCHES))
+    ap.add_argument("--only", nargs="*", choices=sorted(BENCHES), default=None,
+                    help="run these and keep the file's other sections as they are")
     a = ap.parse_args()
-    parts = [header()] + [run(n) for n in a.only]
+    kept = sections(a.out.read_text()) if a.only is not None and a.out.exists() else {}
+    fresh = {n: run(n) for n in (a.only if a.only is not None else BENCHES)}
+    parts = [header()] + [fresh.get(n) or kept[n] for n in BENCHES if n in fresh or n in kept]
     a.out.write_text("\n".join(parts))
     print(f"wrote {a.out}", file=sys.stderr)
     return 0
