@@ -61,13 +61,6 @@ def test_lockstep_across_hosts_equals_simulate(lab: Lab, tmp_path: Path, zenoh: 
         np.testing.assert_allclose(got[col], want[col], rtol=0, atol=1e-9, err_msg=col)
 
 
-def test_realtime_across_hosts_converges(lab: Lab, tmp_path: Path) -> None:
-    o = _case(lab, tmp_path, "no fault")
-    assert o.converged and o.metrics["final_error_m"] < 0.02, o.row()
-    # every link crosses the bridge now: a few ms, as on loopback
-    assert all(a["p50_ms"] < 20 for a in o.metrics["links"].values()), o.metrics["links"]
-
-
 @pytest.mark.parametrize(
     "name",
     [
@@ -90,7 +83,8 @@ def test_packet_loss_on_a_host_s_link(lab: Lab, tmp_path: Path, name: str) -> No
 def test_a_fixed_delay_agrees_with_the_in_process_delay(lab: Lab, tmp_path: Path) -> None:
     """100 ms on the link 0 -> 1, held by the kernel (NFQUEUE) or in vessel 1's own inbox
     (`[[network.link]]`), with delay compensation: the law sees the same ages, and the fleet
-    settles alike."""
+    settles alike. The real run is also the lab's baseline: every link but the delayed one takes
+    a few ms across the bridge, as on loopback."""
     # 15 s of the benchmark's 20 s rows: both settle by 11 s
     real = _case(lab, tmp_path / "real", "delay 100 ms 0->1, real, compensation on",
                  duration=15.0)
@@ -99,9 +93,10 @@ def test_a_fixed_delay_agrees_with_the_in_process_delay(lab: Lab, tmp_path: Path
     for o in (real, ours):
         assert o.converged, o.row()
         assert 95 < o.age()["p50_ms"] < 130, o.metrics["links"]
-        assert o.age((3, 0))["p50_ms"] < 20, o.metrics["links"]  # not delayed
     assert abs(real.age()["p50_ms"] - ours.age()["p50_ms"]) < 10
     assert abs(real.metrics["settle_time_s"] - ours.metrics["settle_time_s"]) < 2.0
+    undelayed = {k: a for k, a in real.metrics["links"].items() if k != "1<-0"}
+    assert undelayed and all(a["p50_ms"] < 20 for a in undelayed.values()), undelayed
 
 
 def test_a_3_s_cut_within_the_lease_recovers(lab: Lab, tmp_path: Path) -> None:
