@@ -8,8 +8,10 @@ subscriptions hold (the payloads copied out, as a vessel does), puts a state pay
 vessel's size with a vessel's publisher settings, and every tenth step a telemetry batch of ten.
 Then the same fleet as `flotilla run --clock realtime --insecure` (plain TCP, as the floor) and
 as `flotilla run` (mutual TLS and access control, the default). For each: CPU per step per
-vessel process (all its threads, from its first step to its last), median and max, and the
-ratio to the floor. Prints figures with the machine's calibration; asserts nothing.
+vessel process (all its threads, from its first step to its last), median and max, the ratio
+to the floor, and the share of steps that ended after their period (the floor's too: where it
+misses, the machine itself is past what it can do). Prints figures with the machine's
+calibration; asserts nothing.
 
     .venv/bin/python benchmarks/bench_floor.py [FOLLOWERS ...]   (default 4 50 100)
 """
@@ -72,6 +74,7 @@ def bare_vessel(spec: dict[str, Any]) -> None:
         base = spec["start"] + spec["phase"]
         first_cpu = 0.0
         received = 0
+        misses = 0  # steps that ended after their period, as a vessel counts its own
         for k in range(spec["steps"] + 1):
             pause = base + k * DT - time.time()
             if pause > 0:
@@ -85,10 +88,11 @@ def bare_vessel(spec: dict[str, Any]) -> None:
             state.put(payload)
             if k % TELEMETRY_EVERY == TELEMETRY_EVERY - 1:
                 telemetry.put(batch)
+            misses += time.time() > base + (k + 1) * DT
         cpu = time.process_time() - first_cpu
     Path(spec["out"]).write_text(json.dumps({
         "vessel": spec["vessel"], "cpu_us_per_step": cpu / (spec["steps"] + 1) * 1e6,
-        "received": received, "max_rss_mb": peak_rss_mb(),
+        "received": received, "max_rss_mb": peak_rss_mb(), "misses": misses / (spec["steps"] + 1),
     }))
 
 
@@ -110,9 +114,9 @@ def sink(spec: dict[str, Any]) -> None:
             time.sleep(0.1)
 
 
-def floor(followers: int, tmp: Path) -> list[float]:
-    """CPU per step of every floor process, µs."""
-    from flotilla.agents.transport import free_tcp_port
+def floor(followers: int, tmp: Path) -> dict[str, Any]:
+    """CPU per step of every floor process, µs, and their share of steps late."""
+    from flotilla.agents.transport import free_tcp_ports
     from flotilla.common.network.access import LAUNCHER, OBSERVER
     from flotilla.common.network.placement import one_host
     from flotilla.common.network.schedule import phase
@@ -120,7 +124,7 @@ def floor(followers: int, tmp: Path) -> list[float]:
 
     sc = fleet_scenario(followers)
     formation = sc.formation
-    ports = [free_tcp_port() for _ in range(3 + len(formation.order))]
+    ports = free_tcp_ports(3 + len(formation.order))  # distinct, as a launcher draws them
     placement = one_host(formation, ports, "peer", observer=True)
     topo = topology(placement, formation, "peer", tls=False, local=formation.order)
     steps = sc.steps
@@ -146,7 +150,9 @@ def floor(followers: int, tmp: Path) -> list[float]:
         procs.append(_spawn("vessel", spec))
     for p in procs:
         p.wait(timeout=sc.duration + 120)
-    return [json.loads(o.read_text())["cpu_us_per_step"] for o in outs]
+    stats = [json.loads(o.read_text()) for o in outs]
+    return {"cpu": [s["cpu_us_per_step"] for s in stats],
+            "misses": statistics.mean(s["misses"] for s in stats)}
 
 
 def _spawn(role: str, spec: dict[str, Any]) -> subprocess.Popen[bytes]:
@@ -194,7 +200,7 @@ def main(sizes: tuple[int, ...]) -> None:
     cal = calibration_s()
     print(f"calibration {cal * 1000:.0f} ms; the paper's fleet 30 s, trees {DURATION_S:.0f} s, "
           f"at dt {DT} s; state payload {payload_size()} B")
-    print("followers | floor us/step (max) | insecure us/step (max) x floor, misses "
+    print("followers | floor us/step (max), misses | insecure us/step (max) x floor, misses "
           "| secure us/step (max) x floor, misses")
     with tempfile.TemporaryDirectory() as name:
         tmp = Path(name)
@@ -202,14 +208,15 @@ def main(sizes: tuple[int, ...]) -> None:
             base = floor(n, tmp)
             plain = fleet(n, tmp, "--insecure")
             secure = fleet(n, tmp)
-            f = statistics.median(base)
+            f = statistics.median(base["cpu"])
 
             def col(r: dict[str, Any], f: float = f) -> str:
                 m = statistics.median(r["cpu"])
                 return (f"{m:6.0f} ({max(r['cpu']):4.0f}) {m / f:4.2f}x {r['misses']:6.2%} "
                         f"= {m / 1e6 / cal:.4f} cal")
 
-            print(f"{n:9d} | {f:6.0f} ({max(base):4.0f}) = {f / 1e6 / cal:.4f} cal "
+            print(f"{n:9d} | {f:6.0f} ({max(base['cpu']):4.0f}) {base['misses']:6.2%} "
+                  f"= {f / 1e6 / cal:.4f} cal "
                   f"| {col(plain)} | {col(secure)}", flush=True)
 
 

@@ -36,7 +36,7 @@ BENCHES: dict[str, tuple[list[str], str]] = {
     "floor": (["bench_floor.py"], "a vessel process's CPU per step against bare Zenoh's"),
     "results": (["bench_results.py"], "`simulate` with its results at 20, 100, 1,000 followers"),
     "memory": (["bench_memory.py"], "the launcher's peak memory after a run, against `simulate`'s"),
-    "observer": (["bench_observer.py", "--minutes", "2"], "the observer's cost per message"),
+    "observer": (["bench_observer.py", "--minutes", "10"], "the observer's cost per message"),
     "soak": (["bench_soak.py"], "ten minutes of realtime: memory and recording over time"),
     "netfaults": (["bench_netfaults.py"], "real network faults between hosts (root: namespaces)"),
     "ros2": (["bench_ros2.py"], "the ROS 2 view and the MCAP export, per vessel-step"),

@@ -38,8 +38,6 @@ def simulate(scenario: Scenario, engine: Engine = "compiled") -> list[StateMessa
         return [m for sent in simulate_steps(scenario, engine) for m in sent.values()]
 
 
-
-
 def simulate_steps(
     scenario: Scenario, engine: Engine = "compiled"
 ) -> Iterator[Mapping[int, StateMessage]]:
