@@ -111,11 +111,19 @@ def run(name: str) -> str:
 
 
 def sections(text: str) -> dict[str, str]:
-    """The sections of a BENCHMARKS.md by benchmark name, each from its heading on."""
+    """The sections of a BENCHMARKS.md by benchmark name, each from its heading on: a line
+    `## NAME: ...` of a benchmark this file knows (a benchmark's own output may hold headings
+    of its own, bench_sea's does)."""
     out: dict[str, str] = {}
-    for part in text.split("\n## ")[1:]:
-        out[part.split(":", 1)[0]] = "## " + part.rstrip("\n") + "\n"
-    return out
+    name: str | None = None
+    for line in text.splitlines(keepends=True):
+        head = line[3:].split(":", 1)[0] if line.startswith("## ") else None
+        if head in BENCHES:
+            name = head
+            out[name] = ""
+        if name is not None:
+            out[name] += line
+    return {n: body.rstrip("\n") + "\n" for n, body in out.items()}
 
 
 def main() -> int:
