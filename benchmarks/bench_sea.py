@@ -112,7 +112,7 @@ def limits(draws: int) -> None:
     print("| draws of | converged | settle median / max (s) |")
     print("|---|---:|---|")
     for label, flag, values in (
-        ("model error", "--model-error", ("0.4", "0.5", "0.6", "0.7")),
+        ("model error", "--model-error", ("0.02", "0.05", "0.1", "0.2")),
         ("current up to", "--current-max", ("0.2", "0.3", "0.4", "0.5")),
     ):
         for v in values:
