@@ -320,5 +320,3 @@ class Shell:
     def close(self) -> None:
         self.log.close()
         write_stats(self.o.out, self.o.vessel, self.stats())
-
-

@@ -40,8 +40,6 @@ DURATION_S = 20.0
 RUN_TIMEOUT_S = 3600.0
 
 
-
-
 def one(argv: list[str]) -> dict[str, Any]:
     """Run `flotilla ARGV` in this process; its exit code and this process's peak RSS, and for
     `run` the peak before the launcher turned to the results."""

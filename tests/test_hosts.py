@@ -93,6 +93,7 @@ def test_a_fixed_delay_agrees_with_the_in_process_delay(lab: Lab, tmp_path: Path
     for o in (real, ours):
         assert o.converged, o.row()
         assert 95 < o.age()["p50_ms"] < 130, o.metrics["links"]
+        assert o.age((3, 0))["p50_ms"] < 20, o.metrics["links"]  # not delayed
     assert abs(real.age()["p50_ms"] - ours.age()["p50_ms"]) < 10
     assert abs(real.metrics["settle_time_s"] - ours.metrics["settle_time_s"]) < 2.0
     undelayed = {k: a for k, a in real.metrics["links"].items() if k != "1<-0"}
