@@ -99,9 +99,9 @@ def simulate_remembering(sc: Scenario, monkeypatch: pytest.MonkeyPatch):
     memories: dict[tuple[int, int], FollowerMemory] = {}
     decide = follower_module.follower_decide
 
-    def remembering(setup, mem, step, inbox, wall=0.0, edges=None):
+    def remembering(setup, mem, step, inbox, wall=0.0, edges=None, contacts=None):
         memories[step, setup.vessel] = mem
-        return decide(setup, mem, step, inbox, wall, edges)
+        return decide(setup, mem, step, inbox, wall, edges, contacts)
 
     monkeypatch.setattr(follower_module, "follower_decide", remembering)
     rows = simulate(sc, "scalar")  # the interpreted kernel: its steps are follower_decide's

@@ -11,6 +11,7 @@ the compiled engine runs as they are; the rest moves messages in and out of them
 from __future__ import annotations
 
 import math
+from bisect import insort
 from collections.abc import Mapping, Set
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -34,12 +35,25 @@ from flotilla.common.control.disturbance_estimate import (
     update_estimate,
 )
 from flotilla.common.formation.changes import FormationSchedule
-from flotilla.common.formation.graph import Edge
+from flotilla.common.formation.graph import LEADER, Edge
 from flotilla.common.kernel import kernel
 from flotilla.common.link.neighbours import NeighbourView
 from flotilla.common.plant.model import Vec3, VesselParams, VesselState, motion_of
 from flotilla.common.plant.plant import Derivative, Plant
+from flotilla.common.safety.filter import FilterOutput, FilterParams, safety_filter
+from flotilla.common.safety.sensing import (
+    OBSTACLE,
+    Contact,
+    Obstacle,
+    SensingConfig,
+    in_range,
+    obstacle_contact,
+    sample_noise,
+    vessel_contact,
+)
 from flotilla.common.wire.messages import Diagnostics, StateMessage
+
+NO_FILTER = FilterParams()
 
 
 @dataclass(frozen=True, slots=True)
@@ -51,6 +65,9 @@ class FollowerSetup:
     dt: float
     plant: Plant  # the world's: what the vessel really is, in the water it is in
     schedule: FormationSchedule | None = None  # None: the edges' offsets hold for the whole run
+    safety: FilterParams = NO_FILTER  # off unless the scenario's [safety] says so
+    sensing: SensingConfig = field(default_factory=SensingConfig)
+    obstacles: tuple[Obstacle, ...] = ()
 
 
 class FollowerMemory(NamedTuple):
@@ -150,9 +167,11 @@ def follower_decide(
     inbox: Mapping[int, StateMessage],
     wall: float = 0.0,
     edges: tuple[Edge, ...] | None = None,
+    contacts: list[Contact] | None = None,
 ) -> tuple[StateMessage, FollowerMemory]:
     """Controls for step `step` from the in-neighbours' messages in `inbox` (over `edges`, by
-    default all of the follower's, with their weights)."""
+    default all of the follower's, with their weights), through the safety filter on the
+    vessel's `contacts` (common.safety.filter)."""
     s = mem.state
     neighbours = []
     schedule = setup.schedule
@@ -171,9 +190,24 @@ def follower_decide(
     tau1, tau2, z1, z2, z3, sv, law, psi, heading = decide(
         setup.model, setup.gains, mem, neighbours, setup.dt
     )
+    safe = keep_clear(setup, mem, t, tau1, tau2, contacts)
     current = mem.estimate.current
-    diag = Diagnostics(tau1, tau2, z1, z2, z3, sv, law, *current, *heading.crab)
+    diag = Diagnostics(safe.tau1, safe.tau2, z1, z2, z3, sv, law, *current, *heading.crab,
+                       *_filtered(safe, tau1, tau2))
     return _measured(setup, mem._replace(own_heading=heading.own), step, wall, diag, psi)
+
+
+def keep_clear(setup: FollowerSetup, mem: FollowerMemory, t: float, tau1: float, tau2: float,
+               contacts: list[Contact] | None) -> FilterOutput:
+    """The inputs (tau1, tau2) through the vessel's safety filter on its contacts."""
+    g = setup.gains
+    return safety_filter(setup.model, setup.safety, g.tau1_max, g.tau2_max, mem.state,
+                         contacts or [], t, tau1, tau2)
+
+
+def _filtered(safe: FilterOutput, tau1: float, tau2: float) -> tuple[float, float, float, float]:
+    """Diagnostics' safety fields: the filter's change to each input, its status, its contact."""
+    return (safe.tau1 - tau1, safe.tau2 - tau2, float(safe.status), float(safe.binding))
 
 
 def _measured(
@@ -198,11 +232,15 @@ def _measured(
 
 
 def follower_hold(
-    setup: FollowerSetup, mem: FollowerMemory, step: int, wall: float = 0.0
+    setup: FollowerSetup, mem: FollowerMemory, step: int, wall: float = 0.0,
+    contacts: list[Contact] | None = None,
 ) -> tuple[StateMessage, FollowerMemory]:
-    """A step with no usable neighbour data: no thrust, the vessel drifts (law "hold")."""
+    """A step with no usable neighbour data: no thrust, the vessel drifts (law "hold"), but
+    for what its safety filter asks to keep clear of its contacts."""
+    safe = keep_clear(setup, mem, step * setup.dt, 0.0, 0.0, contacts)
     current = mem.estimate.current
-    diag = Diagnostics(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, "hold", *current)
+    diag = Diagnostics(safe.tau1, safe.tau2, 0.0, 0.0, 0.0, 0.0, "hold", *current, 0.0, 0.0,
+                       0.0, *_filtered(safe, 0.0, 0.0))
     return _measured(setup, mem, step, wall, diag, math.nan)
 
 
@@ -240,6 +278,11 @@ class Follower:
     # why the follower stopped (its own state went bad), or None; once set, it holds for good
     fault: str | None = field(default=None, init=False)
     _good: FollowerMemory | None = field(default=None, init=False, repr=False)
+    # what its sensor holds of the vessels and obstacles around it, by ident (common.safety),
+    # and the samples not yet known to it (sensing latency): (known from, ident, sample or
+    # None where the contact left the range), in the order they were taken
+    contacts: dict[int, Contact] = field(default_factory=dict, init=False)
+    pending: list[tuple[float, int, Contact | None]] = field(default_factory=list, init=False)
 
     @property
     def vessel(self) -> int:
@@ -253,6 +296,64 @@ class Follower:
         """Why the view rejected `msg` (common.link.plausibility), or None."""
         return self.view.receive(msg, now)
 
+    def senses_at(self, step: int) -> bool:
+        """Whether `step` is a sensing instant ([sensing] rate_hz), where the filter is on."""
+        s = self.setup
+        return s.safety.on and step % s.sensing.period_steps(s.dt) == 0
+
+    def sense_vessel(self, vessel: int, state: VesselState, step: int) -> None:
+        """Vessel `vessel`, in state `state` at sensing instant `step` (its presence), as this
+        vessel's sensor takes it: in range, with the sample's noise, or lost (the contact then
+        keeps its last sample); out of range, the contact is gone."""
+        cfg = self.setup.sensing
+        if vessel in (self.vessel, LEADER):  # the virtual leader is a reference, not a hull
+            return
+        t = step * self.setup.dt
+        if not in_range(self.mem.state, state.x, state.y, 0.0, cfg.range_m):
+            self._take(t, vessel, None)
+            return
+        noise = sample_noise(cfg, self.vessel, vessel, step)
+        if noise is not None:
+            self._take(t, vessel, vessel_contact(vessel, True, state, t, noise))
+
+    def sense_obstacles(self, step: int) -> None:
+        """The charted obstacles at sensing instant `step`, as sense_vessel takes a vessel."""
+        cfg = self.setup.sensing
+        t = step * self.setup.dt
+        for k, o in enumerate(self.setup.obstacles):
+            ident = OBSTACLE - k
+            if not in_range(self.mem.state, o.x, o.y, o.radius_m, cfg.range_m):
+                self._take(t, ident, None)
+                continue
+            noise = sample_noise(cfg, self.vessel, ident, step)
+            if noise is not None:
+                self._take(t, ident, obstacle_contact(k, o.x, o.y, o.radius_m, t, noise))
+
+    def _take(self, t: float, ident: int, contact: Contact | None) -> None:
+        """A sample taken at t: known at once, or after the sensor's latency."""
+        latency = self.setup.sensing.latency_ms / 1000.0
+        if latency > 0.0:  # in the order they become known (in realtime they arrive unordered)
+            insort(self.pending, (t + latency, ident, contact), key=lambda p: p[0])
+        elif contact is None:
+            self.contacts.pop(ident, None)
+        else:
+            self.contacts[ident] = contact
+
+    def sensed(self, now: float) -> list[Contact] | None:
+        """The contacts the filter takes at `now`: those sensed within timeout_s, by ident."""
+        if not self.setup.safety.on:
+            return None
+        while self.pending and self.pending[0][0] <= now + 1e-9 * self.setup.dt:
+            _, ident, contact = self.pending.pop(0)
+            if contact is None:
+                self.contacts.pop(ident, None)
+            else:
+                self.contacts[ident] = contact
+        timeout = self.setup.sensing.timeout_s
+        for ident in [i for i, c in self.contacts.items() if now - c.t > timeout]:
+            del self.contacts[ident]
+        return [self.contacts[i] for i in sorted(self.contacts)]
+
     def step(
         self, step: int, now: float, wall: float = 0.0, alive: Set[int] | None = None
     ) -> StateMessage:
@@ -264,10 +365,12 @@ class Follower:
             return msg
         self.view.release(now)
         edges, inbox, _ = self.view.inputs(now, alive)
+        contacts = self.sensed(now)
         if inbox:
-            msg, self.mem = follower_decide(self.setup, self.mem, step, inbox, wall, edges)
+            msg, self.mem = follower_decide(self.setup, self.mem, step, inbox, wall, edges,
+                                            contacts)
         else:
-            msg, self.mem = follower_hold(self.setup, self.mem, step, wall)
+            msg, self.mem = follower_hold(self.setup, self.mem, step, wall, contacts)
         return msg
 
     def _check_own_state(self, step: int) -> None:

@@ -114,6 +114,23 @@ FIELDS: dict[str, Bound] = {
     # [safety]
     "hull_radius_m": Bound(0.0, 100.0, "m"),
     "safety_distance_m": Bound(0.0, 1e3, "m"),
+    "lookahead_m": Bound(0.0, 100.0, "m", open_low=True),
+    "starboard_m": Bound(-100.0, 100.0, "m"),
+    "barrier_rate": Bound(0.0, 100.0, "1/s", open_low=True),
+    "share": Bound(0.0, 1.0, open_low=True),
+    "surge_weight": Bound(0.0, 1e6, open_low=True),
+    "yaw_weight": Bound(0.0, 1e6, open_low=True),
+    "stale_accel_mps2": Bound(0.0, 1e3, "m/s^2"),
+    "deflection": Bound(0.0, 100.0),
+    # [sensing], [[obstacle]]
+    "range_m": Bound(0.0, POSITION_M, "m", open_low=True),
+    "rate_hz": Bound(0.0, 1e4, "Hz", open_low=True),
+    "noise_m": Bound(0.0, 100.0, "m"),
+    "noise_mps": Bound(0.0, 100.0, "m/s"),
+    "dropout": _PROBABILITY,
+    "timeout_s": Bound(0.0, TIME_S, "s", open_low=True),
+    "latency_ms": Bound(0.0, 60_000.0, "ms"),
+    "obstacle.radius_m": Bound(0.0, POSITION_M, "m", open_low=True),
     # [leader]
     "center": Bound(-POSITION_M, POSITION_M, "m"),
     "start": Bound(-POSITION_M, POSITION_M, "m"),

@@ -51,16 +51,14 @@ from flotilla.common.scenario.bounds import (
     STIFFNESS,
     TURN_RATE_RAD_S,
 )
+from flotilla.common.scenario.safety import check_starts, parse_safety
 from flotilla.common.scenario.scenario import (
     FAULT_KINDS,
-    HULL_RADIUS_M,
-    SAFETY_MARGIN_M,
     Fault,
     FollowerConfig,
     LeaderConfig,
     MetricsConfig,
     NetworkConfig,
-    SafetyConfig,
     Scenario,
 )
 from flotilla.common.scenario.sea import (
@@ -135,7 +133,8 @@ def parse_scenario(
     controller = top.table("controller", optional=True)
     gains = _parse_gains(controller, model, dt)
     metrics = _parse_metrics(top.table("metrics", optional=True), duration)
-    safety = _parse_safety(top.table("safety", optional=True))
+    safety = parse_safety(top.table("safety", optional=True), top.table("sensing", optional=True),
+                          top.raw("obstacle", []))
     fleet_disturbance = top.raw("disturbance", {})
     _parse_disturbance(Table(fleet_disturbance, "disturbance"), LEADER)
     leader = _parse_leader(top.table("leader"))
@@ -213,6 +212,7 @@ def parse_scenario(
     faults = _parse_faults(raw_faults, formation)
     changes = _parse_formation_changes(raw_changes, formation)
     check_types(followers, sea, dt)
+    check_starts(safety, followers)
     if check_reference:
         check_speeds(followers, sea, duration, leader.path)
         _check_waypoints(model, gains, leader)
@@ -340,18 +340,6 @@ def _parse_metrics(t: Table, duration: float) -> MetricsConfig:
 
 
 PATH_KINDS = ("circle", "line", "lemniscate", "waypoints")
-
-
-def _parse_safety(t: Table) -> SafetyConfig:
-    hull = t.number("hull_radius_m", HULL_RADIUS_M)
-    safety = t.number("safety_distance_m", 2 * hull + SAFETY_MARGIN_M)
-    if safety < 2 * hull:
-        raise ScenarioError(
-            t.key("safety_distance_m"),
-            f"{safety} m is below two hull radii ({2 * hull:g} m): hulls could touch unflagged",
-        )
-    t.done()
-    return SafetyConfig(hull, safety)
 
 
 def _parse_leader(t: Table) -> LeaderConfig:

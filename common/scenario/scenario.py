@@ -25,6 +25,8 @@ from flotilla.common.plant.disturbance import (
 from flotilla.common.plant.hull import Hull
 from flotilla.common.plant.model import Vec3, VesselParams, VesselState
 from flotilla.common.plant.vessel_types import PAPER
+from flotilla.common.safety.filter import FilterParams
+from flotilla.common.safety.sensing import Obstacle, SensingConfig
 from flotilla.common.scenario.sea import PlantConfig, Sea, model_vessel
 
 
@@ -58,10 +60,17 @@ SAFETY_MARGIN_M = 0.1  # the default safety distance: two hulls and this margin 
 class SafetyConfig:
     """How close two vessels may come (common.results.proximity): each hull a circle of
     hull_radius_m about the vessel's position; closer than safety_distance_m (centre to centre) is a
-    violation. The default safety distance is two hull radii plus SAFETY_MARGIN_M: 0.5 m."""
+    violation. The default safety distance is two hull radii plus SAFETY_MARGIN_M: 0.5 m.
+
+    What keeps them apart: each follower's safety filter (common.safety.filter; on unless
+    [safety] filter = false), on what it senses ([sensing]) of the other vessels and of the
+    charted obstacles ([[obstacle]])."""
 
     hull_radius_m: float = HULL_RADIUS_M
     safety_distance_m: float = 2 * HULL_RADIUS_M + SAFETY_MARGIN_M
+    filter: FilterParams = field(default_factory=lambda: FilterParams(on=True))
+    sensing: SensingConfig = field(default_factory=SensingConfig)
+    obstacles: tuple[Obstacle, ...] = ()
 
 
 FAULT_KINDS = ("kill", "freeze", "cut")

@@ -15,7 +15,7 @@ import msgpack
 
 from flotilla.common.plant.model import Vec3
 
-SCHEMA_VERSION = 2  # 2: diagnostics carry the current estimate and the crab
+SCHEMA_VERSION = 3  # 2: diagnostics carry the current estimate and the crab; 3: the safety filter
 # sliding, hybrid: the controller's laws; hold: no live neighbour, no thrust; down: the process was
 # down (killed, or frozen beyond the lost threshold), its plant drifted with no thrust; late: the
 # process was late for this step, its plant moved on with the previous step's command held
@@ -31,7 +31,10 @@ class Diagnostics(NamedTuple):
     current (map frame, m/s) and the crab it holds for it (rad), with its rate and
     acceleration: its feasible heading in the estimated current less in still water. Its
     followers take its heading less its crab as the still-water heading they add their own
-    crab to (docs/method.md, 7.5)."""
+    crab to (docs/method.md, 7.5). Then what the safety filter (common.safety.filter) did: its
+    change to each input (tau1, tau2 are what was applied), its status (0 passed on, 1 active,
+    2 fallback) and the contact its tightest constraint was for (0: none; an obstacle < 0),
+    as floats like the rest."""
 
     tau1: float
     tau2: float
@@ -45,6 +48,13 @@ class Diagnostics(NamedTuple):
     crab: float = 0.0
     crab_rate: float = 0.0
     crab_accel: float = 0.0
+    safety_tau1: float = 0.0
+    safety_tau2: float = 0.0
+    safety_status: float = 0.0
+    safety_contact: float = 0.0
+
+
+DIAGNOSTICS_FIELDS = len(Diagnostics._fields)
 
 
 class RuntimeInfo(NamedTuple):
@@ -85,7 +95,8 @@ def encode(msg: StateMessage) -> bytes:
             msg.qddd,
             None if d is None else [
                 d.tau1, d.tau2, d.z1, d.z2, d.z3, d.s, d.law, d.current_x, d.current_y, d.crab,
-                d.crab_rate, d.crab_accel,
+                d.crab_rate, d.crab_accel, d.safety_tau1, d.safety_tau2, d.safety_status,
+                d.safety_contact,
             ],
             None
             if msg.runtime is None
@@ -158,9 +169,9 @@ def _well_formed(raw: Any) -> StateMessage | None:
         return None
     total = t + sent + sum(pose) + sum(nu) + sum(qd) + sum(qdd) + sum(qddd)
     if diag is not None:
-        if not (type(diag) is tuple and len(diag) == 12 and diag[6] in LAWS and _is_vec3(diag[:3])
-                and _is_vec3(diag[3:6]) and _is_vec3(diag[7:10])
-                and type(diag[10]) is float and type(diag[11]) is float):
+        if not (type(diag) is tuple and len(diag) == DIAGNOSTICS_FIELDS and diag[6] in LAWS
+                and all(type(v) is float for v in diag[:6])
+                and all(type(v) is float for v in diag[7:])):
             return None
         total += sum(diag[:6]) + sum(diag[7:])
         diag = Diagnostics(*diag)
@@ -186,13 +197,12 @@ def _checked(raw: Any) -> StateMessage:
     vessel, step = _int(raw[1], "vessel"), _int(raw[2], "step")
     diag = raw[10]
     if diag is not None:
-        if not isinstance(diag, tuple) or len(diag) != 12:
-            raise MessageError("diagnostics: expected 12 fields")
+        if not isinstance(diag, tuple) or len(diag) != DIAGNOSTICS_FIELDS:
+            raise MessageError(f"diagnostics: expected {DIAGNOSTICS_FIELDS} fields")
         if diag[6] not in LAWS:
             raise MessageError(f"diagnostics.law: unknown law {diag[6]!r}")
-        tau1, tau2, z1, z2, z3, s = (_float(v, "diagnostics") for v in diag[:6])
-        cx, cy, crab, rate, accel = (_float(v, "diagnostics") for v in diag[7:])
-        diag = Diagnostics(tau1, tau2, z1, z2, z3, s, diag[6], cx, cy, crab, rate, accel)
+        floats = [_float(v, "diagnostics") for i, v in enumerate(diag) if i != 6]
+        diag = Diagnostics._make([*floats[:6], diag[6], *floats[6:]])
     runtime = raw[11]
     if runtime is not None:
         if not isinstance(runtime, tuple) or len(runtime) != 2 or not isinstance(runtime[1], tuple):
