@@ -18,6 +18,8 @@ from flotilla.common.control.controller import control
 from flotilla.common.kernel import KERNEL
 from flotilla.common.plant.model import rk4_stages
 from flotilla.common.results.record import merge_tracks
+from flotilla.common.safety import filter as safety_filter_module
+from flotilla.common.safety.filter import safety_filter
 from flotilla.common.scenario.montecarlo import PoseBox, draw_initial_poses
 from flotilla.common.scenario.parse import parse_scenario
 from flotilla.common.scenario.scenario import Scenario, with_initial_poses
@@ -107,6 +109,13 @@ CASES = {
         "straight_line", 8.0, network={"delay_ms": 60.0, "jitter_ms": 40.0, "duplicate": 0.2,
                                        "reorder": 0.2, "reorder_ms": 30.0}
     ),
+    "the safety filter: head on, turning to starboard": lambda: scenario("head_on", 12.0),
+    "the safety filter: a noisy, lossy, late sensor, a buoy, the fallback": lambda: scenario(
+        "head_on", 12.0, sensing={"noise_m": 0.02, "noise_mps": 0.05, "dropout": 0.3,
+                                  "latency_ms": 100.0, "rate_hz": 5.0},
+        obstacle=[{"center": [0.0, 2.5], "radius_m": 0.3}],
+    ),
+    "the safety filter: slots that cross": lambda: scenario("column_reversal", 30.0),
     "delay compensation, a burst, a cut": lambda: scenario(
         "paper", 8.0, network={"delay_ms": 80.0, "compensate": True,
                                "burst": {"p_enter": 0.05, "p_exit": 0.3}},
@@ -137,6 +146,7 @@ def test_the_cases_reach_every_branch(runs: dict[str, tuple[Scenario, Steps, Ste
     every status a neighbour can have, a message held back behind a newer one, and a follower
     that has heard no one and holds."""
     laws, blended, saturated, statuses, late = set(), False, set(), set(), False
+    filtered: set[float] = set()
     for sc, compiled, _ in runs.values():
         links = plan.link_tables(sc, len(sc.formation.vessels))
         statuses |= set(np.unique(links.status).tolist())
@@ -148,6 +158,7 @@ def test_the_cases_reach_every_branch(runs: dict[str, tuple[Scenario, Steps, Ste
                 if d is None:
                     continue
                 laws.add(d.law)
+                filtered.add(d.safety_status)
                 g = sc.gains_of(v)
                 if abs(d.tau1) == g.tau1_max:
                     saturated.add("tau1")
@@ -159,6 +170,7 @@ def test_the_cases_reach_every_branch(runs: dict[str, tuple[Scenario, Steps, Ste
     assert laws == {"sliding", "hybrid", "hold"}
     assert saturated == {"tau1", "tau2"} and blended
     assert statuses == set(STATUS_CODE.values()) and late
+    assert filtered == {0.0, 1.0, 2.0}  # the filter passing on, active, in fallback
 
 
 def test_a_plant_of_its_own_kind_is_left_to_the_reference(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -198,9 +210,14 @@ def test_a_run_that_leaves_the_bounds_is_finished_by_the_reference(
     assert assert_same_run(compiled, scalar) == 0.0
 
 
-def test_every_kernel_function_is_in_the_hash() -> None:
-    assert control in KERNEL and rk4_stages in KERNEL
-    assert kernel_hash() == kernel_hash() and len(kernel_hash()) == 16
+def test_every_kernel_function_is_in_the_hash(monkeypatch: pytest.MonkeyPatch) -> None:
+    assert control in KERNEL and rk4_stages in KERNEL and safety_filter in KERNEL
+    before = kernel_hash()
+    assert kernel_hash() == before and len(before) == 16
+    # a module constant a kernel function reads is compiled into it: the hash must see it
+    monkeypatch.setattr(safety_filter_module, "DEFLECTION_SLACK",
+                        safety_filter_module.DEFLECTION_SLACK * 2)
+    assert kernel_hash() != before
 
 
 def test_a_plan_lent_to_a_draw_is_the_draw_s_own_plan() -> None:

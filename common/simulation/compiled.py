@@ -19,7 +19,7 @@ key is the loop's file alone, not the functions it calls, and would keep a stale
 from __future__ import annotations
 
 import hashlib
-import inspect
+import marshal
 import math
 from collections import namedtuple
 from collections.abc import Callable
@@ -42,15 +42,25 @@ from flotilla.common.link.plausibility import (
 )
 from flotilla.common.plant.hull import Hull, SeaAt, hull_derivative_in, hull_rk4_stages
 from flotilla.common.plant.model import VesselParams, VesselState, derivative, rk4_stages
+from flotilla.common.safety.filter import safety_filter
+from flotilla.common.safety.sensing import (
+    OBSTACLE,
+    Contact,
+    in_range,
+    obstacle_contact,
+    vessel_contact,
+)
 from flotilla.common.wire.messages import LAWS
 
 # the columns of a follower's memory row (FollowerMemory, flattened): state, prev_psi, the
 # jerk filter's last q'' and jerk, the estimate's current, surge and yaw, the own heading
 MEMORY_COLUMNS = 19
-# a message row: pose, nu, qd, qdd, qddd (15), the diagnostics' floats (11), the law code
-MESSAGE_COLUMNS = 27
+# a message row: pose, nu, qd, qdd, qddd (15), the diagnostics' floats (15), the law code
+MESSAGE_COLUMNS = 31
 DIAGNOSTICS_AT = 15
-LAW_AT = 26
+LAW_AT = 30
+SAFETY_AT = DIAGNOSTICS_AT + 11  # the diagnostics' safety fields: the filter's changes, status,
+# contact
 LEADER_CODE = -1.0  # the law column of a message without diagnostics (record.NO_LAW)
 SLIDING_CODE, HYBRID_CODE, HOLD_CODE = (float(LAWS.index(w)) for w in ("sliding", "hybrid", "hold"))
 # a link's status in plan.LinkTables (common.link.neighbours)
@@ -63,6 +73,13 @@ FRESH_CODE, STALE_CODE, LOST_CODE = STATUS_CODE[FRESH], STATUS_CODE[STALE], STAT
 GainsRecord = namedtuple("GainsRecord", [f.name for f in fields(ControllerParams)])  # type: ignore[misc]
 BoundsRecord = namedtuple("BoundsRecord", [f.name for f in fields(Bounds)])  # type: ignore[misc]
 HullRecord = namedtuple("HullRecord", [f.name for f in fields(Hull)])  # type: ignore[misc]
+# what the loop needs of [sensing]: whether the filter is on, the steps between two sensing
+# instants, the range (m), the timeout (s), the latency (s)
+SensingRecord = namedtuple("SensingRecord", ["on", "period", "range_m", "timeout", "latency"])
+# a contact as a row: Contact's fields in its order (bools and the ident as floats); in the
+# loop's store a flag before them (held: 1), in its ring of samples a code (SAMPLE_*)
+CONTACT_COLUMNS = 11
+SAMPLE_LOST, SAMPLE_GONE, SAMPLE_TAKEN = 0.0, 1.0, 2.0
 
 
 def gains_record(gains: ControllerParams) -> Any:
@@ -90,11 +107,19 @@ def _plain(v: Any) -> Any:
 
 
 def kernel_hash() -> str:
-    """A hash of every kernel function's source and of this module's: what the compiled code
-    was made from."""
+    """A hash of what the compiled code is made from: every kernel function's and this
+    module's loop's code objects, and the module constants they read (numba bakes those into
+    the code). The code as it was loaded, not the files as they are now: a process that
+    imported the kernel before its files were edited must not file its code under the new
+    files' hash."""
     h = hashlib.sha256()
-    for f in [*KERNEL, fleet_steps, _sea, _memory, _store]:
-        h.update(inspect.getsource(f).encode())
+    for f in [*KERNEL, *LOOP]:
+        code = f.__code__  # type: ignore[attr-defined]
+        h.update(marshal.dumps(code))
+        for name in code.co_names:
+            value = f.__globals__.get(name)  # type: ignore[attr-defined]
+            if isinstance(value, bool | int | float | str | tuple):
+                h.update(f"{name}={value!r}".encode())
     return h.hexdigest()[:16]
 
 
@@ -123,6 +148,15 @@ def fleet_steps(
     link_status: np.ndarray,
     compensate: bool,
     history: np.ndarray,
+    safety: Any,
+    sensing: Any,
+    idents: np.ndarray,
+    contact_order: np.ndarray,
+    obstacles: np.ndarray,
+    noise: np.ndarray,
+    samples: np.ndarray,
+    contacts: np.ndarray,
+    due: np.ndarray,
     out: np.ndarray,
 ) -> int:
     """Steps k0 .. k1 - 1 of the fleet, writing each vessel's message row into out[k - k0]
@@ -141,7 +175,12 @@ def fleet_steps(
     (steps + 1, n, 3, SEA_COLUMNS) each plant's sea (hull.SeaAt) at t, t + dt/2, t + dt;
     edge_link, link_newest, link_status, compensate: the links as plan.LinkTables holds them,
     and history (depth, 1 + n, MESSAGE_COLUMNS) the message rows of the last depth steps, in
-    row k % depth (what a delayed link delivers late).
+    row k % depth (what a delayed link delivers late); safety: the filter's FilterParams,
+    sensing: a SensingRecord, and the contacts as plan.SensingTables holds them (idents (C,)
+    each contact column's ident: 0 the leader, 1 + i follower i, then the obstacles;
+    contact_order their columns by ident; obstacles (m, 3); noise (instants, n, C, 5) each
+    sample's loss and noise, or none where the sensor is exact; samples, contacts, due: the
+    sensor's state, moved on).
     """
     n = models.shape[0]
     steps = leader.shape[0] - 1
@@ -151,6 +190,10 @@ def fleet_steps(
         row[0, :15] = leader[k]
         row[0, DIAGNOSTICS_AT:LAW_AT] = np.nan
         row[0, LAW_AT] = LEADER_CODE
+        if sensing.on:
+            if k % sensing.period == 0:
+                _sense(k, dt, sensing, idents, obstacles, noise, leader[k], memory, samples)
+            _take_due(k, dt, sensing, samples, contacts, due)
         for i in range(n):
             mem = _memory(memory[i])
             if state_reason(bounds, mem.state) != NO_REASON:
@@ -199,6 +242,7 @@ def fleet_steps(
                 ))
             s = mem.state
             estimate = (mem.estimate.current[0], mem.estimate.current[1])  # what the controls used
+            sensed = _sensed(contacts[i], contact_order, t, sensing)
             if heard > 0:
                 out_i = decide(model, g, mem, neighbours, dt)
                 tau1, tau2, psi = out_i.tau1, out_i.tau2, out_i.psi
@@ -211,6 +255,10 @@ def fleet_steps(
                 tau1, tau2, psi, law = 0.0, 0.0, math.nan, HOLD_CODE
                 surfaces = (0.0, 0.0, 0.0, 0.0)
                 crabs = (0.0, 0.0, 0.0)
+            safe = safety_filter(model, safety, g.tau1_max, g.tau2_max, s, sensed, t, tau1, tau2)
+            changes = (safe.tau1 - tau1, safe.tau2 - tau2, float(safe.status),
+                       float(safe.binding))
+            tau1, tau2 = safe.tau1, safe.tau2
             if hull_of[i] < 0:
                 d = derivative(model, s, tau1, tau2, _sea(sea[k, i, 0]).delta)
             else:
@@ -227,6 +275,7 @@ def fleet_steps(
             r[17], r[18], r[19], r[20] = surfaces
             r[21], r[22] = estimate
             r[23], r[24], r[25] = crabs
+            r[26], r[27], r[28], r[29] = changes
             r[LAW_AT] = law
             _store(memory[i], mem)
         if history.shape[0] > 1:
@@ -247,6 +296,87 @@ def fleet_steps(
                                         _sea(sk[0]), _sea(sk[1]), _sea(sk[2]))
                 memory[i, 0:6] = s
     return -1
+
+
+def _sense(k: int, dt: float, sensing: Any, idents: np.ndarray, obstacles: np.ndarray,
+           noise: np.ndarray, leader: np.ndarray, memory: np.ndarray, samples: np.ndarray
+           ) -> None:
+    """Sensing instant k (fleet.sense_each_other): every follower's sample of every contact,
+    into the ring of samples at row (k // period) % depth."""
+    n = memory.shape[0]
+    instant = k // sensing.period
+    ring = samples[instant % samples.shape[0]]
+    t = k * dt
+    for i in range(n):
+        own = VesselState(memory[i, 0], memory[i, 1], memory[i, 2], memory[i, 3], memory[i, 4],
+                          memory[i, 5])
+        for c in range(idents.shape[0]):
+            ring[i, c, 0] = SAMPLE_LOST
+            if c == 0 or c == 1 + i:  # the virtual leader is sensed by no one (fleet.py)
+                continue
+            ident = idents[c]
+            src = leader if c == 0 else memory[min(c, n) - 1]
+            other = VesselState(src[0], src[1], src[2], src[3], src[4], src[5])
+            x, y, radius = other.x, other.y, 0.0
+            if c > n:
+                o = obstacles[c - 1 - n]
+                x, y, radius = o[0], o[1], o[2]
+            if not in_range(own, x, y, radius, sensing.range_m):
+                ring[i, c, 0] = SAMPLE_GONE
+                continue
+            nz = (0.0, 0.0, 0.0, 0.0)
+            if noise.shape[0] > 0:
+                z = noise[instant, i, c]
+                if z[0] != 0.0:
+                    continue
+                nz = (z[1], z[2], z[3], z[4])
+            if c <= n:
+                contact = vessel_contact(ident, ident != 0, other, t, nz)
+            else:
+                contact = obstacle_contact(OBSTACLE - ident, x, y, radius, t, nz)
+            ring[i, c, 0] = SAMPLE_TAKEN
+            _contact_row(ring[i, c, 1:], contact)
+
+
+def _take_due(k: int, dt: float, sensing: Any, samples: np.ndarray, contacts: np.ndarray,
+              due: np.ndarray) -> None:
+    """The samples known by step k (their instant plus the latency): into each follower's
+    store, in the order they were taken (follower.Follower.sensed)."""
+    now = k * dt
+    last = k // sensing.period
+    while due[0] <= last and (due[0] * sensing.period) * dt + sensing.latency <= now + 1e-9 * dt:
+        ring = samples[due[0] % samples.shape[0]]
+        for i in range(ring.shape[0]):
+            for c in range(ring.shape[1]):
+                code = ring[i, c, 0]
+                if code == SAMPLE_TAKEN:
+                    contacts[i, c, 0] = 1.0
+                    contacts[i, c, 1:] = ring[i, c, 1:]
+                elif code == SAMPLE_GONE:
+                    contacts[i, c, 0] = 0.0
+        due[0] += 1
+
+
+def _sensed(store: np.ndarray, order: np.ndarray, now: float, sensing: Any) -> list[Contact]:
+    """A follower's contacts at `now`: those held and sensed within the timeout, by ident."""
+    out = [_contact(store[0, 1:])]
+    out.pop()  # typed, empty
+    if sensing.on:
+        for c in order:
+            if store[c, 0] != 0.0 and not now - store[c, CONTACT_COLUMNS] > sensing.timeout:
+                out.append(_contact(store[c, 1:]))
+    return out
+
+
+def _contact_row(row: np.ndarray, c: Contact) -> None:
+    row[0], row[1], row[2] = c.ident, 1.0 if c.vessel else 0.0, 1.0 if c.yields else 0.0
+    row[3], row[4], row[5], row[6] = c.x, c.y, c.vx, c.vy
+    row[7], row[8], row[9], row[10] = c.theta, c.omega, c.radius, c.t
+
+
+def _contact(r: np.ndarray) -> Contact:
+    return Contact(int(r[0]), r[1] != 0.0, r[2] != 0.0, r[3], r[4], r[5], r[6], r[7], r[8], r[9],
+                   r[10])
 
 
 SEA_COLUMNS = 11  # a SeaAt flattened: current, its rate, wind, with_wind, rho_air, delta
@@ -284,6 +414,10 @@ def _store(row: np.ndarray, mem: FollowerMemory) -> None:
     row[17], row[18] = mem.own_heading
 
 
+# the loop and its helpers, compiled with the kernel
+LOOP = (fleet_steps, _sea, _memory, _store, _sense, _take_due, _sensed, _contact_row, _contact)
+
+
 def run_fleet_steps(*args: Any) -> int:
     """fleet_steps(*args) compiled, called without numba's dispatch where it can be: typing
     the call's tuples of records (gains, hulls, windages, bounds) is a millisecond a call, a
@@ -319,7 +453,7 @@ def compiled_fleet_steps() -> Any:
     overload(math.remainder)(_remainder)
     for f in KERNEL:
         register_jitable(f)
-    for f in (_memory, _store, _sea):
+    for f in LOOP[1:]:
         register_jitable(f)
     return numba.njit(cache=bool(base))(fleet_steps)
 

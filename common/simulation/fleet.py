@@ -14,6 +14,7 @@ from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from typing import Literal
 
+from flotilla.common.control.follower import Follower
 from flotilla.common.results.record import BLOCK_MESSAGES, RunRecord, record_blocks
 from flotilla.common.scenario.message_bounds import bounds_of
 from flotilla.common.scenario.scenario import Scenario
@@ -101,6 +102,7 @@ def reference_steps(scenario: Scenario) -> Iterator[Mapping[int, StateMessage]]:
     for k in range(steps + 1):
         now = k * dt
         sent = {0: leader.message(k, theta)}
+        sense_each_other(followers, k)
         for v, f in followers.items():
             for j in f.in_neighbours:
                 f.receive(sent[j], now)
@@ -111,6 +113,17 @@ def reference_steps(scenario: Scenario) -> Iterator[Mapping[int, StateMessage]]:
         theta = leader.next_heading(k, theta)
         for v, f in followers.items():
             f.advance(sent[v])
+
+
+def sense_each_other(followers: Mapping[int, Follower], step: int) -> None:
+    """At a sensing instant, every follower senses every other (its state at `step`, before
+    the step: what its presence says) and the charted obstacles (common.safety.sensing). The
+    leader is virtual: a reference, not a hull, sensed by no one."""
+    for f in followers.values():
+        if f.senses_at(step):
+            for j, other in followers.items():
+                f.sense_vessel(j, other.mem.state, step)
+            f.sense_obstacles(step)
 
 
 @contextmanager

@@ -15,22 +15,25 @@ from typing import Any
 
 import numpy as np
 
-from flotilla.common.formation.graph import Edge
+from flotilla.common.formation.graph import LEADER, Edge
 from flotilla.common.link.neighbours import LOST, NeighbourView
 from flotilla.common.plant.disturbance import ConstantDisturbance, NoDisturbance
 from flotilla.common.plant.hull import SeaAt
 from flotilla.common.plant.plant import Eq1Plant, HullPlant
 from flotilla.common.plant.wind import Windage
 from flotilla.common.results.record import RunRecord, Track
+from flotilla.common.safety.sensing import OBSTACLE, sample_noise
 from flotilla.common.scenario.message_bounds import bounds_of
 from flotilla.common.scenario.scenario import Scenario
 from flotilla.common.simulation.compiled import (
+    CONTACT_COLUMNS,
     DIAGNOSTICS_AT,
     LAW_AT,
     MEMORY_COLUMNS,
     MESSAGE_COLUMNS,
     SEA_COLUMNS,
     STATUS_CODE,
+    SensingRecord,
     bounds_record,
     gains_record,
     hull_record,
@@ -71,6 +74,7 @@ class FleetPlan:
     sea: np.ndarray
     memory: np.ndarray  # each follower's memory at the start
     links: LinkTables
+    sensing: SensingTables
 
 
 def fleet_plan(scenario: Scenario, like: tuple[Scenario, FleetPlan] | None = None) -> FleetPlan:
@@ -82,7 +86,8 @@ def fleet_plan(scenario: Scenario, like: tuple[Scenario, FleetPlan] | None = Non
     sc = scenario
     if like is not None and starts_alone_differ(sc, like[0]):
         return replace(like[1], bounds=bounds_record(bounds_of(sc)), memory=start_memory(sc),
-                       links=replace(like[1].links, history=np.zeros_like(like[1].links.history)))
+                       links=replace(like[1].links, history=np.zeros_like(like[1].links.history)),
+                       sensing=like[1].sensing.restarted())
     followers = sc.formation.followers
     vessels = (0, *followers)
     column = {v: c for c, v in enumerate(vessels)}
@@ -127,6 +132,60 @@ def fleet_plan(scenario: Scenario, like: tuple[Scenario, FleetPlan] | None = Non
         _seas(sc, plants),
         start_memory(sc),
         link_tables(sc, len(vessels)),
+        sensing_tables(sc),
+    )
+
+
+@dataclass(frozen=True)
+class SensingTables:
+    """What the followers sense (common.safety.sensing) as the compiled loop reads it, and the
+    sensor's state it moves on (compiled.fleet_steps)."""
+
+    safety: Any  # the filter's FilterParams
+    record: Any  # compiled.SensingRecord
+    idents: np.ndarray  # (C,) each contact column's ident: the leader, the followers, obstacles
+    order: np.ndarray  # (C,) the columns by ident (the order Follower.sensed gives)
+    obstacles: np.ndarray  # (m, 3) x, y, radius
+    noise: np.ndarray  # (instants, n, C, 5): lost (1) or not, then dx, dy, dvx, dvy; or empty
+    samples: np.ndarray  # (depth, n, C, 1 + CONTACT_COLUMNS) the samples not yet known
+    contacts: np.ndarray  # (n, C, 1 + CONTACT_COLUMNS) the contacts held
+    due: np.ndarray  # (1,) the next sensing instant whose samples become known
+
+    def restarted(self) -> SensingTables:
+        """The same, its sensor as at the start of a run."""
+        return replace(self, samples=np.zeros_like(self.samples),
+                       contacts=np.zeros_like(self.contacts), due=np.zeros(1, dtype=np.int64))
+
+
+def sensing_tables(sc: Scenario) -> SensingTables:
+    """[safety], [sensing] and [[obstacle]] as arrays; the noise of every sample drawn ahead
+    by the same function the interpreted sensor calls (sensing.sample_noise)."""
+    safety = sc.safety
+    cfg = safety.sensing
+    followers = sc.formation.followers
+    n, m = len(followers), len(safety.obstacles)
+    idents = np.array([LEADER, *followers, *(OBSTACLE - k for k in range(m))], dtype=np.int64)
+    period = cfg.period_steps(sc.dt)
+    noise = np.zeros((0, n, len(idents), 5))
+    if safety.filter.on and cfg.noisy:
+        noise = np.zeros((sc.steps // period + 1, n, len(idents), 5))
+        for instant in range(noise.shape[0]):
+            for i, v in enumerate(followers):
+                for c, ident in enumerate(idents.tolist()):
+                    z = sample_noise(cfg, v, ident, instant * period)
+                    noise[instant, i, c] = (1.0, 0.0, 0.0, 0.0, 0.0) if z is None else (0.0, *z)
+    depth = math.ceil(cfg.latency_ms / 1000.0 / (period * sc.dt)) + 2
+    return SensingTables(
+        safety.filter,
+        SensingRecord(bool(safety.filter.on), period, float(cfg.range_m), float(cfg.timeout_s),
+                      cfg.latency_ms / 1000.0),
+        idents,
+        np.argsort(idents, kind="stable"),
+        np.array([(o.x, o.y, o.radius_m) for o in safety.obstacles], dtype=float).reshape(-1, 3),
+        noise,
+        np.zeros((depth, n, len(idents), 1 + CONTACT_COLUMNS)),
+        np.zeros((n, len(idents), 1 + CONTACT_COLUMNS)),
+        np.zeros(1, dtype=np.int64),
     )
 
 
@@ -309,7 +368,9 @@ def run_plan(plan: FleetPlan, k0: int, k1: int, rows: np.ndarray) -> int:
         plan.windages, plan.hull_of, plan.thrust, plan.bounds, plan.edge_start,
         plan.edge_neighbour, plan.edge_weight, plan.slots, plan.slot_heading, plan.sea,
         plan.memory, plan.links.edge_link, plan.links.newest, plan.links.status,
-        plan.links.compensate, plan.links.history, rows,
+        plan.links.compensate, plan.links.history, plan.sensing.safety, plan.sensing.record,
+        plan.sensing.idents, plan.sensing.order, plan.sensing.obstacles, plan.sensing.noise,
+        plan.sensing.samples, plan.sensing.contacts, plan.sensing.due, rows,
     )
 
 
@@ -327,7 +388,7 @@ def messages_of(plan: FleetPlan, k0: int, rows: np.ndarray) -> Iterator[Mapping[
             if c > 0:
                 d = m[DIAGNOSTICS_AT:LAW_AT]
                 diag = Diagnostics(d[0], d[1], d[2], d[3], d[4], d[5], LAWS[int(m[LAW_AT])],
-                                   *d[6:11])
+                                   *d[6:])
             sent[v] = StateMessage(v, k, t, 0.0, (m[0], m[1], m[2]), (m[3], m[4], m[5]),
                                    (m[6], m[7], m[8]), (m[9], m[10], m[11]),
                                    (m[12], m[13], m[14]), diag)

@@ -40,6 +40,9 @@ def follower_setup(scenario: Scenario, vessel: int) -> FollowerSetup:
         scenario.dt,
         plant_for(plant_hull(f.hull, sea.plant, vessel), model, environment),
         None if scenario.schedule.static else scenario.schedule,
+        scenario.safety.filter,
+        scenario.safety.sensing,
+        scenario.safety.obstacles,
     )
 
 
