@@ -11,7 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flotilla.common.results.proximity import ApproachTracker, closest_approach, fleet_minimum
+from flotilla.common.results.proximity import (
+    ApproachTracker,
+    closest_approach,
+    fleet_minimum,
+    pairs_within,
+)
 from flotilla.common.results.record import Track
 from flotilla.common.scenario.fleets import generate_fleet
 from flotilla.common.scenario.parse import parse_scenario
@@ -181,17 +186,44 @@ def test_fleet_minimum_per_step(gaps: bool) -> None:
         assert (d[r], a[r], b[r]) == (dist, col[va], col[vb])
 
 
+@pytest.mark.parametrize("gaps", [True, False], ids=["gaps", "whole"])
+def test_pairs_within_a_radius_per_step(gaps: bool) -> None:
+    track = random_track(9, 60, seed=11, gaps=gaps)
+    xy, valid = track.pose[:, :, :2], track.present
+    found = pairs_within(xy, valid, 1.5)
+    assert all(np.array_equal(x, y) for x, y in
+               zip(found, pairs_within(xy, valid, 1.5, brute_force_pairs=0), strict=True))
+    expected = [
+        (r, i, j)
+        for r in range(len(track.steps))
+        for i, j in itertools.combinations(range(len(track.vessels)), 2)
+        if valid[r, i] and valid[r, j] and np.isfinite(xy[r, [i, j]]).all()
+        and math.dist(xy[r, i], xy[r, j]) <= 1.5
+    ]
+    assert list(zip(*(a.tolist() for a in found), strict=True)) == expected
+    assert expected  # some pairs are that close
+    assert all(len(a) == 0 for a in pairs_within(xy[:, :1], valid[:, :1], 1.5))
+
+
 # --- [safety] ---------------------------------------------------------------------------------
 
 
+def distances(safety: SafetyConfig) -> tuple[float, float, float, float]:
+    """The safety distance and hull radius, and the filter's own copies of them."""
+    f = safety.filter
+    return (safety.hull_radius_m, safety.safety_distance_m, f.hull_radius, f.distance)
+
+
 def test_safety_defaults(paper: Scenario) -> None:
-    assert paper.safety == SafetyConfig(0.2, 0.5)
+    assert distances(paper.safety) == (0.2, 0.5, 0.2, 0.5)
+    assert not paper.safety.filter.on  # the paper's method alone
     data = scenario_data("paper")
     data["safety"] = {"hull_radius_m": 0.3}
     # the default safety distance follows the hull: two radii and the margin
-    assert parse_scenario(data).safety == SafetyConfig(0.3, 0.7)
+    assert distances(parse_scenario(data).safety) == (0.3, 0.7, 0.3, 0.7)
+    assert parse_scenario(data).safety.filter.on  # Flotilla's default elsewhere
     data["safety"] = {"hull_radius_m": 0.0, "safety_distance_m": 0.0}
-    assert parse_scenario(data).safety == SafetyConfig(0.0, 0.0)
+    assert distances(parse_scenario(data).safety) == (0.0, 0.0, 0.0, 0.0)
 
 
 @pytest.mark.parametrize(
@@ -219,12 +251,17 @@ def test_bad_safety_values_name_the_key(table: object, message: str) -> None:
 
 
 def test_a_crossing_is_reported_in_metrics_and_summary(tmp_path: Path) -> None:
-    # vessels 1 and 2 start in each other's slots and pass within 0.44 m: the run still
-    # converges (exit 0), and the violation is in metrics.json and on the terminal
-    r = flotilla("simulate", "crossing", "--out", str(tmp_path))
+    # vessels 1 and 2 start in each other's slots and, without the safety filter, pass within
+    # 0.44 m: the run still converges (exit 0), and the violation is in metrics.json and on
+    # the terminal
+    from tests.cli_helpers import variant
+
+    safety = {**scenario_data("crossing")["safety"], "filter": False}
+    path = variant(tmp_path, "crossing", safety=safety)
+    r = flotilla("simulate", str(path), "--out", str(tmp_path))
     assert r.returncode == 0, r.stderr
     ca = json.loads((tmp_path / "metrics.json").read_text())["closest_approach"]
-    assert ca["every_pair"] and ca["fleet_pairs"] == len(ca["pairs"]) == 10
+    assert ca["every_pair"] and ca["fleet_pairs"] == len(ca["pairs"]) == 6  # no virtual leader
     assert ca["violations"] == ["1-2"] and ca["violation_count"] == 1
     closest = ca["closest"]
     assert closest["pair"] == "1-2" and closest == {"pair": "1-2", **ca["pairs"]["1-2"]}
@@ -240,19 +277,19 @@ def test_a_crossing_is_reported_in_metrics_and_summary(tmp_path: Path) -> None:
 def test_the_paper_run_has_no_violation(tmp_path: Path) -> None:
     r = flotilla("simulate", "paper", "--out", str(tmp_path))
     assert r.returncode == 0 and "TOO CLOSE" not in r.stdout
-    assert "safety: no pair closer than 0.5 m (hull radius 0.2 m, 10 pairs)" in r.stdout
+    assert "safety: no pair closer than 0.5 m (hull radius 0.2 m, 6 pairs)" in r.stdout
     ca = json.loads((tmp_path / "metrics.json").read_text())["closest_approach"]
-    assert ca["violations"] == [] and ca["closest"]["pair"] == "0-1"
+    assert ca["violations"] == [] and ca["closest"]["pair"] == "1-4"
 
 
 def test_a_large_fleet_keeps_the_closest_pairs_only() -> None:
-    data = generate_fleet(ALL_PAIRS_VESSELS, "grid", "tree", 3.0, 1.0)  # 51 vessels
+    data = generate_fleet(ALL_PAIRS_VESSELS + 1, "grid", "tree", 3.0, 1.0)  # 51 hulls, a leader
     sc = parse_scenario(data)
-    track = random_track(51, 30, seed=6, spread=4.0)
+    track = random_track(52, 30, seed=6, spread=4.0)
     track = Track(sc.formation.vessels, track.steps, track.present, track.t, track.pose)
     doc = approach_document(run_approach(sc, track))
     assert not doc["every_pair"] and len(doc["pairs"]) == CLOSEST_PAIRS
-    assert doc["fleet_pairs"] == 51 * 50 // 2
+    assert doc["fleet_pairs"] == 51 * 50 // 2  # the virtual leader is no hull
     assert doc["violation_count"] > len(doc["violations"]) == CLOSEST_PAIRS
     lines = approach_lines(doc)
     assert len(lines) == 1 + SHOWN_PAIRS + 1

@@ -170,3 +170,25 @@ def test_trajectory_csv_reads_back_to_the_same_record(tmp_path: Path, paper_rows
     assert read_trajectory(path, 0.01) == messages(record)
     only = read_record(path, 0.01, vessels={0, 4})
     assert only.vessels == (0, 4) and len(only) == 2 * 3001
+
+
+def test_a_trajectory_csv_from_before_the_safety_filter_reads_with_its_columns_nan(
+    tmp_path: Path, paper_rows
+) -> None:
+    from flotilla.common.results.record import DIAGNOSTICS, SAFETY
+
+    path, old = tmp_path / "t.csv", tmp_path / "old.csv"
+    record = record_of(paper_rows)
+    write_trajectory(path, record)
+    with path.open(newline="") as f, old.open("w", newline="") as g:
+        rows = list(csv.reader(f))
+        keep = [i for i, name in enumerate(rows[0]) if name not in SAFETY]
+        csv.writer(g).writerows([[row[i] for i in keep] for row in rows])
+    assert set(COLUMNS) - set(next(csv.reader(old.open()))) == set(SAFETY)
+    back = read_record(old, 0.01)
+    safety = [DIAGNOSTICS.index(name) for name in SAFETY]
+    others = [k for k in range(len(DIAGNOSTICS)) if k not in safety]
+    assert np.isnan(back.diagnostics[:, :, safety]).all()
+    assert np.array_equal(back.diagnostics[:, :, others], record.diagnostics[:, :, others],
+                          equal_nan=True)
+    assert np.array_equal(back.law, record.law)

@@ -1,6 +1,6 @@
 """Closest approach: how near the vessels of a fleet came to each other.
 
-For every pair of vessels a < b (the leader included) it measures the minimum over the run of
+For every pair of vessels a < b of a track it measures the minimum over the run of
 the centre-to-centre distance |(x_a, y_a) - (x_b, y_b)| in the inertial frame, over the steps
 at which both vessels are in the track (`present`) with a finite position, and the first step
 at which that minimum happened. The clearance is that distance less two hull radii (the hulls
@@ -451,3 +451,45 @@ def _rows_minimum(
         dx, dy = xy[k, a] - xy[k, b]
         d2[k], ca[k], cb[k] = dx * dx + dy * dy, a, b
     return d2, ca, cb
+
+
+def pairs_within(
+    xy: np.ndarray, valid: np.ndarray, radius: float, brute_force_pairs: int = BRUTE_FORCE_PAIRS
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every pair of valid vessels within `radius` of each other at each row (a step): their
+    rows and columns a < b, by row then a then b. xy (S, V, 2), valid (S, V). Every pair at
+    once over blocks of rows, or above `brute_force_pairs` a k-d tree per row."""
+    n, nv = valid.shape
+    valid = valid & np.isfinite(xy).all(axis=2)
+    none = np.zeros(0, dtype=np.int64)
+    if nv < 2 or n == 0:
+        return none, none, none
+    r2 = radius * radius
+    out_r, out_a, out_b = [none], [none], [none]
+    if nv * (nv - 1) // 2 <= brute_force_pairs:
+        ia, ib = _pairs_of(nv)
+        rows = max(1, BLOCK_ELEMENTS // len(ia))
+        for lo in range(0, n, rows):
+            sl = slice(lo, lo + rows)
+            r, p = np.nonzero(_pair_d2(*_coordinates(xy[sl], valid[sl]), ia, ib) <= r2)
+            out_r.append(r + lo)
+            out_a.append(ia[p])
+            out_b.append(ib[p])
+        return _joined(out_r), _joined(out_a), _joined(out_b)
+    from scipy.spatial import cKDTree  # here only: its import costs some 0.2 s
+
+    for k in range(n):
+        cols = np.flatnonzero(valid[k])
+        if len(cols) < 2:
+            continue
+        found = cKDTree(xy[k, cols]).query_pairs(radius, output_type="ndarray")
+        a, b = cols[found.min(axis=1)], cols[found.max(axis=1)]
+        order = np.lexsort((b, a))
+        out_r.append(np.full(len(a), k, dtype=np.int64))
+        out_a.append(a[order])
+        out_b.append(b[order])
+    return _joined(out_r), _joined(out_a), _joined(out_b)
+
+
+def _joined(parts: list[np.ndarray]) -> np.ndarray:
+    return np.concatenate(parts).astype(np.int64, copy=False)

@@ -20,16 +20,20 @@ from operator import itemgetter
 
 import numpy as np
 
+from flotilla.common.formation.graph import LEADER
 from flotilla.common.wire.messages import LAWS, Diagnostics, RuntimeInfo, StateMessage
 
 # law codes are indices into LAWS (0 sliding, 1 hybrid, 2 hold, 3 down, 4 late); NO_LAW: a
 # message without controller diagnostics (the leader's)
 LAW_CODE = {law: i for i, law in enumerate(LAWS)}
 NO_LAW = -1
+# what the safety filter did (common.safety.filter): its change to each input, its status and
+# the contact its tightest constraint was for (messages.Diagnostics)
+SAFETY = ("safety_tau1", "safety_tau2", "safety_status", "safety_contact")
 # the floats of messages.Diagnostics, in its order (its law is a column of its own)
 DIAGNOSTICS = (
     "tau1", "tau2", "z1", "z2", "z3", "s", "current_x", "current_y", "crab", "crab_rate",
-    "crab_accel",
+    "crab_accel", *SAFETY,
 )
 _ND = len(DIAGNOSTICS)
 _NO_DIAGNOSTICS = (np.nan,) * len(DIAGNOSTICS)
@@ -61,6 +65,15 @@ class Track:
         """vessel id -> its column"""
         return {v: i for i, v in enumerate(self.vessels)}
 
+    def hulls(self) -> Track:
+        """The track of the vessels that have hulls: the virtual leader (vessel 0) is a moving
+        reference, not a hull, so it comes close to no one (docs/safety.md)."""
+        keep = [i for i, v in enumerate(self.vessels) if v != LEADER]
+        if len(keep) == len(self.vessels):
+            return self
+        return Track(tuple(self.vessels[i] for i in keep), self.steps, self.present[:, keep],
+                     self.t[:, keep], self.pose[:, keep])
+
 
 @dataclass(frozen=True, eq=False)
 class Runtime:
@@ -76,7 +89,7 @@ class Runtime:
 class RunRecord:
     track: Track
     nu: np.ndarray  # (S, V, 3) vx, vy, omega
-    diagnostics: np.ndarray  # (S, V, 11) DIAGNOSTICS, NaN where the message had none
+    diagnostics: np.ndarray  # (S, V, len(DIAGNOSTICS)), NaN where the message had none
     law: np.ndarray  # (S, V) int8 law code, NO_LAW where the message had no diagnostics
     runtime: Runtime | None = None
 
@@ -116,7 +129,7 @@ class Columns:
     t: np.ndarray  # (n,)
     pose: np.ndarray  # (n, 3)
     nu: np.ndarray  # (n, 3)
-    diagnostics: np.ndarray  # (n, 11) DIAGNOSTICS
+    diagnostics: np.ndarray  # (n, len(DIAGNOSTICS))
     law: np.ndarray  # (n,) int8
     deadline_misses: np.ndarray | None = None  # (n,) int64, -1 where absent
     link_age_s: np.ndarray | None = None  # (n, L), NaN where absent
@@ -397,8 +410,8 @@ def messages(record: RunRecord) -> list[StateMessage]:
     def diagnostics(i: int) -> Diagnostics | None:
         if law[i] == NO_LAW:
             return None
-        tau1, tau2, z1, z2, z3, s, cx, cy, crab, rate, accel = diag[i]
-        return Diagnostics(tau1, tau2, z1, z2, z3, s, LAWS[law[i]], cx, cy, crab, rate, accel)
+        d = diag[i]  # Diagnostics' fields less its law, which comes seventh
+        return Diagnostics._make([*d[:6], LAWS[law[i]], *d[6:]])
 
     return [
         StateMessage(
