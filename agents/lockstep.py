@@ -14,6 +14,26 @@
   WINDOW + PROGRESS_EVERY of them). Zenoh may deliver a sample before it has processed a newly
   declared subscription; this makes the start, and any loss, harmless. Duplicates are dropped.
 - A producer lingers at the end until its consumers report the last step.
+
+Presence (agents.presence), where the vessels sense each other: as in the reference
+(common.simulation.fleet.sense_each_other), a follower senses, before it computes a sensing
+instant k, the presence of instant k of every other follower, and the charted obstacles, with
+its own state at k (the virtual leader is sensed by no one).
+- A follower publishes its presence of instant k as it reaches step k, before it waits for
+  anything. A presence of k depends only on the states at k, which depend on step k - 1: no
+  follower waits for one that waits for it, and none runs more than one sensing period ahead
+  of the slowest.
+- Presence is DROP and assumed lost like the rest. A follower waiting at an instant repeats
+  where it is on its progress key (as it does for its inputs), and hears every other's: one
+  whose presence it lacks though it has reported reaching the instant (a presence goes out
+  before its sender waits, and so before its report) must have been lost, and it asks that one
+  for it again (key `asks`), as often as it repeats where it is. The others' slowness costs no
+  traffic: only what was lost is asked for. Each follower keeps its last few presences to send
+  again. The first plausible copy stays, duplicates are dropped.
+- Ends: a follower lingers until every other has reported the last sensing instant, and
+  repeats its own last step meanwhile, so that the others stop lingering too. A follower whose
+  liveliness token goes away (its process ended, or died) is no longer waited for: it is
+  sensed no more, and said so.
 """
 
 from __future__ import annotations
@@ -36,6 +56,7 @@ from flotilla.common.wire.messages import (
     encode_batch,
     encode_progress,
 )
+from flotilla.common.wire.presence import Presence, PresenceAsk, decode_ask, encode_ask
 
 WINDOW = 400  # steps a producer may run ahead of its slowest consumer
 BATCH_MAX = 100  # messages sent in one batch at most
@@ -51,14 +72,23 @@ INBOX_MAX = 10_000
 # How far a producer's step can be ahead of the step its consumer computes: the window, plus
 # the steps between two progress reports, plus a batch in flight
 AHEAD_LIMIT = WINDOW + PROGRESS_EVERY + BATCH_MAX
+# Presence: a follower's own last presences kept to be sent again, and how many sensing
+# periods ahead of a follower's step another's presence may be (one, and some slack)
+PRESENCE_KEPT = 4
+PRESENCE_AHEAD = 2
 
 
 class Lockstep:
     def __init__(self, shell: Shell) -> None:
         self.sh = shell
         o = shell.o
+        pres = self.presence = shell.presence
         # Callback subscriptions: a waiting vessel must wake as soon as its inputs arrive.
         self.inbox: queue.SimpleQueue[tuple[str, int, bytes]] = queue.SimpleQueue()
+        # progress: of the consumers of its state (flow control) and, with presence, of every
+        # other follower (which may wait for this one's presence)
+        heard = () if pres is None else pres.heard
+        reporting = dict.fromkeys((*o.out_neighbours, *heard))
         shell.subs += [
             transport.subscribe(shell.session, keys.state_key(o.fleet, j), self._into("state"))
             for j in shell.s.in_neighbours
@@ -66,8 +96,29 @@ class Lockstep:
             transport.subscribe(
                 shell.session, keys.progress_key(o.fleet, j), self._into("progress")
             )
-            for j in o.out_neighbours
+            for j in reporting
+        ] + [
+            transport.subscribe(shell.session, key(o.fleet, j), self._into(kind))
+            for key, kind in ((keys.presence_key, "presence"), (keys.ask_key, "ask"))
+            for j in heard
         ]
+        ask = keys.ask_key(o.fleet, o.vessel)
+        self.ask_pub = (
+            None if pres is None else transport.declare_presence_publisher(shell.session, ask)
+        )
+        self.liveliness = (
+            transport.poll_liveliness(shell.session, keys.alive_key(o.fleet, "*"))
+            if pres is not None else None
+        )
+        if self.liveliness is not None:
+            shell.subs.append(self.liveliness)
+        self.up: set[int] = set()  # vessels whose token was seen
+        self.gone: set[int] = set()  # ... and went away since: not waited for
+        # by instant, by vessel: the presences not yet sensed
+        self.presences: dict[int, dict[int, Presence]] = {}
+        # this follower's own last presences (instant, payload), to send again: the others are
+        # at most one period behind it, a few more are kept should a report be late
+        self.sent_presence: deque[tuple[int, bytes]] = deque(maxlen=PRESENCE_KEPT)
         self.pending: dict[int, dict[int, StateMessage]] = {}
         self.inputs = len(shell.s.in_neighbours)
         self.next_step = 0  # messages of earlier steps are duplicates
@@ -83,6 +134,8 @@ class Lockstep:
             if self.inbox.qsize() >= INBOX_MAX:
                 if kind == "state":
                     self.sh.reject(vessel, "inbox_full")
+                elif kind == "presence" and self.presence is not None:
+                    self.presence.reject(vessel, "inbox_full")
                 return
             self.inbox.put((kind, vessel, payload))
 
@@ -113,13 +166,51 @@ class Lockstep:
                     # the first plausible copy of a step stays: re-sends are the same message,
                     # and a forged one arriving later does not replace it
                     pending.setdefault(m.step, {}).setdefault(vessel, m)
+            elif kind == "presence":
+                self._take_presence(vessel, payload)
+            elif kind == "ask":
+                self._answer(vessel, decode_ask(payload))
             else:
                 p = decode_progress(payload)
                 self.progress[vessel] = max(self.progress.get(vessel, -2), p.step)
-                if len(self.progress) == len(sh.o.out_neighbours):
-                    self.allowed = min(self.progress.values()) + WINDOW
+                out = sh.o.out_neighbours
+                if vessel in out and all(c in self.progress for c in out):
+                    self.allowed = min(self.progress[c] for c in out) + WINDOW
         except MessageError as exc:
             sh.dropped(kind, exc, vessel if kind == "state" else None)
+
+    def _take_presence(self, vessel: int, payload: bytes) -> None:
+        pres = self.presence
+        assert pres is not None
+        p = pres.take(vessel, payload, self.next_step, PRESENCE_AHEAD * pres.period)
+        if p is not None and p.step >= self.next_step:  # else a re-send of an instant sensed
+            # the first plausible copy stays, as for state messages
+            self.presences.setdefault(p.step, {}).setdefault(vessel, p)
+
+    def _answer(self, vessel: int, ask: PresenceAsk) -> None:
+        """Follower `vessel` lacks presences of instant ask.step: send this one's again, if it
+        is asked for and kept."""
+        if ask.vessel != vessel:
+            raise MessageError(f"an ask of vessel {ask.vessel} on vessel {vessel}'s key")
+        if self.presence is None or self.sh.o.vessel not in ask.missing:
+            return
+        for instant, data in self.sent_presence:
+            if instant == ask.step:
+                self.presence.resend(data)
+                return
+
+    def _keep_presence(self, step: int, data: bytes | None) -> None:
+        if data is not None:
+            self.sent_presence.append((step, data))
+
+    def _sense(self, step: int) -> None:
+        """Every other follower's presence of instant `step`, in the fleet's order (the gone
+        ones' are not there)."""
+        assert self.presence is not None
+        have = self.presences.pop(step, {})
+        for j in self.presence.heard:
+            if j in have:
+                self.presence.sense(have[j])
 
     def _implausible(self, m: StateMessage, first: int) -> str | None:
         """Why a message must not wait in `pending` (common.link.plausibility), or None. Checked
@@ -176,8 +267,44 @@ class Lockstep:
         # pending holds in-neighbours' messages only (their keys are all it subscribes to)
         return len(self.pending.get(step, ())) == self.inputs
 
+    def _sensed_ready(self, step: int) -> bool:
+        """Whether every other follower's presence of `step` is here, where it is an instant
+        this vessel senses at (those gone are not waited for)."""
+        pres = self.presence
+        if pres is None or not pres.senses(step):
+            return True
+        have = self.presences.get(step, {})
+        return all(j in have or j in self.gone for j in pres.heard)
+
     def _ready(self, step: int) -> bool:
-        return self._inputs_ready(step) and self._consumers_allow(step)
+        return (self._inputs_ready(step) and self._sensed_ready(step)
+                and self._consumers_allow(step))
+
+    def _ask(self, step: int) -> None:
+        """Ask again for the presences of `step` that must have been lost: of the followers
+        that have reported reaching it."""
+        if self.ask_pub is None or self._sensed_ready(step):
+            return
+        assert self.presence is not None
+        have, gone, progress = self.presences.get(step, {}), self.gone, self.progress
+        lost = tuple(j for j in self.presence.heard
+                     if j not in have and j not in gone and progress.get(j, -2) >= step - 1)
+        if lost:
+            self.ask_pub.put(encode_ask(PresenceAsk(self.sh.o.vessel, step, lost)))
+
+    def _watch_liveliness(self) -> None:
+        """Note the vessels whose token went away after it was seen: ended, or dead."""
+        if self.liveliness is None:
+            return
+        for key, up in transport.take_liveliness(self.liveliness):
+            v = keys.vessel_of(key)
+            if up:
+                self.up.add(v)
+            elif v in self.up and v not in self.gone and v != self.sh.o.vessel:
+                self.gone.add(v)
+                if self.presence is not None and v in self.presence.heard:
+                    print(f"vessel {self.sh.o.vessel}: vessel {v} is gone (its process ended): "
+                          "not sensed any more", file=sys.stderr)
 
     def _wait(self, step: int) -> None:
         waited_since = time.monotonic()
@@ -186,8 +313,11 @@ class Lockstep:
         next_resend = waited_since + RESEND_AFTER_S
         while not self._ready(step):
             now = time.monotonic()
-            if self.sh.s.in_neighbours and not self._inputs_ready(step) and now >= next_ready:
+            self._watch_liveliness()
+            waits = not (self._inputs_ready(step) and self._sensed_ready(step))
+            if waits and now >= next_ready:
                 self.sh.progress_pub.put(encode_progress(Progress(step - 1)))
+                self._ask(step)
                 next_ready = now + READY_REPEAT_S
             if not self._consumers_allow(step) and now >= next_resend:
                 self._resend()
@@ -208,16 +338,35 @@ class Lockstep:
         parts = []
         if missing:
             parts.append(f"waiting for step {step} of vessel(s) {missing}")
+        if not self._sensed_ready(step):
+            assert self.presence is not None
+            seen = self.presences.get(step, {})
+            unseen = [j for j in self.presence.heard if j not in seen and j not in self.gone]
+            parts.append(f"waiting for the presence at step {step} of vessel(s) {unseen}")
         if slow:
             parts.append(f"waiting for vessel(s) {slow} to catch up")
         return "; ".join(parts)
 
+    def _done(self) -> bool:
+        """Whether the consumers took the last step and, with presence, every other follower
+        still up has sensed the last instant."""
+        o, pres = self.sh.o, self.presence
+        if not all(self.progress.get(c, -2) >= o.steps for c in o.out_neighbours):
+            return False
+        if pres is None:
+            return True
+        last = pres.last_instant(o.steps)
+        return all(self.progress.get(c, -2) >= last or c in self.gone for c in pres.heard)
+
     def _linger(self) -> None:
-        """Wait for the consumers to take the last step, so that nothing is cut off in flight."""
+        """Wait for the consumers to take the last step, so that nothing is cut off in flight;
+        with presence, saying meanwhile that this vessel is done (its report at the last step
+        may have been lost, and every other vessel lingers for it)."""
         o = self.sh.o
         deadline = time.monotonic() + LINGER_S
         next_resend = time.monotonic() + RESEND_AFTER_S
-        while not all(self.progress.get(c, -2) >= o.steps for c in o.out_neighbours):
+        next_report = time.monotonic() + READY_REPEAT_S
+        while not self._done():
             now = time.monotonic()
             if now > deadline:
                 print(f"vessel {o.vessel}: consumers did not report the last step",
@@ -226,6 +375,10 @@ class Lockstep:
             if now >= next_resend:
                 self._resend()
                 next_resend = now + RESEND_AFTER_S
+            if self.presence is not None and now >= next_report:
+                self.sh.progress_pub.put(encode_progress(Progress(o.steps)))
+                next_report = now + READY_REPEAT_S
+            self._watch_liveliness()
             self._drain(0.02)
 
     # -- the loop --------------------------------------------------------------------------
@@ -233,13 +386,18 @@ class Lockstep:
     def run(self) -> None:
         sh, o = self.sh, self.sh.o
         sh.wait_start()
+        pres = self.presence
         for k in range(o.steps + 1):
+            if pres is not None:
+                self._keep_presence(k, pres.before_step(k))
             if not self._ready(k):
                 self._drain(0.0)
                 if not self._ready(k):
                     self._flush()  # about to wait: what we have is what they wait for
                     self._wait(k)
             now = k * o.dt
+            if pres is not None and pres.senses(k):
+                self._sense(k)
             for j, m in self.pending.pop(k, {}).items():
                 sh.receive(j, m, now)
             msg = sh.s.step(k, now, time.time())

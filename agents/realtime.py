@@ -14,6 +14,10 @@
   (law `down`).
 - State streams use congestion control DROP; telemetry goes out in batches every
   TELEMETRY_EVERY steps.
+- Presence (agents.presence), where the vessels sense each other: each follower publishes it
+  at its sensing instants, best effort, and senses what arrives as it arrives, at its
+  step (the sensor's latency and the contacts' ages are the follower's: Follower.sensed);
+  of each vessel only a presence newer than the last one sensed: a late older one is dropped.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ from flotilla.agents import transport
 from flotilla.agents.shell import PROGRESS_EVERY, Shell
 from flotilla.agents.vessel_log import read_log
 from flotilla.common.link.neighbours import LOST
-from flotilla.common.link.plausibility import clock_problem
+from flotilla.common.link.plausibility import AHEAD_STEPS, clock_problem
 from flotilla.common.wire import keys
 from flotilla.common.wire.messages import (
     MessageError,
@@ -44,6 +48,7 @@ INBOX_PER_NEIGHBOUR = 64  # newest messages kept per in-neighbour between two st
 # is dropped and counted (reason "rate"). Zenoh's ring keeps the newest INBOX_PER_NEIGHBOUR.
 RATE_PER_STEP = 2
 RATE_BURST = 8
+PRESENCE_RING = 4  # newest presences kept per vessel between two steps (one per instant)
 
 
 class Realtime:
@@ -58,7 +63,13 @@ class Realtime:
             transport.poll_liveliness(s, keys.alive_key(o.fleet, "*"))
             if shell.s.in_neighbours else None
         )
-        shell.subs += [*self.inputs.values(), self.liveliness]
+        pres = shell.presence
+        self.presences = {
+            j: transport.subscribe_latest(s, keys.presence_key(o.fleet, j), PRESENCE_RING)
+            for j in (() if pres is None else pres.heard)
+        }
+        self.sensed_step: dict[int, int] = {}  # per vessel, the instant last sensed
+        shell.subs += [*self.inputs.values(), self.liveliness, *self.presences.values()]
         self.tokens = {j: float(RATE_BURST) for j in shell.s.in_neighbours}
         self.alive: set[int] = set()
         self.statuses: dict[int, str] = {}
@@ -96,9 +107,22 @@ class Realtime:
                         sh.reject(j, "clock")
                         continue
                     sh.receive(j, m, now)
+        self._take_presences(step)
         if self.liveliness is not None and step % LIVELINESS_EVERY == 0:
             for key, up in transport.take_liveliness(self.liveliness):
                 (self.alive.add if up else self.alive.discard)(keys.vessel_of(key))
+
+    def _take_presences(self, step: int) -> None:
+        """Sense every presence that arrived since the last step and is newer than the last
+        one sensed of its vessel."""
+        pres = self.sh.presence
+        for j, sub in self.presences.items():
+            assert pres is not None
+            for payload in transport.take_payloads(sub):
+                p = pres.take(j, payload, step, AHEAD_STEPS)
+                if p is not None and p.step > self.sensed_step.get(j, -1):
+                    self.sensed_step[j] = p.step
+                    pres.sense(p)
 
     # -- recording -------------------------------------------------------------------------
 
@@ -199,6 +223,8 @@ class Realtime:
             previous = wall
             now = k * o.dt
             self._take(k, now, wall)
+            if sh.presence is not None:
+                sh.presence.before_step(k)
             msg = sh.s.step(k, now, wall, self.alive)
             self._note_statuses(now)
             msg = StateMessage(*msg[:10], RuntimeInfo(sh.deadline_misses, self._ages(wall)))

@@ -21,6 +21,7 @@ from typing import Any, Literal, Protocol
 import zenoh
 
 from flotilla.agents import transport
+from flotilla.agents.presence import presence_channel
 from flotilla.agents.usage import peak_rss_mb, thread_cpu
 from flotilla.agents.vessel_log import FLUSH_EVERY, VesselLog, write_stats
 from flotilla.common.link.plausibility import start_problem
@@ -99,6 +100,10 @@ class ProcessOptions:
     phase: float = 0.0  # realtime: offset of this vessel's steps within each period dt, s
     down_after_s: float = 0.5  # realtime: stopped (SIGSTOP) longer than this is down, not late
     await_start: bool = False  # lockstep: wait for the launcher's start (every vessel is up)
+    # the vessels sense each other (agents.presence): every this many steps, 0 never (the
+    # scenario's safety filter is off); and the fleet's vessels, in the formation's order
+    sensing_period: int = 0
+    vessels: tuple[int, ...] = ()
 
 
 class Stopped(Exception):
@@ -183,6 +188,9 @@ class Shell:
             session, keys.telemetry_key(opts.fleet, opts.vessel)
         )
         self.progress_pub = session.declare_publisher(keys.progress_key(opts.fleet, opts.vessel))
+        self.presence = presence_channel(
+            session, opts.fleet, opts.dt, opts.sensing_period, opts.vessels, stepper
+        )
         self.subs: list[Any] = []
         self.bad = 0
         # per in-neighbour, the payloads dropped before the view saw them, by reason
@@ -278,11 +286,13 @@ class Shell:
     def stats(self) -> dict[str, Any]:
         usage = resource.getrusage(resource.RUSAGE_SELF)
         view = getattr(self.s, "view", None)
+        presence_bad = 0 if self.presence is None else self.presence.bad
+        links = self._links(view)
         return {
             "vessel": self.o.vessel,
             "clock": self.o.clock,
             "phase_s": self.o.phase,
-            "bad_messages": self.bad,
+            "bad_messages": self.bad + presence_bad,
             "first_step_wall": self.first_step_wall,
             "start_wall": self.start_wall,
             "deadline_misses": self.deadline_misses,
@@ -291,10 +301,10 @@ class Shell:
             "worst_overrun_ms": round(self.worst_overrun * 1000.0, 3),
             "neighbour_events": self.events,
             "fault": getattr(self.s, "fault", None),
-            "links": self._links(view),
-            "rejected": sum(
-                n for c in self._links(view).values() for n in c["rejected"].values()
-            ),
+            "links": links,
+            "rejected": sum(n for c in links.values() for n in c["rejected"].values())
+            + presence_bad,
+            "presence": None if self.presence is None else self.presence.stats(),
             "rerun_imported": "rerun" in sys.modules,
             "cpu_s": round(usage.ru_utime + usage.ru_stime, 3),
             "first_step_cpu_s": round(self.first_step_cpu, 3),

@@ -336,6 +336,20 @@ def declare_state_publisher(
     )
 
 
+def declare_presence_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """Publisher for a vessel's presence (one sample per sensing instant, to the whole fleet).
+
+    DROP in either clock: a lockstep consumer that lacks one says so and is sent it again
+    (agents.lockstep), a realtime one senses the next. INTERACTIVE_LOW: below the state
+    stream, which a vessel's law needs every step, above the default DATA traffic."""
+    return session.declare_publisher(
+        key,
+        congestion_control=zenoh.CongestionControl.DROP,
+        priority=zenoh.Priority.INTERACTIVE_LOW,
+        express=False,
+    )
+
+
 def declare_view_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
     """Publisher for a view of the fleet (the ROS 2 topics): DROP, and below the fleet's own
     traffic, so that a slow viewer never holds back the observer or a vessel."""

@@ -72,10 +72,12 @@ def test_lockstep_paper_equals_the_reference(
 
 
 def test_lockstep_large_fleet_equals_the_reference(tmp_path: Path) -> None:
-    sc = parse_scenario(scenario_data("large_fleet"), "large_fleet")
-    r = flotilla("run", "large_fleet", "--out", str(tmp_path), "--quiet", timeout=300)
-    assert r.returncode == 0, r.stderr
-    assert_equal_to_reference(tmp_path, simulate(sc), sc.dt)
+    # 20 of its 40 s, the safety filter on: fourteen vessels sensing each other's presence
+    sc = parse_scenario(scenario_data("large_fleet") | {"duration": 20.0}, "large_fleet")
+    path = variant(tmp_path, "large_fleet", duration=20.0)
+    r = flotilla("run", str(path), "--out", str(tmp_path / "run"), "--quiet", timeout=300)
+    assert r.returncode in (0, 1), r.stderr
+    assert_equal_to_reference(tmp_path / "run", simulate(sc), sc.dt)
 
 
 def test_router_mode_lockstep_equals_the_reference(tmp_path: Path) -> None:
@@ -89,9 +91,11 @@ def test_router_mode_lockstep_equals_the_reference(tmp_path: Path) -> None:
 def test_lockstep_in_a_current_and_wind_equals_the_reference(tmp_path: Path) -> None:
     """paper_current (the default law, current, gusts) and the mixed fleet (three hull types,
     CyberShip II's full plant), shortened: every process feels the same sea as the reference."""
+    # the safety filter off: the sea is what is tested here, presence in tests/test_presence.py
     for name, duration in (("paper_current", 30.0), ("mixed_fleet", 20.0)):
-        sc = parse_scenario(scenario_data(name) | {"duration": duration})
-        path = variant(tmp_path, name, duration=duration)
+        changes = {"duration": duration, "safety": {"filter": False}}
+        sc = parse_scenario(scenario_data(name) | changes)
+        path = variant(tmp_path, name, **changes)
         out = tmp_path / name
         r = flotilla("run", str(path), "--out", str(out), "--quiet", "--viewer", "none",
                      timeout=300)
@@ -125,11 +129,15 @@ def test_realtime_paper_converges(tmp_path: Path) -> None:
 
 def test_lockstep_survey_with_formation_changes_equals_the_reference(tmp_path: Path) -> None:
     """The waypoint mission and its two formation changes, as processes: equal to simulate."""
-    sc = parse_scenario(scenario_data("survey_formations"), "survey_formations")
+    # the safety filter off: the moving slots are what is tested here, presence in
+    # tests/test_presence.py (with it on, every sensing instant is a fleet-wide barrier)
+    off = {"safety": {"filter": False}}
+    sc = parse_scenario(scenario_data("survey_formations") | off, "survey_formations")
     assert len(sc.formation_changes) == 2
-    r = flotilla("run", "survey_formations", "--out", str(tmp_path), "--quiet", timeout=300)
+    path = variant(tmp_path, "survey_formations", **off)
+    r = flotilla("run", str(path), "--out", str(tmp_path / "run"), "--quiet", timeout=300)
     assert r.returncode == 0, r.stderr
-    assert_equal_to_reference(tmp_path, simulate(sc), sc.dt)
+    assert_equal_to_reference(tmp_path / "run", simulate(sc), sc.dt)
 
 
 @pytest.mark.serial

@@ -1,5 +1,6 @@
 """Hostile peers on loopback: a publisher flooding a neighbour's key (the follower's rate
-limit drops the excess and counts it), a forged start time (dropped, the real one is taken)."""
+limit drops the excess and counts it), forged state messages and presences (rejected by reason
+and counted), a forged start time (dropped, the real one is taken)."""
 
 from __future__ import annotations
 
@@ -12,11 +13,14 @@ from typing import Any
 import pytest
 
 from flotilla.agents.vessel_log import read_log, read_stats
+from flotilla.common.scenario.parse import parse_scenario
 from flotilla.common.simulation.fleet import simulate
 from flotilla.common.simulation.vessels import LeaderStepper
 from flotilla.common.wire import keys
 from flotilla.common.wire.messages import encode, encode_batch, encode_float
-from tests.cli_helpers import ROOT
+from flotilla.common.wire.presence import Presence, encode_presence
+from tests.cli_helpers import ROOT, to_toml
+from tests.conftest import scenario_data
 from tests.hand_fleet import HandFleet
 
 FLOODER = """
@@ -87,6 +91,55 @@ def test_forged_messages_are_rejected_by_reason_and_the_run_equals_the_reference
     assert stats["bad_messages"] == 3 and stats["rejected"] == 3
     got = [(m.step, m.pose, m.nu) for m in read_log(tmp_path, 1)]
     assert got == [(m.step, m.pose, m.nu) for m in simulate(sc) if m.vessel == 1]
+
+
+def test_implausible_presences_are_rejected_by_reason_and_the_run_equals_the_reference(
+    tmp_path: Path, hand_fleet: HandFleet,
+) -> None:
+    """The paper's leader with followers 1 and 3 (both follow the leader), their safety filter
+    on, so that each senses the other's presence; lockstep, by hand. Forged presences on vessel
+    3's presence key at vessel 1, each implausible its own way, are dropped and counted by
+    reason, and the run is the reference's, step for step."""
+    hand_fleet.fleet = "sensed"
+    hand_fleet.pair(duration=2.0)
+    data = scenario_data("paper") | {"duration": 2.0}
+    data["follower"] = [f for f in data["follower"] if f["id"] in (1, 3)]
+    data["safety"] = data["safety"] | {"filter": True}
+    assert hand_fleet.path is not None
+    hand_fleet.path.write_text(to_toml(data))
+    sc = parse_scenario(data, "sensed")
+    s = sc.followers[3].initial
+    p = Presence(3, 0, 0.0, (s.x, s.y, s.theta), (s.vx, s.vy, s.omega))
+    forged = [b"\x93not a presence", encode_presence(p._replace(vessel=5)),
+              encode_presence(p._replace(pose=(1e308, 0.0, 0.0))),
+              encode_presence(p._replace(nu=(0.0, 1e6, 0.0))),
+              encode_presence(p._replace(step=3, t=0.03)),  # not a sensing instant
+              encode_presence(p._replace(step=10**9, t=10**7)),  # beyond the run
+              encode_presence(p._replace(step=10, t=7.0))]
+    hand_fleet.follower()
+    pub = hand_fleet.rogue_publisher(hand_fleet.follower_port, keys.presence_key("sensed", 3))
+    for payload in forged:
+        pub.put(payload)
+    time.sleep(0.3)
+    leader = f"tcp/127.0.0.1:{hand_fleet.leader_port}"
+    hand_fleet.start("vessel", "--id", "3", *hand_fleet.args(), "--connect", leader,
+                     "--connect", f"tcp/127.0.0.1:{hand_fleet.follower_port}")
+    hand_fleet.leader()
+    errs = hand_fleet.finish()
+    stats = read_stats(tmp_path, 1)
+    assert stats is not None
+    assert stats["presence"]["rejected"] == {"3": {
+        "malformed": 1, "wrong_vessel": 1, "position": 1, "velocity": 1, "step": 2, "time": 1}}
+    assert stats["bad_messages"] == 7 and stats["rejected"] == 7
+    assert stats["links"]["1<-0"]["rejected"] == {}  # the state link saw none of it
+    ref = simulate(sc, engine="scalar")
+    for v in (1, 3):
+        got = [(m.step, m.pose, m.nu) for m in read_log(tmp_path, v)]
+        assert got == [(m.step, m.pose, m.nu) for m in ref if m.vessel == v], errs
+    # vessel 1's first presence went out before vessel 3 was up: 3 asked for it, 1 sent it again
+    late = read_stats(tmp_path, 3)
+    assert late is not None and stats["presence"]["resent"] >= 1
+    assert late["presence"]["received"]["1"] >= sc.steps // 10 + 1
 
 
 @pytest.mark.serial

@@ -276,6 +276,33 @@ def test_the_victim_drops_a_thief_s_puts_even_when_it_tells_the_thief_what_it_wa
     assert {p for _, p in got} == {b"leader"}
 
 
+def test_a_follower_may_tell_its_own_presence_and_no_one_else_s(
+    tmp_path: Path, paper: Scenario, sessions: Sessions
+) -> None:
+    """Where the vessels sense each other, every follower links to every other: vessel 3, no
+    neighbour of vessel 1's in the graph, may tell vessel 1 its own presence, and only that.
+    With its stolen credentials (its own access control off), it puts vessel 2's and vessel
+    4's presence too, and a leader's, which has none: vessel 1's ingress rules drop them all."""
+    creds = write_fleet(tmp_path / "secrets", paper.formation, FLEET, presence=True)
+    endpoint = transport.loopback_endpoint(transport.free_tcp_port(), tls=True)
+    v1 = sessions(creds["vessel-1"].config, listen=(endpoint,))
+    got: list[tuple[str, bytes]] = []
+    transport.subscribe(v1, keys.presence_key(FLEET, "*"), lambda k, p: got.append((k, p)))
+    thief = sessions(_edited(creds["vessel-3"].config, tmp_path / "thief.json5",
+                             lambda d: d.pop("access_control")), connect=(endpoint,))
+    assert _wait_for(lambda: len(list(v1.info.peers_zid())) == 1)
+    for v in (0, 2, 4):
+        pub = transport.declare_presence_publisher(thief, keys.presence_key(FLEET, v))
+        for _ in range(50):
+            pub.put(b"forged presence")
+            time.sleep(0.005)
+    assert _publish_until_heard(thief, keys.presence_key(FLEET, 3), b"vessel 3", got)
+    # the control: vessel 2 tells its own
+    v2 = sessions(creds["vessel-2"].config, connect=(endpoint,))
+    assert _publish_until_heard(v2, keys.presence_key(FLEET, 2), b"vessel 2", got)
+    assert {p for _, p in got} == {b"vessel 3", b"vessel 2"}, got
+
+
 # -- a fleet under attack --------------------------------------------------------------------
 
 

@@ -7,6 +7,11 @@ Every process of a secure run is identified by the common name of its TLS certif
   token; it subscribes to its in-neighbours' state (the inputs of its law), its out-neighbours'
   progress (lockstep flow control), the start key, and the fleet's alive tokens (to tell a lost
   neighbour from a late one: who is up is no secret inside the fleet);
+* where the vessels sense each other (``presence``: the scenario's safety filter is on), a
+  follower also puts its own presence and asks, and subscribes to every follower's presence,
+  asks and progress (in lockstep one asks for a presence it lost, from those whose progress
+  says they sent it, agents.lockstep); every follower then links to every other
+  (common.network.topology). The virtual leader is sensed by no one: it has none;
 * the observer only subscribes (every telemetry, every alive token) and declares its own token;
 * the launcher alone puts the start time; it subscribes to every progress and alive token;
 * a router (``--zenoh router``) relays what the others may send and receive;
@@ -57,13 +62,20 @@ def grants(
     observed: bool = True,
     router: bool = False,
     ros2: bool = False,
+    presence: bool = False,
 ) -> list[Grant]:
     """One grant per process of the fleet: its vessels, the launcher, the observer (if
     ``observed``), the router (if ``router``: vessels as its clients) and a ROS 2 bridge (if
-    ``ros2``: the observer publishes the ROS 2 view)."""
+    ``ros2``: the observer publishes the ROS 2 view); with ``presence``, the vessels sense
+    each other."""
     every_alive = keys.alive_key(fleet, "*")
     out = []
     for v in formation.order:
+        senses = presence and v != LEADER
+        progress = (
+            (keys.progress_key(fleet, "*"),) if senses
+            else tuple(keys.progress_key(fleet, j) for j in formation.out_neighbours(v))
+        )
         out.append(
             Grant(
                 subject(v),
@@ -71,11 +83,14 @@ def grants(
                     keys.state_key(fleet, v),
                     keys.telemetry_key(fleet, v),
                     keys.progress_key(fleet, v),
+                    *((keys.presence_key(fleet, v), keys.ask_key(fleet, v)) if senses else ()),
                 ),
                 token=(keys.alive_key(fleet, v),),
                 subscribe=(
                     *(keys.state_key(fleet, j) for j in formation.in_neighbours(v)),
-                    *(keys.progress_key(fleet, j) for j in formation.out_neighbours(v)),
+                    *progress,
+                    *((keys.presence_key(fleet, "*"), keys.ask_key(fleet, "*")) if senses
+                      else ()),
                     keys.start_key(fleet),
                 ),
                 watch=(every_alive,),
@@ -118,9 +133,12 @@ def grants(
     return out
 
 
-def linked(formation: Formation, fleet_grants: list[Grant], who: str) -> list[Grant]:
+def linked(
+    formation: Formation, fleet_grants: list[Grant], who: str, presence: bool = False
+) -> list[Grant]:
     """The grants of the processes that ``who`` links to: for a vessel, its in- and
-    out-neighbours and the launcher, observer and router; for those three, everyone.
+    out-neighbours and the launcher, observer and router; for those three, everyone. With
+    ``presence`` (the vessels sense each other) a follower also links to every other follower.
 
     A vessel's access control names only them, so any other certificate of the fleet (vessel 3's
     at vessel 1's endpoint) gets the default: nothing at all. It also keeps each config as small
@@ -131,6 +149,8 @@ def linked(formation: Formation, fleet_grants: list[Grant], who: str) -> list[Gr
         return list(fleet_grants)
     v = vessels[who]
     near = {subject(j) for j in (*formation.in_neighbours(v), *formation.out_neighbours(v))}
+    if presence and v != LEADER:
+        near |= {subject(j) for j in formation.followers}
     return [g for g in fleet_grants if g.subject in near or g.subject not in vessels]
 
 

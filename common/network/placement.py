@@ -212,11 +212,20 @@ def one_host(formation: Formation, ports: list[int], zenoh: str, observer: bool)
     )
 
 
-def peer_links(placement: Placement, formation: Formation, vessel: int, tls: bool) -> list[str]:
+def peer_links(
+    placement: Placement, formation: Formation, vessel: int, tls: bool, presence: bool = False
+) -> list[str]:
     """The endpoints vessel ``vessel`` dials in peer mode: its in-neighbours (whose state its
-    law reads), then the observer and the launcher (a Zenoh peer does not relay, so each must
-    be linked to every vessel directly)."""
-    out = [placement.endpoint(subject(j), tls) for j in formation.in_neighbours(vessel)]
+    law reads); with ``presence`` (the vessels sense each other: every follower hears every
+    other's presence) a follower also dials every follower before it in the formation's order
+    that is not one of them, so that each pair of followers is linked once; then the observer
+    and the launcher (a Zenoh peer does not relay, so each must be linked to every vessel
+    directly)."""
+    dialled = list(formation.in_neighbours(vessel))
+    if presence and vessel != LEADER:
+        before = formation.followers[: formation.followers.index(vessel)]
+        dialled += [u for u in before if u not in dialled]
+    out = [placement.endpoint(subject(j), tls) for j in dialled]
     if placement.observer:
         out.append(placement.endpoint(OBSERVER, tls))
     return [*out, placement.endpoint(LAUNCHER, tls)]

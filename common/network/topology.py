@@ -3,9 +3,11 @@
 From a placement (every process's endpoint, ``placement.py``) and the Zenoh mode:
 
 * peer: every vessel listens on its own endpoint and dials its in-neighbours (the graph's
-  links), the observer and the launcher; the launcher and the observer listen on theirs (the
-  observer also dials the launcher). A Zenoh peer does not relay, so each of these links is
-  direct, and a vessel opens them as it opens its session, before its first step.
+  links; where the vessels sense each other, a follower also every follower before it in the
+  formation's order, for a link between every two of them), the observer and the launcher;
+  the launcher and the observer listen on theirs (the observer also dials the launcher). A
+  Zenoh peer does not relay, so each of these links is direct, and a vessel opens them as it
+  opens its session, before its first step.
 * router: a router listens on its endpoint and every other process is its client.
 
 The result is plain data; the launcher turns it into each process's command line.
@@ -42,11 +44,17 @@ class Topology:
 
 
 def topology(
-    placement: Placement, formation: Formation, zenoh_mode: str, tls: bool, local: Iterable[int]
+    placement: Placement,
+    formation: Formation,
+    zenoh_mode: str,
+    tls: bool,
+    local: Iterable[int],
+    presence: bool = False,
 ) -> Topology:
     """The sessions of the vessels ``local`` (those of this host), of the launcher and of the
     observer, in ``zenoh_mode`` ("peer" or "router"); ``tls`` picks ``tls/`` endpoints over
-    ``tcp/``."""
+    ``tcp/``; ``presence``: the vessels sense each other (common.network.placement.peer_links).
+    """
     if zenoh_mode == "router":
         router = placement.endpoint(ROUTER, tls)
         client = ZenohSession("client", connect=(router,))
@@ -58,7 +66,7 @@ def topology(
         v: ZenohSession(
             "peer",
             listen=(placement.endpoint(subject(v), tls),),
-            connect=tuple(peer_links(placement, formation, v, tls)),
+            connect=tuple(peer_links(placement, formation, v, tls, presence)),
         )
         for v in local
     }

@@ -3,6 +3,9 @@
 flotilla/<fleet>/<id>/state      state stream to the vessel's out-neighbours
 flotilla/<fleet>/<id>/telemetry  the same messages for observers (never flow-controlled)
 flotilla/<fleet>/<id>/progress   lockstep flow control: the last step the vessel consumed
+flotilla/<fleet>/<id>/presence   a follower's pose and velocity at each sensing instant, to
+                                 every other follower (common/wire/presence.py)
+flotilla/<fleet>/<id>/asks       lockstep: the presences a follower waits for and lost
 flotilla/<fleet>/<id>/alive      liveliness token while the vessel process runs
 flotilla/<fleet>/start           realtime: the wall-clock start time, from the launcher
 flotilla/<fleet>/ros2/<topic>    the observer's ROS 2 view (common/ros2/view.py): a ROS topic
@@ -33,6 +36,14 @@ def telemetry_key(fleet: str, vessel: int | str) -> str:
 
 def progress_key(fleet: str, vessel: int | str) -> str:
     return f"{PREFIX}/{fleet}/{vessel}/progress"
+
+
+def presence_key(fleet: str, vessel: int | str) -> str:
+    return f"{PREFIX}/{fleet}/{vessel}/presence"
+
+
+def ask_key(fleet: str, vessel: int | str) -> str:
+    return f"{PREFIX}/{fleet}/{vessel}/asks"
 
 
 def alive_key(fleet: str, vessel: int | str) -> str:

@@ -47,6 +47,7 @@ class LaunchConfig:
     schedule: str
     network_argv: tuple[str, ...]  # the network flags, handed on to every vessel
     sea_argv: tuple[str, ...] = ()  # the sea flags, likewise
+    fail_on_violation: bool = False  # exit 4 where two vessels came too close
 
     @property
     def coordinator(self) -> bool:
@@ -129,6 +130,7 @@ def launch_config(args: argparse.Namespace) -> LaunchConfig:
         host=host,
         keys=args.keys,
         secure=not args.insecure,
+        fail_on_violation=args.fail_on_violation,
         quiet=args.quiet,
         plot=args.plot,
         recording=recording,

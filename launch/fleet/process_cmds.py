@@ -139,7 +139,17 @@ def _options(args: argparse.Namespace, scenario: Scenario, vessel: int) -> Proce
         phase=phase(scenario.formation, vessel, scenario.dt, args.schedule),
         down_after_s=scenario.network.policy.lost_after_s,
         await_start=args.await_start,
+        sensing_period=sensing_period(scenario),
+        vessels=scenario.formation.order,
     )
+
+
+def sensing_period(scenario: Scenario) -> int:
+    """Steps between two sensing instants, where the vessels sense each other (the safety
+    filter is on); 0 where they do not, and no presence goes over Zenoh."""
+    if not scenario.safety.filter.on:
+        return 0
+    return scenario.safety.sensing.period_steps(scenario.dt)
 
 
 def _warn_if_insecure(opts: transport.ZenohOptions, command: str) -> None:

@@ -45,8 +45,10 @@ from flotilla.launch.fleet.process_argv import (
 )
 from flotilla.launch.fleet.process_cmds import add_schedule_argument
 from flotilla.launch.fleet.watch import UP_TIMEOUT_S, Watch
+from flotilla.launch.inputs.flags import add_fail_on_violation_argument, verdict_exit
 from flotilla.launch.inputs.network_flags import add_network_arguments
 from flotilla.launch.inputs.sea_flags import add_sea_arguments
+from flotilla.launch.results.files import violated
 from flotilla.launch.results.merge import merge_run, report
 from flotilla.launch.results.run_dir import add_force_argument
 from flotilla.launch.security.credentials import (
@@ -69,9 +71,11 @@ def add_parser(sub: Any) -> None:
         "Zenoh on loopback (mutual TLS with per-run certificates, access control from the "
         "graph; see --insecure), wait for the end, and write DIR/trajectory.csv and "
         "DIR/metrics.json. Exit code 0 converged, 1 not converged, 2 bad input, "
-        "3 a vessel process failed.",
+        "3 a vessel process failed, 4 (with --fail-on-violation) two vessels came closer than "
+        "the safety distance.",
     )
     p.add_argument("scenario", help="scenario file, or the name of a bundled one")
+    add_fail_on_violation_argument(p)
     p.add_argument(
         "--clock",
         choices=("lockstep", "realtime"),
@@ -206,6 +210,7 @@ def _credentials(launch: LaunchConfig, secrets: Path) -> Mapping[str, Credential
             launch.observed,
             launch.zenoh_mode == "router",
             ros2=launch.ros2,
+            presence=launch.scenario.safety.filter.on,
         )
     except OSError as exc:  # e.g. a DIR/.secrets left that is not ours to remove
         raise UsageError(f"cannot write the run's credentials in {secrets}: {exc}") from None
@@ -220,7 +225,8 @@ def _run(
     sc = launch.scenario
     local = launch.local_vessels
     lease_ms = launch.placement.lease_ms
-    topo = topology(launch.placement, sc.formation, launch.zenoh_mode, launch.secure, local)
+    topo = topology(launch.placement, sc.formation, launch.zenoh_mode, launch.secure, local,
+                    presence=sc.safety.filter.on)
     vessel_zenoh = {
         v: zenoh_argv(s, config_file(credentials, access.subject(v)), lease_ms)
         for v, s in topo.vessels.items()
@@ -330,7 +336,7 @@ def _write_results(
     report(doc, launch.out, launch.plot and not partial)
     if partial:
         return 3
-    return 0 if doc["converged"] else 1
+    return verdict_exit(bool(doc["converged"]), violated(doc), launch.fail_on_violation)
 
 
 def _host_done(launch: LaunchConfig, missing: list[int], partial: bool) -> int:

@@ -168,6 +168,7 @@ def write_fleet(
     files_at: Path | None = None,
     placement: Placement | None = None,
     ros2: bool = False,
+    presence: bool = False,
 ) -> dict[str, Credentials]:
     """Make ``directory`` (0700, must not exist) with the CA and every process's files.
 
@@ -180,12 +181,13 @@ def write_fleet(
     ``ros2`` adds the ROS 2 view's rights and a ``ros2`` subject, whose config is a ROS 2
     bridge's (zenoh-bridge-ros2dds ``-c``): its Zenoh ``namespace`` is the view's prefix, so
     that the bridge's ROS topic /vessel_3/odom is the view's key (across hosts, its files are
-    in the coordinator's directory).
+    in the coordinator's directory). ``presence``: the vessels sense each other (the
+    scenario's safety filter is on, common.network.access).
     Returns the credentials by subject.
     """
     directory.mkdir(mode=0o700, parents=False, exist_ok=False)
     os.chmod(directory, 0o700)  # whatever the umask
-    fleet_grants = access.grants(formation, fleet, observed, router, ros2)
+    fleet_grants = access.grants(formation, fleet, observed, router, ros2, presence)
     addresses = placement.addresses() if placement is not None else (hosts or {})
     ca = Authority()
     homes: dict[str, tuple[Path, Path]] = {}  # subject: (its directory here, there)
@@ -214,7 +216,7 @@ def write_fleet(
         _write_private(here / f"{g.subject}.key", key)
         config = here / f"{g.subject}.json5"
         acl = access.access_control(
-            fleet_grants, access.linked(formation, fleet_grants, g.subject)
+            fleet_grants, access.linked(formation, fleet_grants, g.subject, presence)
         )
         doc = zenoh_config(there, g.subject, acl)
         if g.subject == access.ROS2:

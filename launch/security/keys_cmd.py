@@ -101,7 +101,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--fleet: {exc}") from None
     observed = placement.observer if placement else not args.no_observer
     router = placement.zenoh == "router" if placement else args.router
-    grants = access.grants(scenario.formation, fleet, observed, router, args.ros2)
+    presence = scenario.safety.filter.on  # the vessels sense each other
+    grants = access.grants(scenario.formation, fleet, observed, router, args.ros2, presence)
     known = {g.subject for g in grants}
     hosts = _hosts(args.host, known)
     if args.out.exists():
@@ -110,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--out {args.out}: no directory {args.out.parent}")
     creds = write_fleet(
         args.out, scenario.formation, fleet, observed, router, hosts, args.install_dir,
-        placement, ros2=args.ros2,
+        placement, ros2=args.ros2, presence=presence,
     )
     if placement is not None:
         _print_hosts(args, placement, fleet)

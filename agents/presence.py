@@ -1,0 +1,183 @@
+"""Presence in a vessel process: at every sensing instant each follower tells the others
+where it is (common.wire.presence), and hands what it hears of them to its sensor
+(common.control.follower.Follower.sense_vessel), as the reference simulation's
+sense_each_other does (common.simulation.fleet). This is the channel both clocks share: the
+publisher, the checks a received presence goes through and their counts. When to wait for
+what is each clock's business (agents.lockstep, agents.realtime).
+
+- A follower's presence of instant k is its plant state at the start of step k, before it
+  computes the step. At each of its instants it also senses the charted obstacles, locally.
+- The virtual leader is a reference, not a hull (common.safety.sensing): no one senses it, so it
+  has no presence and hears none.
+- A received presence is sensed only if it came on its own vessel's key, parses, and could be
+  true: a sensing instant of the run, its time its step's, its pose and velocity within the
+  scenario's bounds (common.link.plausibility: a presence is checked as a state message that
+  says no more than it does), its step no further ahead than the clock allows ("future").
+  Every rejection is counted by vessel and reason, as a state link's are.
+- No presence traffic at all where the filter is off: no channel is made then.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+import zenoh
+
+from flotilla.agents import transport
+from flotilla.common.control.follower import Follower
+from flotilla.common.formation.graph import LEADER
+from flotilla.common.link.plausibility import Bounds
+from flotilla.common.plant.model import VesselState
+from flotilla.common.wire import keys
+from flotilla.common.wire.messages import MessageError, StateMessage
+from flotilla.common.wire.presence import Presence, decode_presence, encode_presence
+
+ZERO = (0.0, 0.0, 0.0)
+SAID_MAX = 3  # rejections told on stderr, at most (every one is counted)
+
+
+def presence_problem(
+    bounds: Bounds | None, period: int, p: Presence, own_step: int, ahead: int
+) -> str | None:
+    """Why a presence received at the receiver's step `own_step` must not be sensed, or None:
+    not a sensing instant ("step"), the bounds' reasons, or a step more than `ahead` beyond
+    the receiver's own ("future")."""
+    if p.step % period != 0:
+        return "step"
+    if bounds is not None:
+        reason = bounds.problem(
+            StateMessage(p.vessel, p.step, p.t, 0.0, p.pose, p.nu, ZERO, ZERO, ZERO, None)
+        )
+        if reason is not None:
+            return reason
+    if p.step > own_step + ahead:
+        return "future"
+    return None
+
+
+def presence_channel(
+    session: zenoh.Session,
+    fleet: str,
+    dt: float,
+    period: int,
+    vessels: Sequence[int],
+    stepper: object,
+) -> PresenceChannel | None:
+    """A follower's channel where the vessels sense each other (`period` > 0 steps between two
+    sensing instants); None for the leader, and where the filter is off."""
+    if period <= 0 or not isinstance(stepper, Follower):
+        return None
+    return PresenceChannel(session, fleet, dt, period, vessels, stepper)
+
+
+class PresenceChannel:
+    """One follower's presence: what it publishes of itself, what it takes of the others."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        fleet: str,
+        dt: float,
+        period: int,
+        vessels: Sequence[int],
+        follower: Follower,
+    ) -> None:
+        """`vessels`: the whole fleet in the formation's order; `period`: steps between two
+        sensing instants."""
+        self.vessel, self.dt, self.period = follower.vessel, dt, period
+        self.follower = follower
+        self.bounds: Bounds | None = follower.view.bounds
+        # whose presence this vessel senses: every other follower (and they, its)
+        self.heard = tuple(v for v in vessels if v not in (LEADER, self.vessel))
+        self.pub = transport.declare_presence_publisher(
+            session, keys.presence_key(fleet, self.vessel)
+        )
+        self.last: VesselState | None = None  # the state of the last presence published
+        self.sent = 0
+        self.resent = 0  # asked for again (agents.lockstep)
+        self.received: dict[int, int] = {}
+        self.rejected: dict[int, dict[str, int]] = {}
+
+    # -- instants ----------------------------------------------------------------------------
+
+    def senses(self, step: int) -> bool:
+        """Whether this vessel senses the others at `step` (a sensing instant)."""
+        return self.follower.senses_at(step)
+
+    def last_instant(self, steps: int) -> int:
+        """The run's last sensing instant (steps 0 .. steps)."""
+        return steps - steps % self.period
+
+    # -- publishing --------------------------------------------------------------------------
+
+    def before_step(self, step: int) -> bytes | None:
+        """At a sensing instant, before the follower computes the step: publish its state,
+        sense the charted obstacles. The payload sent, or None."""
+        if not self.senses(step):
+            return None
+        self.follower.sense_obstacles(step)
+        s = self._own_state()
+        data = encode_presence(Presence(self.vessel, step, step * self.dt, (s.x, s.y, s.theta),
+                                        (s.vx, s.vy, s.omega)))
+        self.pub.put(data)
+        self.last = s
+        self.sent += 1
+        return data
+
+    def _own_state(self) -> VesselState:
+        """The follower's state; one no vessel could be in (its plant went bad: it stops at
+        this step and holds its last good state, common.control.follower) is not published,
+        which every receiver would reject and a lockstep one wait for: the last one is."""
+        s = self.follower.mem.state
+        bad = self.bounds is not None and self.bounds.state_problem(s) is not None
+        return self.last if bad and self.last is not None else s
+
+    def resend(self, data: bytes) -> None:
+        self.pub.put(data)
+        self.resent += 1
+
+    # -- receiving ---------------------------------------------------------------------------
+
+    def take(self, vessel: int, payload: bytes, own_step: int, ahead: int) -> Presence | None:
+        """The presence in a payload that arrived on vessel `vessel`'s key, if it is to be
+        sensed; else None, the rejection counted."""
+        try:
+            p = decode_presence(payload)
+        except MessageError as exc:
+            self.reject(vessel, "malformed", str(exc))
+            return None
+        if p.vessel != vessel:
+            self.reject(vessel, "wrong_vessel", f"vessel {p.vessel}'s presence on {vessel}'s key")
+            return None
+        self.received[vessel] = self.received.get(vessel, 0) + 1
+        reason = presence_problem(self.bounds, self.period, p, own_step, ahead)
+        if reason is not None:
+            self.reject(vessel, reason, f"step {p.step}, pose {p.pose}, nu {p.nu}")
+            return None
+        return p
+
+    def sense(self, p: Presence) -> None:
+        """The follower's sensor takes `p` (its range, noise and dropout: common.safety)."""
+        self.follower.sense_vessel(p.vessel, VesselState(*p.pose, *p.nu), p.step)
+
+    def reject(self, vessel: int, reason: str, detail: str = "") -> None:
+        counts = self.rejected.setdefault(vessel, {})
+        counts[reason] = counts.get(reason, 0) + 1
+        if self.bad <= SAID_MAX:
+            print(f"vessel {self.vessel}: dropped a presence of vessel {vessel} ({reason})"
+                  + (f": {detail}" if detail else ""), file=sys.stderr)
+
+    @property
+    def bad(self) -> int:
+        return sum(n for c in self.rejected.values() for n in c.values())
+
+    def stats(self) -> dict[str, Any]:
+        return {
+            "period_steps": self.period,
+            "sent": self.sent,
+            "resent": self.resent,
+            "received": {str(v): n for v, n in sorted(self.received.items())},
+            "rejected": {str(v): dict(c) for v, c in sorted(self.rejected.items())},
+        }
