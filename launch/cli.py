@@ -1,6 +1,8 @@
 """The `flotilla` command: one entry point, a subcommand per way of running a fleet.
 
-Exit codes: 0 the formation converged, 1 it did not, 2 bad input (scenario, arguments).
+Exit codes: 0 the formation converged, 1 it did not, 2 bad input (scenario, arguments), 3 a
+vessel process failed (`run`), 4 two vessels came closer than the safety distance (where asked
+with --fail-on-violation: launch.inputs.flags.EXIT_SAFETY_VIOLATION), 130 interrupted.
 """
 
 from __future__ import annotations

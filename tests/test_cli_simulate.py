@@ -161,3 +161,85 @@ def test_unreadable_inputs_exit_2(tmp_path: Path) -> None:
     assert r.returncode == 2 and "not valid TOML" in r.stderr
     r = flotilla("simulate", "paper", "--monte-carlo", "2", "--box", "1", "0", "0", "1")
     assert r.returncode == 2 and "empty box" in r.stderr
+
+
+# --- the safety distance and --fail-on-violation ----------------------------------------------
+
+
+def _crossing_without_filter(tmp_path: Path) -> Path:
+    """crossing, its safety filter off: vessels 1 and 2 pass closer than the safety distance."""
+    from tests.cli_helpers import variant
+
+    data = scenario_data("crossing")
+    return variant(tmp_path, "crossing", safety={**data["safety"], "filter": False})
+
+
+def test_fail_on_violation_exits_4_after_writing_every_result(tmp_path: Path) -> None:
+    from flotilla.launch.inputs.flags import EXIT_SAFETY_VIOLATION
+
+    path = _crossing_without_filter(tmp_path)
+    r = flotilla("simulate", str(path), "--out", str(tmp_path / "plain"))
+    assert r.returncode == 0, r.stderr  # converged: the exit code says no more by default
+    assert "TOO CLOSE: 1 pair" in r.stdout and "safety filter: off" in r.stdout
+    out = tmp_path / "failing"
+    r = flotilla("simulate", str(path), "--out", str(out), "--fail-on-violation", "--plot")
+    assert r.returncode == EXIT_SAFETY_VIOLATION == 4, r.stderr
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["converged"] and doc["closest_approach"]["violations"] == ["1-2"]
+    for name in ("trajectory.csv", "recording.rrd", "paths.png", "errors.png"):
+        assert (out / name).is_file(), name
+    assert not list(out.glob("*.partial"))
+    text = " ".join(flotilla("simulate", "--help").stdout.split())  # as wrapped at any width
+    assert "Exit code 0 converged" in text and "4 with --fail-on-violation" in text
+
+
+def test_the_filter_keeps_head_on_clear_and_says_how(tmp_path: Path) -> None:
+    # --engine scalar: the compiled engine does not model the filter yet
+    r = flotilla("simulate", "head_on", "--engine", "scalar", "--out", str(tmp_path),
+                 "--fail-on-violation")
+    assert r.returncode == 0, r.stdout + r.stderr
+    doc = json.loads((tmp_path / "metrics.json").read_text())
+    f = doc["safety_filter"]
+    assert f["on"] and f["interventions"] >= 2 and set(f["vessels"]) == {"1", "2"}
+    assert f["active_steps"] == sum(v["active_steps"] for v in f["vessels"].values())
+    assert f["active_fraction"] == f["active_steps"] / f["steps"]
+    assert f["steps"] == 2 * (doc["steps"] + 1)  # every follower message
+    assert {c["contact"] for c in f["contacts"]} >= {"1-2", "2-1"}
+    (line,) = [ln for ln in r.stdout.splitlines() if ln.startswith("safety filter:")]
+    assert f"{f['interventions']} interventions" in line and "most: " in line
+    # what metrics.json says is what trajectory.csv holds
+    from flotilla.common.results.interventions import interventions
+    from flotilla.launch.results.files import read_record
+
+    rec = read_record(tmp_path / "trajectory.csv", 0.01)
+    assert interventions(rec, 0.01).counts == (
+        f["steps"], f["active_steps"], f["interventions"], f["fallback_steps"])
+
+
+def test_monte_carlo_reports_each_draws_closest_approach(tmp_path: Path) -> None:
+    # a box of 2 x 2 m for the leader and four followers: some draw starts too close
+    args = ("simulate", "paper", "--monte-carlo", "4", "--seed", "1", "--jobs", "1",
+            "--box", "-1", "1", "-1", "1", "--engine", "scalar")
+    r = flotilla(*args, "--out", str(tmp_path / "a"))
+    assert r.returncode in (0, 1), r.stderr
+    doc = json.loads((tmp_path / "a" / "monte_carlo.json").read_text())
+    summary = doc["closest_approach"]
+    assert summary["safety_distance_m"] == 0.5
+    runs = doc["runs"]
+    for run in runs:
+        poses = [p[:2] for p in run["initial_poses"].values()]
+        followers = min(math.dist(a, b) for i, a in enumerate(poses) for b in poses[i + 1:])
+        assert run["start_closest_m"] <= followers  # the leader's start counts too
+        assert run["closest_m"] <= run["start_closest_m"]
+        assert run["starts_too_close"] == (run["start_closest_m"] < 0.5)
+        assert run["violates"] == (run["closest_m"] < 0.5)
+    assert summary["worst_closest_m"] == min(r["closest_m"] for r in runs)
+    assert summary["violating"] == sum(r["violates"] for r in runs) >= 1
+    assert summary["starting_too_close"] == sum(r["starts_too_close"] for r in runs) >= 1
+    (line,) = [ln for ln in r.stdout.splitlines() if ln.startswith("closest approach:")]
+    assert f"{summary['violating']} of 4 draws came closer" in line
+    assert f"{summary['starting_too_close']} of them started closer" in line
+    r = flotilla(*args, "--out", str(tmp_path / "b"), "--fail-on-violation")
+    assert r.returncode == 4, r.stderr
+    assert (tmp_path / "b" / "monte_carlo.json").is_file()
+    assert (tmp_path / "b" / "monte_carlo.png").is_file()

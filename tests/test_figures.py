@@ -16,6 +16,7 @@ from flotilla.common.results.palette import vessel_colour
 from flotilla.launch.errors import UsageError
 from flotilla.launch.inputs.scenario_file import load_run_scenario
 from flotilla.launch.results.figures import (
+    OBSTACLE_FILL,
     PIXELS,
     TOO_CLOSE_COLOUR,
     edge_styles,
@@ -148,18 +149,33 @@ def test_figures_without_metrics_json(tmp_path: Path, run_dir: Path) -> None:
         assert png_size(p) == PIXELS
 
 
-def _has_colour(path: Path, hex_colour: str) -> bool:
+def _pixels_of(path: Path, hex_colour: str) -> int:
     rgb = (imread(path)[:, :, :3] * 255).round().astype(np.int64)
     target = np.array([int(hex_colour[k : k + 2], 16) for k in (1, 3, 5)])
-    return bool((np.abs(rgb - target).max(axis=2) <= 3).any())
+    return int((np.abs(rgb - target).max(axis=2) <= 3).sum())
+
+
+def _has_colour(path: Path, hex_colour: str) -> bool:
+    return _pixels_of(path, hex_colour) > 0
+
+
+def _variant(tmp_path: Path, name: str, **changes: object) -> Path:
+    from tests.cli_helpers import variant
+
+    return variant(tmp_path, name, **changes)
 
 
 def test_paths_mark_a_pass_too_close_in_red(tmp_path: Path, figures: list[Path]) -> None:
-    # the crossing scenario passes closer than the safety distance, the paper's does not
+    # the crossing scenario without its safety filter passes closer than the safety distance,
+    # the paper's does not
+    from tests.conftest import scenario_data
+
+    safety = {**scenario_data("crossing")["safety"], "filter": False}
     out = tmp_path / "crossing"
     proc = subprocess.run(
         [sys.executable, "-m", "flotilla.launch",
-         "simulate", "crossing", "--out", str(out), "--plot"],
+         "simulate", str(_variant(tmp_path, "crossing", safety=safety)), "--out", str(out),
+         "--plot"],
         capture_output=True,
         text=True,
         timeout=120,
@@ -170,3 +186,26 @@ def test_paths_mark_a_pass_too_close_in_red(tmp_path: Path, figures: list[Path])
     assert png_size(paths) == PIXELS
     assert _has_colour(paths, TOO_CLOSE_COLOUR)
     assert not _has_colour(figures[1], TOO_CLOSE_COLOUR)
+
+
+def test_paths_draw_the_charted_obstacles(tmp_path: Path, figures: list[Path]) -> None:
+    obstacles = [{"center": [0.5, 2.0], "radius_m": 0.4}, {"center": [6.0, 0.8], "radius_m": 0.3}]
+    out = tmp_path / "obstacles"
+    # --engine scalar: the compiled engine does not model the filter yet
+    proc = subprocess.run(
+        [sys.executable, "-m", "flotilla.launch", "simulate",
+         str(_variant(tmp_path, "head_on", obstacle=obstacles, duration=12.0)), "--out",
+         str(out), "--plot", "--engine", "scalar"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
+    assert proc.returncode in (0, 1), proc.stderr  # 12 s: converged or not
+    paths = out / "paths.png"
+    assert png_size(paths) == PIXELS
+    # two discs of 0.4 and 0.3 m (and the legend's key) on a map some 12 m wide
+    filled = _pixels_of(paths, OBSTACLE_FILL)
+    assert filled > 1500, filled
+    # the paper's has none: a few pixels of that shade where lines blend, no disc
+    assert _pixels_of(figures[1], OBSTACLE_FILL) < 100

@@ -18,7 +18,7 @@ from flotilla.agents.vessel_log import (
     read_log_blocks,
     read_log_checked,
 )
-from flotilla.common.results.record import RecordBuilder, RunRecord
+from flotilla.common.results.record import DIAGNOSTICS, RecordBuilder, RunRecord
 from flotilla.common.scenario.scenario import Scenario
 from flotilla.common.wire.messages import StateMessage, encode
 from flotilla.launch.results.merge import RunColumns, gather_logs
@@ -146,3 +146,23 @@ def test_a_merge_in_small_blocks_reads_what_one_block_reads(
     assert record is not None
     # step 800 given again after it, changed: the later one is the run's
     assert np.array_equal(record.nu[800], np.tile([0.5, 0.0, 0.0], (len(record.vessels), 1)))
+
+
+def test_a_merge_keeps_what_the_safety_filter_did(tmp_path: Path) -> None:
+    """head_on's vessel logs, gathered: the filter's columns (its change to each input, its
+    status and contact) are the run's, as simulate's record has them."""
+    from flotilla.common.results.record import SAFETY, record_of
+    from flotilla.common.simulation.fleet import simulate
+    from flotilla.launch.inputs.scenario_file import load_scenario
+
+    sc = load_scenario("head_on")
+    rows = simulate(sc, "scalar")  # the compiled engine has no filter yet
+    for v in sc.formation.vessels:
+        _write_log(tmp_path, v, [_packed(encode(m)) for m in _of(rows, v)])
+    record = gather_logs(sc, tmp_path).columns.record()
+    expected = record_of(rows, sc.formation.vessels)
+    assert_same_record(record, expected)
+    assert record is not None
+    status = record.diagnostics[:, 1:, DIAGNOSTICS.index("safety_status")]
+    assert (status > 0).any()  # the filter acted in head_on: the columns are not all zero
+    assert len(SAFETY) == 4 and DIAGNOSTICS[-4:] == SAFETY

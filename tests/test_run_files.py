@@ -424,3 +424,79 @@ def test_a_merge_removes_an_export_of_the_results_it_replaces(tmp_path: Path) ->
         claim(tmp_path, MERGE_FILES, force=False)
     claim(tmp_path, MERGE_FILES, force=True)
     assert not (tmp_path / RUN_MCAP).exists()
+
+
+def test_a_merge_reports_the_filter_and_fails_on_a_violation_when_asked(tmp_path: Path) -> None:
+    """The vessels' logs of crossing, merged: the summary and metrics.json say what the
+    safety filter did, as simulate's do; without the filter the pass is too close, and
+    --fail-on-violation makes that exit 4, every result written."""
+    from tests.conftest import scenario_data
+
+    safety = scenario_data("crossing")["safety"]
+    for name, filtered in (("on", True), ("off", False)):
+        path = variant(tmp_path, "crossing", safety={**safety, "filter": filtered})
+        sc = load_scenario(str(path))
+        out = tmp_path / name
+        logs: dict[int, list[bytes]] = {}
+        for step in simulate_steps(sc, "scalar"):  # the compiled engine has no filter yet
+            for v, m in step.items():
+                logs.setdefault(v, []).append(_packed(encode(m)))
+        _write_logs(out, logs)
+        ref = tmp_path / f"{name}-simulated"
+        assert flotilla("simulate", str(path), "--engine", "scalar", "--out",
+                        str(ref)).returncode == 0
+        r = flotilla("merge", str(path), str(out), "--fail-on-violation")
+        doc = json.loads((out / "metrics.json").read_text())
+        simulated = json.loads((ref / "metrics.json").read_text())
+        assert doc["safety_filter"] == simulated["safety_filter"]
+        assert doc["safety_filter"]["on"] is filtered
+        assert r.returncode == (0 if filtered else 4), r.stderr
+        assert ("safety filter: off" in r.stdout) is not filtered
+        assert (doc["closest_approach"]["violation_count"] > 0) is not filtered
+        assert (out / "trajectory.csv").is_file() and (out / "recording.rrd").is_file()
+
+
+def _run_fails_on_violation() -> bool:
+    """Whether `flotilla run` takes --fail-on-violation (launch/fleet/run_cmd.py adds it with
+    launch.inputs.flags.add_fail_on_violation_argument)."""
+    from flotilla.launch.cli import build_parser
+
+    args, _ = build_parser("run").parse_known_args(["run", "paper", "--fail-on-violation"])
+    return hasattr(args, "fail_on_violation")
+
+
+@pytest.mark.skipif(not _run_fails_on_violation(),
+                    reason="flotilla run has no --fail-on-violation yet (launch/fleet/run_cmd.py)")
+def test_run_fails_on_a_violation_when_asked(tmp_path: Path) -> None:
+    from tests.conftest import scenario_data
+
+    safety = {**scenario_data("crossing")["safety"], "filter": False}
+    path = variant(tmp_path, "crossing", safety=safety, duration=6.0)
+    out = tmp_path / "run"
+    r = flotilla("run", str(path), "--out", str(out), "--viewer", "none", "--quiet",
+                 "--fail-on-violation", timeout=300)
+    assert r.returncode == 4, r.stdout + r.stderr
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["closest_approach"]["violations"] == ["1-2"]
+    assert doc["safety_filter"]["on"] is False
+    assert (out / "trajectory.csv").is_file() and (out / "recording.rrd").is_file()
+
+
+def test_a_merge_leaves_out_a_filter_status_or_contact_the_run_cannot_have() -> None:
+    from flotilla.common.safety.filter import NO_CONTACT
+    from flotilla.launch.results.bad_rows import FILTER_FIELDS, screen
+
+    sc = load_scenario("paper")  # vessels 0-4, no obstacle
+    good = _msg(2, 100)
+    assert good.diagnostics is not None
+
+    def filtered(status: float, contact: float) -> StateMessage:
+        assert good.diagnostics is not None
+        d = good.diagnostics._replace(safety_status=status, safety_contact=contact)
+        return good._replace(diagnostics=d)
+
+    fine = [filtered(0.0, NO_CONTACT), filtered(1.0, 0.0), filtered(2.0, 4.0)]
+    bad = [filtered(1.0, 5.0), filtered(1.0, -1.0), filtered(3.0, 1.0), filtered(1.0, 1.5),
+           filtered(0.5, 1.0)]
+    kept, why = screen(sc, 2, fine + bad)
+    assert kept == fine and why == {FILTER_FIELDS: len(bad)}

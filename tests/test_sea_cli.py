@@ -23,17 +23,21 @@ from flotilla.common.scenario.montecarlo import (
     draw_scenarios,
     error_seed,
 )
+from flotilla.common.scenario.parse import parse_scenario
 from flotilla.common.scenario.scenario import Scenario
 from flotilla.common.scenario.sea import PlantConfig, check_types
 from flotilla.common.scenario.table import ScenarioError
+from flotilla.common.simulation.fleet import simulate
 from flotilla.launch.cli import build_parser
 from flotilla.launch.fleet.launch_config import launch_config
 from flotilla.launch.fleet.process_argv import observer_argv, vessel_argv
 from flotilla.launch.inputs.scenario_file import load_scenario
 from flotilla.launch.inputs.sea_flags import apply_sea_arguments
+from flotilla.launch.results.files import write_trajectory
 from flotilla.launch.results.sea_summary import sea_document, sea_line
 from flotilla.launch.studies import simulate_cmd, sweep_cmd
 from tests.cli_helpers import flotilla, variant
+from tests.conftest import scenario_data
 
 
 def _short(tmp: Path, name: str = "paper", duration: float = 6.0, **changes: Any) -> Path:
@@ -199,11 +203,14 @@ def test_the_lockstep_engine_hands_the_current_to_run(
         doc = {"settle_time_s": 1.0, "final_error_m": 0.01, "max_error_m": 1.0,
                "converged": True}
         (out / "metrics.json").write_text(json.dumps(doc))
+        write_trajectory(out / "trajectory.csv", simulate(one_step))  # what a run writes too
         return subprocess.CompletedProcess(argv, 0)
 
+    one_step = parse_scenario({**scenario_data("paper"), "duration": 0.01})
     monkeypatch.setattr(sweep_cmd.subprocess, "run", fake_run)
     c = sweep_cmd.Condition(0.0, 0.0, 0.0, False, 0.1, -45.0)
-    outcome = sweep_cmd._lockstep(Path("paper.toml"), c, 3, tmp_path)
+    outcome = sweep_cmd._lockstep(Path("paper.toml"), parse_scenario(scenario_data("paper")),
+                                  c, 3, tmp_path)
     assert outcome.converged and seen[0][seen[0].index("--current") + 1:][:2] == ["0.1", "-45.0"]
 
 

@@ -95,6 +95,47 @@ def test_a_row_is_its_own_simulate_run(sweeps: dict[str, Any], tmp_path: Path) -
     doc = json.loads((out / "metrics.json").read_text())
     for key in ("settle_time_s", "final_error_m", "max_error_m", "converged"):
         assert row[key] == doc[key], key
+    closest = doc["closest_approach"]["closest"]
+    assert (row["closest_m"], row["closest_pair"], row["closest_t_s"]) == (
+        closest["distance_m"], closest["pair"], closest["t_s"])
+    assert row["violates"] == (doc["closest_approach"]["violation_count"] > 0)
+
+
+def test_each_condition_says_how_close_it_came(sweeps: dict[str, Any]) -> None:
+    doc = sweeps["compiled"]["doc"]
+    rows = doc["conditions"]
+    safety = doc["closest_approach"]["safety_distance_m"]
+    for r in rows:
+        assert r["violates"] == (r["closest_m"] < safety)
+        assert r["starts_too_close"] == (r["start_closest_m"] < safety)
+        assert r["closest_m"] <= r["start_closest_m"]
+    # the conditions share the scenario's initial poses
+    assert len({r["start_closest_m"] for r in rows}) == 1
+    worst = min(rows, key=lambda r: r["closest_m"])
+    assert doc["closest_approach"]["worst_closest_m"] == worst["closest_m"]
+    assert doc["closest_approach"]["violating"] == sum(r["violates"] for r in rows)
+    assert "closest approach: worst" in sweeps["compiled"]["stdout"]
+    md = (sweeps["compiled"]["out"] / "sweep.md").read_text().splitlines()
+    assert "| closest (m) | engine |" in md[0]
+    header = (sweeps["compiled"]["out"] / "sweep.csv").read_text().splitlines()[0].split(",")
+    assert {"closest_m", "violates", "start_closest_m", "starts_too_close"} <= set(header)
+
+
+def test_a_sweep_fails_on_a_violation_when_asked(tmp_path: Path) -> None:
+    from tests.conftest import scenario_data
+
+    data = scenario_data("crossing")
+    path = variant(tmp_path, "crossing", safety={**data["safety"], "filter": False},
+                   duration=5.0)
+    args = ("sweep", str(path), "--delay", "0,20", "--jobs", "1", "--engine", "scalar")
+    r = flotilla(*args, "--out", str(tmp_path / "a"))
+    assert r.returncode == 0, r.stderr
+    assert "TOO CLOSE: 2 of 2 conditions came closer" in r.stdout
+    assert r.stdout.count("TOO CLOSE |") == 2  # each row of the table flagged
+    r = flotilla(*args, "--out", str(tmp_path / "b"), "--fail-on-violation")
+    assert r.returncode == 4, r.stderr
+    for name in ("sweep.csv", "sweep.json", "sweep.md", "sweep.png"):
+        assert (tmp_path / "b" / name).is_file(), name
 
 
 def test_the_progress_goes_to_stderr(sweeps: dict[str, Any]) -> None:

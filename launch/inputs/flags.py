@@ -135,3 +135,28 @@ def add_lease_argument(p: argparse.ArgumentParser) -> None:
         help="Zenoh session lease: a link silent for this long is closed (and redialled); "
         "the same on every process of a fleet (default 10000)",
     )
+
+
+# --fail-on-violation: the exit code of a run (or a study) in which two vessels came closer than
+# the scenario's safety distance; 0-3 are taken (converged, not converged, bad input, a vessel
+# process failed: launch.cli)
+EXIT_SAFETY_VIOLATION = 4
+
+
+def add_fail_on_violation_argument(p: argparse.ArgumentParser, what: str = "the run") -> None:
+    """--fail-on-violation, for a command that writes a run's (or a study's) results."""
+    p.add_argument(
+        "--fail-on-violation",
+        action="store_true",
+        help=f"exit {EXIT_SAFETY_VIOLATION} if two vessels of {what} came closer than the "
+        "scenario's safety distance ([safety] safety_distance_m), after writing every result "
+        "(default: the exit code says whether the formation converged, whatever the distance)",
+    )
+
+
+def verdict_exit(ok: bool, violated: bool, fail_on_violation: bool) -> int:
+    """The exit code of a run or study that wrote its results: EXIT_SAFETY_VIOLATION for a
+    violation where asked to fail on one, else 0 where `ok` (converged), 1 where not."""
+    if fail_on_violation and violated:
+        return EXIT_SAFETY_VIOLATION
+    return 0 if ok else 1

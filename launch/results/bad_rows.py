@@ -2,9 +2,10 @@
 
 The decoder (common.wire.messages) already refuses what is not a message or not finite. A merge
 also refuses what cannot be a row of this run: another vessel's id, a step outside the run, a
-time that is not its step's, and values no vessel of any scenario reaches (ABSURD): such a
-row would otherwise become an extra step (the run would look incomplete) or overflow the
-metrics to inf/NaN.
+time that is not its step's, values no vessel of any scenario reaches (ABSURD), and a safety
+filter's status or contact that is none of the run's: such a row would otherwise become an
+extra step (the run would look incomplete), overflow the metrics to inf/NaN, or count the
+filter's time for a contact that is not there.
 """
 
 from __future__ import annotations
@@ -14,9 +15,12 @@ from collections import Counter
 from collections.abc import Iterable
 from typing import Any
 
+from flotilla.common.safety.filter import ACTIVE, FALLBACK, NO_CONTACT, PASS
+from flotilla.common.safety.sensing import OBSTACLE
 from flotilla.common.scenario.scenario import Scenario
 from flotilla.common.wire.messages import StateMessage
 
+_STATUSES = frozenset({float(PASS), float(ACTIVE), float(FALLBACK)})
 # |value| above this in any field of a row (m, m/s, rad, N, ...) is absurd: 1,000 km from the
 # origin, or 1,000 km/s, is far beyond any scenario, and squares of it stay far from overflow
 ABSURD = 1e6
@@ -29,6 +33,9 @@ ABSURD_VALUE = f"a value beyond {ABSURD:g}"
 NON_FINITE = "non-finite value"
 
 
+FILTER_FIELDS = "a filter status or contact not of the run"
+
+
 def screen(
     scenario: Scenario, vessel: int, msgs: Iterable[StateMessage]
 ) -> tuple[list[StateMessage], Counter[str]]:
@@ -36,8 +43,9 @@ def screen(
     reason."""
     kept: list[StateMessage] = []
     bad: Counter[str] = Counter()
+    contacts = contact_idents(scenario)
     for m in msgs:
-        why = _why_bad(scenario, vessel, m)
+        why = _why_bad(scenario, vessel, m, contacts)
         if why is None:
             kept.append(m)
         else:
@@ -45,7 +53,16 @@ def screen(
     return kept, bad
 
 
-def _why_bad(scenario: Scenario, vessel: int, m: StateMessage) -> str | None:
+def contact_idents(scenario: Scenario) -> frozenset[float]:
+    """What a row's safety_contact may be: a vessel of the fleet, an obstacle of the scenario
+    (common.safety.sensing: OBSTACLE - k), or none (common.safety.filter.NO_CONTACT)."""
+    obstacles = (OBSTACLE - k for k in range(len(scenario.safety.obstacles)))
+    return frozenset(float(c) for c in (*scenario.formation.vessels, *obstacles, NO_CONTACT))
+
+
+def _why_bad(
+    scenario: Scenario, vessel: int, m: StateMessage, contacts: frozenset[float]
+) -> str | None:
     if m.vessel != vessel:
         return OTHER_VESSEL
     if not 0 <= m.step <= scenario.steps:
@@ -53,8 +70,12 @@ def _why_bad(scenario: Scenario, vessel: int, m: StateMessage) -> str | None:
     if not abs(m.t - m.step * scenario.dt) <= scenario.dt / 2:
         return WRONG_TIME
     values: tuple[float, ...] = m.pose + m.nu + m.qd + m.qdd + m.qddd
-    if m.diagnostics is not None:
-        values += tuple(m.diagnostics[:6]) + tuple(m.diagnostics[7:])
+    d = m.diagnostics
+    if d is not None:
+        # the filter's status and contact apart: codes, not measures
+        values += tuple(d[:6]) + tuple(d[7:-2])
+        if d.safety_status not in _STATUSES or d.safety_contact not in contacts:
+            return FILTER_FIELDS
     # one sum and a min and max per row (a merge screens every row of every vessel): a NaN or
     # an infinity makes the sum non-finite, and so do only absurd finite values
     if not math.isfinite(sum(values)) and not all(map(math.isfinite, values)):

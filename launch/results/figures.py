@@ -31,6 +31,7 @@ from flotilla.common.results.metrics import EdgeSeries, edge_series
 from flotilla.common.results.palette import vessel_colour
 from flotilla.common.results.proximity import Approach, ClosestApproach
 from flotilla.common.results.record import LAW_CODE, NO_LAW, RunRecord
+from flotilla.common.safety.sensing import Obstacle
 from flotilla.common.scenario.scenario import Scenario
 from flotilla.launch.results.files import run_approach
 from flotilla.launch.results.saved_run import read_run
@@ -64,6 +65,11 @@ _TOLERANCE_DASH = (0, (7, 2, 1.5, 2))
 _CLOSEST_COLOUR = "0.15"
 TOO_CLOSE_COLOUR = "#ff1a1a"
 _TOO_CLOSE_DRAWN = 10  # violations drawn at most (every one is counted in metrics.json)
+
+# Charted obstacles: a slate fill apart from every vessel colour, the formation's light grey
+# and the too-close red, under the paths (a path through one shows)
+OBSTACLE_FILL = "#9fb0bf"
+_OBSTACLE_EDGE = "#3d4d5c"
 
 # Points, for the pose markers' size (their area, as matplotlib's `s` wants it, is the square).
 _POSE_MARKER_PT = 11.0
@@ -337,8 +343,9 @@ def _paths_figure(
     ax.set_aspect("equal", adjustable="datalim")
     marker_area = _POSE_MARKER_PT**2
 
-    # Bottom to top: formation fill, paths, links, slots, poses; the poses are what a reader
-    # compares with the slots, so nothing may hide them.
+    # Bottom to top: obstacles, formation fill, paths, links, slots, poses; the poses are what
+    # a reader compares with the slots, so nothing may hide them.
+    obstacle_keys = _obstacles(ax, scenario.safety.obstacles)
     for v, p in poses.items():
         colour = vessel_colour(v)
         if v == LEADER:
@@ -488,7 +495,7 @@ def _paths_figure(
             "link j -> i (final)",
         ),
     ]
-    keys += approach_keys
+    keys += obstacle_keys + approach_keys
     handles += [h for h, _ in keys]
     labels += [label for _, label in keys]
     fig.legend(
@@ -501,6 +508,21 @@ def _paths_figure(
         handler_map={FancyArrowPatch: HandlerPatch(patch_func=_legend_arrow)},
     )
     return fig
+
+
+def _obstacles(ax: Axes, obstacles: Sequence[Obstacle]) -> list[tuple[Artist, str]]:
+    """The charted obstacles, each a filled circle labelled "obstacle k" just above it (a
+    small one holds no label); the legend key."""
+    for k, o in enumerate(obstacles):
+        ax.add_patch(Circle((o.x, o.y), o.radius_m, facecolor=OBSTACLE_FILL,
+                            edgecolor=_OBSTACLE_EDGE, linewidth=1.0, zorder=0.8))
+        ax.annotate(f"obstacle {k}", xy=(o.x, o.y + o.radius_m), xytext=(0, 2),
+                    textcoords="offset points", ha="center", va="bottom", fontsize="small",
+                    color=_OBSTACLE_EDGE, zorder=0.9)
+    if not obstacles:
+        return []
+    key = Patch(facecolor=OBSTACLE_FILL, edgecolor=_OBSTACLE_EDGE, linewidth=1.0)
+    return [(key, "charted obstacle")]
 
 
 def _closest_approach(

@@ -14,6 +14,13 @@ from typing import Any
 import numpy as np
 
 from flotilla.agents import atomic_file
+from flotilla.common.results.interventions import (
+    FilterCounts,
+    Interventions,
+    InterventionTracker,
+    contact_name,
+    seen_by,
+)
 from flotilla.common.results.metrics import FleetMetrics, as_track, fleet_metrics
 from flotilla.common.results.proximity import ClosestApproach, closest_approach
 from flotilla.common.results.record import (
@@ -21,6 +28,7 @@ from flotilla.common.results.record import (
     DIAGNOSTICS,
     LAW_CODE,
     NO_LAW,
+    SAFETY,
     Columns,
     RecordBuilder,
     RunRecord,
@@ -35,30 +43,13 @@ from flotilla.common.simulation.fleet import simulate_records
 from flotilla.common.wire.messages import LAWS, StateMessage
 from flotilla.launch.results.sea_summary import sea_document, sea_line
 
-COLUMNS = (
-    "t",
-    "vessel",
-    "x",
-    "y",
-    "theta",
-    "vx",
-    "vy",
-    "omega",
-    "tau1",
-    "tau2",
-    "z1",
-    "z2",
-    "z3",
-    "s",
-    "current_x",
-    "current_y",
-    "crab",
-    "crab_rate",
-    "crab_accel",
-    "law",
-)
+# a row: the message's time, vessel, pose and velocity, its controller's diagnostics (the
+# safety filter's among them) and its law; the leader's diagnostics and law are empty
+COLUMNS = ("t", "vessel", "x", "y", "theta", "vx", "vy", "omega", *DIAGNOSTICS, "law")
 _FIRST_DIAGNOSTIC = COLUMNS.index("tau1")
 _LAW = COLUMNS.index("law")
+# columns a trajectory.csv written before the safety filter lacks: read as NaN
+OPTIONAL_COLUMNS = frozenset(SAFETY)
 
 
 def write_trajectory(path: Path, rows: RunRecord | Iterable[StateMessage]) -> None:
@@ -193,8 +184,9 @@ def _lines(record: RunRecord, r: np.ndarray, c: np.ndarray) -> str:
 
 
 def read_record(path: Path, dt: float, vessels: Iterable[int] | None = None) -> RunRecord:
-    """trajectory.csv as a record (of `vessels`, default every vessel in the file). Raises
-    KeyError for a missing column, ValueError for an unreadable value."""
+    """trajectory.csv as a record (of `vessels`, default every vessel in the file); one written
+    before the safety filter, without its columns, reads with them NaN. Raises KeyError for
+    another missing column, ValueError for an unreadable value."""
     builder: RecordBuilder | None = None if vessels is None else RecordBuilder(vessels)
     parts: list[Columns] = []
     with path.open(newline="") as f:
@@ -204,7 +196,7 @@ def read_record(path: Path, dt: float, vessels: Iterable[int] | None = None) -> 
             raise ValueError("empty file")
         index = [header.index(name) if name in header else -1 for name in COLUMNS]
         for name, i in zip(COLUMNS, index, strict=True):
-            if i < 0:
+            if i < 0 and name not in OPTIONAL_COLUMNS:
                 raise KeyError(name)
         while block := list(itertools.islice(reader, _BLOCK_ROWS)):
             parts.append(_parse(block, index, dt))
@@ -217,7 +209,7 @@ def read_record(path: Path, dt: float, vessels: Iterable[int] | None = None) -> 
 
 
 def _parse(rows: list[list[str]], index: list[int], dt: float) -> Columns:
-    cols = [[row[i] for row in rows] for i in index]
+    cols = [[row[i] for row in rows] if i >= 0 else [] for i in index]
 
     def floats(k: int) -> np.ndarray:
         return np.array(list(map(float, cols[k])), dtype=float)
@@ -230,7 +222,8 @@ def _parse(rows: list[list[str]], index: list[int], dt: float) -> Columns:
     sel = np.nonzero(has)[0].tolist()
     if sel:
         for k in range(len(DIAGNOSTICS)):
-            diag[sel, k] = [float(cols[_FIRST_DIAGNOSTIC + k][i]) for i in sel]
+            if index[_FIRST_DIAGNOSTIC + k] >= 0:  # an optional column left out stays NaN
+                diag[sel, k] = [float(cols[_FIRST_DIAGNOSTIC + k][i]) for i in sel]
         try:
             law[sel] = [LAW_CODE[laws[i]] for i in sel]
         except KeyError as exc:
@@ -278,9 +271,9 @@ SHOWN_PAIRS = 3
 def run_approach(
     scenario: Scenario, rows: Track | RunRecord | Iterable[StateMessage]
 ) -> ClosestApproach:
-    """The closest approach of the run's pairs (common.results.proximity), as metrics.json
-    keeps it."""
-    track = as_track(scenario.formation, rows)
+    """The closest approach of the run's pairs of hulls (common.results.proximity; the virtual
+    leader is none), as metrics.json keeps it."""
+    track = as_track(scenario.formation, rows).hulls()
     keep = None if len(track.vessels) <= ALL_PAIRS_VESSELS else CLOSEST_PAIRS
     s = scenario.safety
     return closest_approach(track, s.hull_radius_m, s.safety_distance_m, keep)
@@ -306,6 +299,40 @@ def approach_document(a: ClosestApproach) -> dict[str, Any]:
     }
 
 
+def intervention_tracker(scenario: Scenario) -> InterventionTracker:
+    """What metrics.json's `safety_filter` is computed with, fed the run's records
+    (common.results.interventions)."""
+    return InterventionTracker(scenario.formation.vessels, scenario.dt)
+
+
+def interventions_document(scenario: Scenario, i: Interventions) -> dict[str, Any]:
+    """metrics.json's `safety_filter`: whether the filter was on; for the fleet and per
+    follower the vessel-steps with the filter's status, those active (and their time, s, and
+    share), the interventions (runs of active steps), the fallback steps; per contact the time
+    active (s), most first: the fleet's CLOSEST_PAIRS most, each vessel's every one."""
+    dt = i.dt
+
+    def totals(c: FilterCounts) -> dict[str, Any]:
+        return {**c._asdict(), "active_s": c.active_steps * dt,
+                "active_fraction": c.active_fraction}
+
+    return {
+        "on": scenario.safety.filter.on,
+        **totals(i.counts),
+        "contacts": [
+            {"vessel": v, "contact": seen_by(v, c), "active_s": n * dt}
+            for v, c, n in i.contacts()[:CLOSEST_PAIRS]
+        ],
+        "vessels": {
+            str(v.vessel): {
+                **totals(v.counts),
+                "contacts": {contact_name(v.vessel, c): n * dt for c, n in v.contacts},
+            }
+            for v in i.vessels
+        },
+    }
+
+
 def metrics_document(
     scenario: Scenario,
     mode: str,
@@ -313,6 +340,7 @@ def metrics_document(
     wall_time_s: float,
     extra: Mapping[str, Any] | None = None,
     approach: ClosestApproach | None = None,
+    interventions: Interventions | None = None,
 ) -> dict[str, Any]:
     doc: dict[str, Any] = {
         "scenario": scenario.name,
@@ -339,6 +367,8 @@ def metrics_document(
     }
     if approach is not None:
         doc["closest_approach"] = approach_document(approach)
+    if interventions is not None:
+        doc["safety_filter"] = interventions_document(scenario, interventions)
     doc.update(extra or {})
     return doc
 
@@ -388,10 +418,17 @@ def summary_table(doc: Mapping[str, Any]) -> str:
     )
     if "closest_approach" in doc:
         lines += approach_lines(doc["closest_approach"])
+    if "safety_filter" in doc:
+        lines.append(filter_line(doc["safety_filter"]))
     return "\n".join(lines)
 
 
 TOO_CLOSE = "TOO CLOSE"
+
+
+def violated(doc: Mapping[str, Any]) -> bool:
+    """Whether the run of metrics.json `doc` had a pair closer than the safety distance."""
+    return bool(doc.get("closest_approach", {}).get("violation_count", 0))
 
 
 def approach_lines(ca: Mapping[str, Any]) -> list[str]:
@@ -423,3 +460,26 @@ def approach_lines(ca: Mapping[str, Any]) -> list[str]:
         f"{c['distance_m']:.3f} m, t = {c['t_s']:.2f} s"
     )
     return lines
+
+
+def filter_line(f: Mapping[str, Any]) -> str:
+    """The safety filter in one line: "safety filter: active 1.7 % of vessel-steps, 6
+    interventions, 0 fallback steps; most: 1-2 0.43 s, 2-1 0.41 s, 3-obstacle 0 0.20 s"."""
+    if not f["on"]:
+        return "safety filter: off"
+    n = f["interventions"]
+    line = (
+        f"safety filter: active {_percent(f['active_fraction'])} of vessel-steps, "
+        f"{n} intervention{'' if n == 1 else 's'}, {f['fallback_steps']} fallback "
+        f"step{'' if f['fallback_steps'] == 1 else 's'}"
+    )
+    most = [f"{c['contact']} {c['active_s']:.2f} s" for c in f["contacts"][:SHOWN_PAIRS]]
+    return line + (f"; most: {', '.join(most)}" if most else "")
+
+
+def _percent(x: float) -> str:
+    """A share as a percentage, to a tenth, or to two figures below that (never a 0.0 % that
+    is not none)."""
+    if 0.0 < x < 0.001:
+        return f"{100.0 * x:.2g} %"
+    return f"{100.0 * x:.1f} %"

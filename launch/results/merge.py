@@ -26,17 +26,24 @@ from flotilla.common.results.record import (
 from flotilla.common.scenario.scenario import Scenario
 from flotilla.common.wire.messages import StateMessage
 from flotilla.launch.errors import UsageError
+from flotilla.launch.inputs.flags import (
+    EXIT_SAFETY_VIOLATION,
+    add_fail_on_violation_argument,
+    verdict_exit,
+)
 from flotilla.launch.inputs.network_flags import add_network_arguments, apply_network_arguments
 from flotilla.launch.inputs.scenario_file import keep_with_run, load_scenario
 from flotilla.launch.inputs.sea_flags import add_sea_arguments, apply_sea_arguments
 from flotilla.launch.results.bad_rows import UNUSABLE_STATS, screen, usable_stats
 from flotilla.launch.results.files import (
     RunFilesWriter,
+    intervention_tracker,
     metrics_document,
     run_approach,
     run_metrics,
     step_blocks,
     summary_table,
+    violated,
     write_metrics,
 )
 from flotilla.launch.results.run_dir import (
@@ -56,12 +63,15 @@ def add_parser(sub: Any) -> None:
         help="merge the vessels' own logs of a run started by hand",
         description="Read DIR/vessels/<id>.msgs and .json of every vessel of the scenario (copy "
         "them into one DIR from each machine) and write DIR/trajectory.csv and "
-        "DIR/metrics.json, as `flotilla run` does.",
+        "DIR/metrics.json, as `flotilla run` does. Exit code 0 converged, 1 not converged, "
+        f"2 bad input, {EXIT_SAFETY_VIOLATION} with --fail-on-violation: two vessels came "
+        "closer than the safety distance.",
     )
     p.add_argument("scenario", help="the scenario the vessels ran")
     p.add_argument("run_dir", type=Path, help="the directory holding vessels/")
     p.add_argument("--plot", action="store_true", help="write DIR/errors.png and DIR/paths.png")
     add_force_argument(p)
+    add_fail_on_violation_argument(p)
     add_network_arguments(p)
     add_sea_arguments(p)
     p.set_defaults(handler=run)
@@ -124,6 +134,8 @@ def merge_run(
         }
         misses = sum(s.get("deadline_misses", 0) for s in stats.values())
         doc_extra["deadline_miss_rate"] = misses / max(1, sum(counts.values()))
+    filtered = intervention_tracker(scenario)
+    filtered.add(record)
     doc = metrics_document(
         scenario,
         clock,
@@ -131,6 +143,7 @@ def merge_run(
         wall,
         doc_extra,
         run_approach(scenario, record),
+        filtered.result(),
     )
     if partial or not complete:
         doc["converged"] = False
@@ -294,4 +307,4 @@ def run(args: argparse.Namespace) -> int:
     if doc is None:
         raise UsageError(f"{args.run_dir}: no vessel logs of scenario {scenario.name!r}")
     report(doc, args.run_dir, args.plot)
-    return 0 if doc["converged"] else 1
+    return verdict_exit(doc["converged"], violated(doc), args.fail_on_violation)

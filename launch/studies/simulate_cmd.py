@@ -26,7 +26,14 @@ from flotilla.common.scenario.table import ScenarioError
 from flotilla.common.simulation.batch import Batch
 from flotilla.common.simulation.fleet import Engine, simulate_records
 from flotilla.launch.errors import UsageError
-from flotilla.launch.inputs.flags import bounded, count, field_flag
+from flotilla.launch.inputs.flags import (
+    EXIT_SAFETY_VIOLATION,
+    add_fail_on_violation_argument,
+    bounded,
+    count,
+    field_flag,
+    verdict_exit,
+)
 from flotilla.launch.inputs.network_flags import add_network_arguments, apply_network_arguments
 from flotilla.launch.inputs.scenario_file import keep_with_run, load_scenario, resolve
 from flotilla.launch.inputs.sea_flags import (
@@ -37,9 +44,11 @@ from flotilla.launch.inputs.sea_flags import (
 )
 from flotilla.launch.results.files import (
     RunFilesWriter,
+    intervention_tracker,
     metrics_document,
     run_approach,
     run_metrics,
+    violated,
     write_metrics,
 )
 from flotilla.launch.results.merge import report
@@ -47,6 +56,13 @@ from flotilla.launch.results.run_dir import MONTE_CARLO_FILES, RUN_FILES, add_fo
 from flotilla.launch.results.sea_summary import current_document, plus_minus
 from flotilla.launch.results.study_figures import MONTE_CARLO_PNG, write_monte_carlo_figure
 from flotilla.launch.studies.batch_pool import MAX_JOBS, batch_runs
+from flotilla.launch.studies.closeness import (
+    NOT_RUN,
+    any_violates,
+    closeness_line,
+    closeness_summary,
+    run_closeness,
+)
 
 MAX_DRAWS = 100_000  # --monte-carlo
 
@@ -56,7 +72,10 @@ def add_parser(sub: Any) -> None:
         "simulate",
         help="run the whole fleet in one process (the reference)",
         description="Run the reference simulation: every vessel in one process, stepped in "
-        "topological order. Writes DIR/trajectory.csv, DIR/metrics.json and DIR/recording.rrd.",
+        "topological order. Writes DIR/trajectory.csv, DIR/metrics.json and DIR/recording.rrd. "
+        "Exit code 0 converged (with --monte-carlo: every draw), 1 not converged, 2 bad input, "
+        f"{EXIT_SAFETY_VIOLATION} with --fail-on-violation: two vessels came closer than the "
+        "safety distance.",
     )
     p.add_argument("scenario", help="scenario file, or the name of a bundled one (paper, ...)")
     p.add_argument("--out", type=Path, default=None, help="output directory (default runs/NAME)")
@@ -117,6 +136,7 @@ def add_parser(sub: Any) -> None:
         default=os.cpu_count() or 1,
         help="parallel simulations (default: the number of cores)",
     )
+    add_fail_on_violation_argument(p, "the run (with --monte-carlo: of any draw)")
     p.add_argument(
         "--engine",
         choices=("compiled", "scalar"),
@@ -146,7 +166,7 @@ def run(args: argparse.Namespace) -> int:
     if args.monte_carlo:
         plan = draw_plan(args, scenario)
         out = output_dir(args, scenario, MONTE_CARLO_FILES)
-        return monte_carlo(scenario, out, plan, args.jobs, args.engine)
+        return monte_carlo(scenario, out, plan, args.jobs, args.engine, args.fail_on_violation)
     for flag, dest in DRAW_FLAGS:
         if getattr(args, dest) not in (None, False):
             raise UsageError(f"{flag} says what Monte Carlo draws: give --monte-carlo N too")
@@ -154,7 +174,7 @@ def run(args: argparse.Namespace) -> int:
     keep_with_run(args.scenario, out)
     doc = simulate_to(scenario, out, engine=args.engine).doc
     report(doc, out, args.plot)
-    return 0 if doc["converged"] else 1
+    return verdict_exit(doc["converged"], violated(doc), args.fail_on_violation)
 
 
 DRAW_FLAGS = (("--model-error", "model_error"), ("--current-max", "current_max"),
@@ -210,19 +230,25 @@ def simulate_to(
     under a temporary name and renamed when whole, metrics.json last: killed, it leaves none."""
     times = Timings()
     tracks = []
+    filtered = intervention_tracker(scenario)
+    filtering = 0.0  # the interventions' share of the metrics, taken as the blocks come
     with RunFilesWriter(out, scenario, recording) as files:
         for block in _timed(simulate_records(scenario, engine), times, "stepping"):
             tracks.append(block.track)
+            t0 = time.perf_counter()
+            filtered.add(block)
+            filtering += time.perf_counter() - t0
             files.write(block)
     times.csv, times.recording = files.csv_s, files.recording_s
-    t0 = time.perf_counter()
+    t0 = time.perf_counter() - filtering
     track = merge_tracks(tracks)
     metrics = run_metrics(scenario, track)
     t1 = time.perf_counter()
     approach = run_approach(scenario, track)
     times.proximity = time.perf_counter() - t1
     doc = metrics_document(
-        scenario, "reference", metrics, times.stepping, {"complete": True}, approach
+        scenario, "reference", metrics, times.stepping, {"complete": True}, approach,
+        filtered.result(),
     )
     write_metrics(out / "metrics.json", doc)
     times.metrics = time.perf_counter() - t0
@@ -260,19 +286,21 @@ def run_draws(
             check_types(d.scenario.followers, d.scenario.sea, d.scenario.dt)
         except ScenarioError as exc:
             out[i] = {"converged": False, "settle_time_s": None, "final_error_m": None,
-                      "max_error_m": None, "failed": str(exc)}
+                      "max_error_m": None, "failed": str(exc), **NOT_RUN}
         else:
             runnable.append(i)
     for i in runnable:
-        track = batch.track(draws[i].scenario)
-        m = run_metrics(draws[i].scenario, track)
+        sc = draws[i].scenario
+        track = batch.track(sc)
+        m = run_metrics(sc, track)
         out[i] = {"converged": m.converged, "settle_time_s": m.settle_time_s,
                   "final_error_m": m.final_error_m, "max_error_m": m.max_error_m, "failed": None,
-                  "engine": batch.last_engine}
+                  "engine": batch.last_engine, **run_closeness(sc, track)}
     return [r for r in out if r is not None]
 
 
-def monte_carlo(scenario: Scenario, out: Path, plan: DrawPlan, jobs: int, engine: Engine) -> int:
+def monte_carlo(scenario: Scenario, out: Path, plan: DrawPlan, jobs: int, engine: Engine,
+                fail_on_violation: bool = False) -> int:
     draws = draw_scenarios(scenario, plan)
     start = time.perf_counter()
     results = batch_runs(run_draws, (scenario, plan), plan.draws, jobs, engine, "draws")
@@ -281,6 +309,7 @@ def monte_carlo(scenario: Scenario, out: Path, plan: DrawPlan, jobs: int, engine
     rate = len(settles) / plan.draws
     spread = settle_spread(settles)
     failures = Counter(r["failed"] for r in results if r["failed"])
+    closeness = closeness_summary(results, scenario.safety.safety_distance_m)
     doc = {
         "scenario": scenario.name,
         "mode": "monte-carlo",
@@ -294,6 +323,7 @@ def monte_carlo(scenario: Scenario, out: Path, plan: DrawPlan, jobs: int, engine
         "convergence_rate": rate,
         "failed": sum(failures.values()),
         "settle_time_s": spread,
+        "closest_approach": closeness,
         "wall_time_s": wall,
         "runs": [_drawn_run(d, r) for d, r in zip(draws, results, strict=True)],
     }
@@ -310,8 +340,9 @@ def monte_carlo(scenario: Scenario, out: Path, plan: DrawPlan, jobs: int, engine
             f"settle time: min {spread['min']:.2f} s, median {spread['median']:.2f} s, "
             f"90th percentile {spread['p90']:.2f} s, max {spread['max']:.2f} s"
         )
+    print(closeness_line(closeness, plan.draws, "draw"))
     print(f"wrote {out / 'monte_carlo.json'}, {out / MONTE_CARLO_PNG}")
-    return 0 if rate == 1.0 else 1
+    return verdict_exit(rate == 1.0, any_violates(results), fail_on_violation)
 
 
 def settle_spread(settles: list[float]) -> dict[str, float] | None:

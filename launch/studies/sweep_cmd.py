@@ -28,13 +28,29 @@ from flotilla.common.scenario.bounds import FIELDS, SEED
 from flotilla.common.scenario.scenario import Scenario, with_network
 from flotilla.common.simulation.batch import Batch
 from flotilla.launch.errors import UsageError
-from flotilla.launch.inputs.flags import count
+from flotilla.launch.inputs.flags import (
+    EXIT_SAFETY_VIOLATION,
+    add_fail_on_violation_argument,
+    count,
+    verdict_exit,
+)
 from flotilla.launch.inputs.scenario_file import load_scenario, resolve
 from flotilla.launch.inputs.sea_flags import check_sea, in_current
-from flotilla.launch.results.files import run_metrics
-from flotilla.launch.results.run_dir import SWEEP_FILES, add_force_argument, claim
+from flotilla.launch.results.files import read_record, run_metrics
+from flotilla.launch.results.run_dir import (
+    SWEEP_FILES,
+    TRAJECTORY_CSV,
+    add_force_argument,
+    claim,
+)
 from flotilla.launch.results.study_figures import SWEEP_PNG, write_sweep_figure
 from flotilla.launch.studies.batch_pool import MAX_JOBS, batch_runs
+from flotilla.launch.studies.closeness import (
+    any_violates,
+    closeness_line,
+    closeness_summary,
+    run_closeness,
+)
 from flotilla.launch.studies.progress import Progress
 
 
@@ -56,6 +72,14 @@ class Outcome:
     max_error_m: float
     converged: bool
     engine: str  # what ran it: compiled or scalar (Batch.last_engine), or lockstep
+    # its closest approach, and whether it or its start was closer than the safety distance
+    # (launch.studies.closeness)
+    closest_m: float | None = None
+    closest_pair: str | None = None
+    closest_t_s: float | None = None
+    violates: bool = False
+    start_closest_m: float | None = None
+    starts_too_close: bool = False
 
 
 def add_parser(sub: Any) -> None:
@@ -65,7 +89,9 @@ def add_parser(sub: Any) -> None:
         description="Run the scenario under every combination of delay, loss, jitter, "
         "compensation and current (lockstep semantics, deterministic, in parallel up to the "
         "cores) and print and write a table (settle time, final and maximum error, converged) "
-        "and its heat map, DIR/sweep.png.",
+        "and its heat map, DIR/sweep.png. Exit code 0, 2 bad input, "
+        f"{EXIT_SAFETY_VIOLATION} with --fail-on-violation: two vessels of some condition came "
+        "closer than the safety distance.",
     )
     p.add_argument("scenario", help="scenario file, or the name of a bundled one")
     p.add_argument("--delay", default="0", metavar="MS,...", help="delays, ms (default 0)")
@@ -114,6 +140,7 @@ def add_parser(sub: Any) -> None:
         "--out", type=Path, default=None, help="output directory (default runs/NAME-sweep)"
     )
     add_force_argument(p)
+    add_fail_on_violation_argument(p, "any condition")
     p.set_defaults(handler=run)
 
 
@@ -170,24 +197,27 @@ def run_conditions(
     out = []
     for c in (grid[i] for i in which):
         sc = condition_scenario(scenario, c, seed)
-        m = run_metrics(sc, batch.track(sc))
+        track = batch.track(sc)
+        m = run_metrics(sc, track)
         out.append(Outcome(c, m.settle_time_s, m.final_error_m, m.max_error_m, m.converged,
-                           batch.last_engine))
+                           batch.last_engine, **run_closeness(sc, track)))
     return out
 
 
-def _lockstep_all(path: Path, grid: list[Condition], seed: int, jobs: int) -> list[Outcome]:
+def _lockstep_all(
+    path: Path, scenario: Scenario, grid: list[Condition], seed: int, jobs: int
+) -> list[Outcome]:
     """Every condition as a fleet of processes, `jobs` fleets at a time."""
     progress = Progress(len(grid), "conditions")
     with tempfile.TemporaryDirectory() as tmp, ThreadPoolExecutor(max_workers=jobs) as pool:
-        futures = [pool.submit(_lockstep, path, c, seed, Path(tmp)) for c in grid]
+        futures = [pool.submit(_lockstep, path, scenario, c, seed, Path(tmp)) for c in grid]
         for _ in as_completed(futures):
             progress.advance(1)
     progress.close()
     return [f.result() for f in futures]
 
 
-def _lockstep(path: Path, c: Condition, seed: int, tmp: Path) -> Outcome:
+def _lockstep(path: Path, scenario: Scenario, c: Condition, seed: int, tmp: Path) -> Outcome:
     out = tmp / (f"d{c.delay_ms}-l{c.loss}-j{c.jitter_ms}-c{int(c.compensate)}"
                  f"-s{c.current_m_s}-t{c.towards_deg}")
     subprocess.run(
@@ -222,6 +252,8 @@ def _lockstep(path: Path, c: Condition, seed: int, tmp: Path) -> Outcome:
         timeout=3600,
     )
     doc = json.loads((out / "metrics.json").read_text())
+    sc = condition_scenario(scenario, c, seed)
+    track = read_record(out / TRAJECTORY_CSV, sc.dt, sc.formation.vessels).track
     inf = float("inf")
     return Outcome(
         c,
@@ -230,6 +262,7 @@ def _lockstep(path: Path, c: Condition, seed: int, tmp: Path) -> Outcome:
         doc["max_error_m"] or inf,
         doc["converged"],
         "lockstep",
+        **run_closeness(sc, track),
     )
 
 
@@ -254,7 +287,7 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     jobs = min(args.jobs, len(grid))
     if args.engine == "lockstep":
-        outcomes = _lockstep_all(resolve(args.scenario), grid, args.seed, jobs)
+        outcomes = _lockstep_all(resolve(args.scenario), scenario, grid, args.seed, jobs)
     else:
         outcomes = batch_runs(run_conditions, (scenario, grid, args.seed), len(grid), jobs,
                               args.engine, "conditions")
@@ -263,11 +296,12 @@ def run(args: argparse.Namespace) -> int:
     print(table)
     print(f"{len(grid)} conditions in {wall:.1f} s, {jobs} at a time ({engines_text(outcomes)})")
     doc = _write(out, scenario, outcomes, args, wall)
+    print(closeness_line(doc["closest_approach"], len(grid), "condition"))
     atomic_file.write_text(out / "sweep.md", table + "\n")
     write_sweep_figure(doc, out / SWEEP_PNG)
     print(f"wrote {out / 'sweep.csv'}, {out / 'sweep.json'}, {out / 'sweep.md'} and "
           f"{out / SWEEP_PNG}")
-    return 0
+    return verdict_exit(True, any_violates(doc["conditions"]), args.fail_on_violation)
 
 
 def engines_text(outcomes: list[Outcome]) -> str:
@@ -282,11 +316,20 @@ def _mm(x: float | None) -> str:
     return f"{x * 1000:.1f}"
 
 
+def _closest(o: Outcome) -> str:
+    """The closest approach, m, flagged where closer than the safety distance ("0.412 TOO
+    CLOSE", "0.312 TOO CLOSE from the start")."""
+    if o.closest_m is None:
+        return "—"
+    flag = " TOO CLOSE" if o.violates else ""
+    return f"{o.closest_m:.3f}{flag}{' from the start' if o.starts_too_close else ''}"
+
+
 def markdown_table(outcomes: list[Outcome]) -> str:
     lines = [
         "| delay (ms) | loss | jitter (ms) | compensation | current (m/s) | towards (deg) "
-        "| settle (s) | final (mm) | max (m) | converged | engine |",
-        "|---:|---:|---:|:---:|---:|---:|---:|---:|---:|:---:|:---|",
+        "| settle (s) | final (mm) | max (m) | converged | closest (m) | engine |",
+        "|---:|---:|---:|:---:|---:|---:|---:|---:|---:|:---:|---:|:---|",
     ]
     for o in outcomes:
         c = o.condition
@@ -295,7 +338,7 @@ def markdown_table(outcomes: list[Outcome]) -> str:
             f"| {c.delay_ms:g} | {c.loss:.0%} | {c.jitter_ms:g} | "
             f"{'on' if c.compensate else 'off'} | {c.current_m_s:g} | {c.towards_deg:g} | "
             f"{settle} | {_mm(o.final_error_m)} | {o.max_error_m:.2f} | "
-            f"{'yes' if o.converged else 'no'} | {o.engine} |"
+            f"{'yes' if o.converged else 'no'} | {_closest(o)} | {o.engine} |"
         )
     return "\n".join(lines)
 
@@ -314,11 +357,11 @@ def _write(
     wall: float,
 ) -> dict[str, Any]:
     """sweep.csv and sweep.json; sweep.json's document, which the figure is drawn from."""
+    rows = [_row(o) for o in outcomes]
     with atomic_file.writing(out / "sweep.csv") as partial, partial.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(COLUMNS)
-        for o in outcomes:
-            row = _row(o)
+        for row in rows:
             w.writerow([row[k] for k in COLUMNS])
     doc = {
         "scenario": scenario.name,
@@ -326,7 +369,8 @@ def _write(
         "seed": args.seed,
         "tolerance_m": scenario.metrics.tolerance_m,
         "wall_time_s": wall,
-        "conditions": [_row(o) for o in outcomes],
+        "conditions": rows,
+        "closest_approach": closeness_summary(rows, scenario.safety.safety_distance_m),
     }
     atomic_file.write_text(out / "sweep.json", json.dumps(doc, indent=2) + "\n")
     return doc
