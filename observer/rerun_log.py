@@ -22,11 +22,24 @@ Entities (2D, metres, the inertial frame):
     links/<i>_from_<j>/age_ms      realtime: age of the neighbour message a follower used
     vessels/<id>/deadline_misses   realtime: deadline misses so far, every MISSES_EVERY steps
                                    and at each step it changed
-    proximity/min_distance  the distance of the fleet's closest pair (m), every step at which
+    proximity/min_distance  the distance of the fleet's closest pair of hulls (m; the virtual
+                            leader is none), every step at which
                             every vessel is known (common.results.proximity.fleet_minimum)
     proximity/safety_distance      the scenario's safety distance: two rows, first and last step
     map/too_close          a red segment joining the closest pair at each step it is closer
                            than the safety distance, cleared at the first step it is not
+    map/obstacles          the charted obstacles: filled circles, labelled (static)
+  where the safety filter is on (common.safety.filter), from its diagnostics and the poses:
+    map/sensing            each follower's sensing range, a circle about it, every step at
+                           which every vessel is known
+    map/contacts           a thin line joining each two vessels within the sensing range, and
+                           each follower to the edge of each obstacle within it, every
+                           SHAPE_EVERY steps at which every vessel is known
+    map/constraints/active, .../fallback   a line from a follower to the contact whose
+                           constraint binds (its vessel's position, the obstacle's edge), at
+                           each step its filter is active (fallback: its program had no
+                           solution) for a contact, cleared at the first step none is
+    vessels/<id>/safety    the filter's change to each input, safety_tau1 and safety_tau2
 Timelines: `sim_time` (s) and `step`.
 
 How it is written. Rerun costs about 1.2 KB and 80 us of CPU per chunk (one entity's rows sent
@@ -58,10 +71,13 @@ from rerun.chunk import Chunk
 
 from flotilla.agents import atomic_file
 from flotilla.common.formation.graph import LEADER
+from flotilla.common.results.interventions import CONTACT, IDENTS, STATUS
 from flotilla.common.results.metrics import edge_errors
 from flotilla.common.results.palette import vessel_colour
-from flotilla.common.results.proximity import fleet_minimum
-from flotilla.common.results.record import NO_LAW, RunRecord
+from flotilla.common.results.proximity import fleet_minimum, pairs_within
+from flotilla.common.results.record import DIAGNOSTICS, NO_LAW, RunRecord
+from flotilla.common.safety.filter import FALLBACK, NO_CONTACT, PASS
+from flotilla.common.safety.sensing import OBSTACLE
 from flotilla.common.scenario.scenario import Scenario
 from flotilla.common.simulation.vessels import LeaderStepper
 
@@ -83,7 +99,8 @@ FILE_CHUNK_S = 20.0
 # at 1 s, as every chunk costs some 50 us of CPU
 LIVE_CHUNK_S = 0.2
 LIVE_SERIES_CHUNK_S = 1.0
-MAP_KINDS = frozenset({"hull", "trail", "slots", "formation", "graph", "too_close"})
+MAP_KINDS = frozenset({"hull", "trail", "slots", "formation", "graph", "too_close", "sensing",
+                       "contacts", "constrained", "fallback"})
 # rows buffered per stream before they are sent whatever their span (some 60 MB): a chunk of
 # FILE_CHUNK_S holds 2,000 steps of every vessel
 MAX_ROWS = 2 << 20
@@ -94,6 +111,18 @@ LIVE_CONNECT_TIMEOUT_S = 5.0
 LAW_LABEL = "law (0 sliding, 1 hybrid, 2 hold, 3 down, 4 late)"
 TOO_CLOSE_PATH = "map/too_close"
 TOO_CLOSE_RGB = (255, 26, 26)  # brighter than any vessel's red, as in paths.png
+# the safety filter's: obstacles in paths.png's slate, translucent; the lines above the hulls
+# (30) where the filter binds, amber, fallback magenta; the sensing ranges and contacts thin,
+# under them
+OBSTACLE_RGBA = (159, 176, 191, 200)
+CONTACT_RGBA = (120, 120, 120, 140)
+CONSTRAINED_RGB = (255, 160, 0)
+FALLBACK_RGB = (220, 0, 220)
+SENSING_ALPHA = 110
+# the entities whose rows hold any number of segments (Stream rows of _Segments)
+SEGMENT_PATHS = {"contacts": "map/contacts", "constrained": "map/constraints/active",
+                 "fallback": "map/constraints/fallback"}
+_SAFETY = DIAGNOSTICS.index("safety_tau1")  # safety_tau1, safety_tau2; then STATUS, CONTACT
 
 
 def edge_path(follower: int, neighbour: int) -> str:
@@ -252,6 +281,9 @@ def _kinds_of_component() -> dict[str, tuple[_Component, ...]]:
             rr.Scalars.columns(scalars=np.zeros(1)), {"Scalars:scalars": _one_value}
         ),
         "points": _components(rr.Points2D.columns(positions=xy), {"Points2D:positions": _as_is}),
+        "ellipses": _components(
+            rr.Ellipses2D.columns(centers=xy), {"Ellipses2D:centers": _as_is}
+        ),
         # a row's values: (arrows, origin or vector, xy)
         "arrows": _components(
             rr.Arrows2D.columns(origins=xy, vectors=xy),
@@ -272,6 +304,21 @@ class _Rows:
 
 
 @dataclass
+class _Segments:
+    """Rows of one entity that hold any number of line segments each (SEGMENT_PATHS), in the
+    order given: step, segments per row, and the rows' segments (n, 2, 2) one after another."""
+
+    step: list[np.ndarray] = field(default_factory=list)
+    count: list[np.ndarray] = field(default_factory=list)
+    segments: list[np.ndarray] = field(default_factory=list)
+    first: int = 1 << 62
+
+    @property
+    def size(self) -> int:
+        return sum(len(s) for s in self.step)
+
+
+@dataclass
 class Stream:
     """One Rerun recording stream (a file, or a live viewer), and the steps its chunks span:
     of the map's entities, and of the time series."""
@@ -279,7 +326,7 @@ class Stream:
     rec: rr.RecordingStream
     map_steps: int
     series_steps: int
-    rows: dict[str, _Rows] = field(default_factory=dict)
+    rows: dict[str, _Rows | _Segments] = field(default_factory=dict)
     newest: int = -1  # the newest step seen
     buffered: int = 0  # rows
 
@@ -353,7 +400,21 @@ class FleetLogger:
             "graph": _Kind(("map/graph",), c["arrows"]),
             "proximity": _Kind(("proximity/min_distance",), scalars),
             "too_close": _Kind((TOO_CLOSE_PATH,), strips),
+            "safety": _Kind(tuple(f"vessels/{v}/safety" for v in followers), scalars),
+            "sensing": _Kind(("map/sensing",), c["ellipses"]),
         }
+        safety = sc.safety
+        self.filter_on = safety.filter.on
+        self.sensing_range = safety.sensing.range_m
+        self.followers = np.array([col[v] for v in followers], dtype=np.int64)
+        # vessel id -> its column (-1: none of the fleet's), for the filter's contacts
+        self.hull_columns = np.array([i for i, v in enumerate(self.vessels) if v != 0])
+        self.column_of = np.full(max(self.vessels) + 1, -1, dtype=np.int64)
+        self.column_of[list(self.vessels)] = np.arange(nv)
+        self.obstacles = np.array([(o.x, o.y, o.radius_m) for o in safety.obstacles],
+                                  dtype=float).reshape(-1, 3)
+        # whether the last step checked showed the constraints' lines, per kind
+        self._shown = {"constrained": False, "fallback": False}
         self.safety_distance = sc.safety.safety_distance_m
         # the newest step checked for the closest pair, and whether it was too close
         self._proximity_step = -1
@@ -459,6 +520,7 @@ class FleetLogger:
             ),
             static=True,
         )
+        self._static_safety(rec)
         for v in sc.formation.followers:
             rec.log(f"vessels/{v}/z", rr.SeriesLines(names=["z1", "z2", "z3"]), static=True)
             rec.log(f"vessels/{v}/tau", rr.SeriesLines(names=["tau1", "tau2"]), static=True)
@@ -471,6 +533,36 @@ class FleetLogger:
                 static=True,
             )
         self._static_sea(rec)
+
+    def _static_safety(self, rec: rr.RecordingStream) -> None:
+        """The obstacles; where the filter is on, the styles of its entities."""
+        if len(self.obstacles):
+            rec.log("map/obstacles", rr.Points2D(
+                self.obstacles[:, :2], radii=self.obstacles[:, 2], colors=[OBSTACLE_RGBA],
+                labels=[f"obstacle {k}" for k in range(len(self.obstacles))], show_labels=True,
+                draw_order=10.0,
+            ), static=True)
+        if not self.filter_on:
+            return
+        followers = self.scenario.formation.followers
+        r = self.sensing_range
+        rec.log("map/sensing", rr.Ellipses2D.from_fields(
+            half_sizes=[(r, r)] * len(followers), line_radii=0.01, draw_order=20.0,
+            colors=[(*rgb(v), SENSING_ALPHA) for v in followers],
+        ), static=True)
+        rec.log("map/contacts", rr.LineStrips2D.from_fields(
+            colors=[CONTACT_RGBA], radii=0.008, draw_order=25.0
+        ), static=True)
+        for kind, colour, radius, label in (("constrained", CONSTRAINED_RGB, 0.035, "filter"),
+                                            ("fallback", FALLBACK_RGB, 0.045, "fallback")):
+            rec.log(SEGMENT_PATHS[kind], rr.LineStrips2D.from_fields(
+                colors=[colour], radii=radius, labels=[label], show_labels=True,
+                draw_order=35.0 if kind == "constrained" else 36.0,
+            ), static=True)
+        for v in followers:
+            rec.log(f"vessels/{v}/safety", rr.SeriesLines(
+                names=["tau1 change (filter)", "tau2 change (filter)"]
+            ), static=True)
 
     def _static_sea(self, rec: rr.RecordingStream) -> None:
         sea = self.scenario.sea
@@ -512,6 +604,8 @@ class FleetLogger:
         self._emit("law", fi, sd, block.law[r[has], c[has]].astype(float))
         self._emit("estimate", fi, sd, diag[:, 6:8])
         self._emit("crab", fi, sd, diag[:, 8])
+        if self.filter_on:
+            self._emit("safety", fi, sd, diag[:, _SAFETY : _SAFETY + 2])
         if block.runtime is not None:
             self._runtime(block, c, r, steps)
         self._pairs(block)
@@ -530,11 +624,26 @@ class FleetLogger:
         entity = entity.astype(np.int32)
         for stream in self.streams:
             rows = stream.rows.setdefault(kind, _Rows())
+            assert isinstance(rows, _Rows)
             rows.entity.append(entity)
             rows.step.append(step)
             rows.values.append(values)
             rows.first = min(rows.first, int(step.min()))
             stream.buffered += len(entity)
+
+    def _emit_segments(self, kind: str, steps: np.ndarray, count: np.ndarray,
+                       segments: np.ndarray) -> None:
+        """Rows of a SEGMENT_PATHS entity: at each of `steps` its `count` of `segments`."""
+        if len(steps) == 0:
+            return
+        for stream in self.streams:
+            rows = stream.rows.setdefault(kind, _Segments())
+            assert isinstance(rows, _Segments)
+            rows.step.append(steps)
+            rows.count.append(count)
+            rows.segments.append(segments.astype(np.float32))
+            rows.first = min(rows.first, int(steps.min()))
+            stream.buffered += len(steps)
 
     def _trails(self, c: np.ndarray, steps: np.ndarray, pose: np.ndarray) -> None:
         # a trail point every TRAIL_EVERY steps, and a vessel's first message; each new point
@@ -603,8 +712,12 @@ class FleetLogger:
         shaped = np.nonzero(complete & (p.steps % SHAPE_EVERY == 0))[0]
         if len(shaped):
             self._shapes(p.steps[shaped], p.pose[shaped])
+            if self.filter_on:
+                self._contacts(p.steps[shaped], p.pose[shaped])
         checked = np.nonzero(complete & (p.steps > self._proximity_step))[0]
         if len(checked):
+            if self.filter_on:
+                self._filter(p.steps[checked], p.pose[checked], p.safety[checked])
             self._proximity(p.steps[checked], p.pose[checked])
         keep = ~complete & (p.steps > p.steps.max() - KEEP_STEPS)
         self._pending = p.subset(keep)
@@ -641,11 +754,68 @@ class FleetLogger:
             arrow = np.stack([leader, wind * WIND_ARROW_S], axis=1)[:, None]
             self._emit("sea", one + 1, steps, arrow.astype(np.float32))
 
+    def _contacts(self, steps: np.ndarray, pose: np.ndarray) -> None:
+        """What each vessel senses at complete steps: a segment joining each two vessels
+        within the sensing range, and from each follower to the edge of each obstacle within
+        it (as common.safety.sensing.in_range has it). A row every such step, empty where
+        there are none, so that none stays drawn."""
+        xy = pose[:, :, :2]
+        r, a, b = pairs_within(xy, np.ones(xy.shape[:2], dtype=bool), self.sensing_range)
+        rows, segments = [r], [np.stack([xy[r, a], xy[r, b]], axis=1)]
+        if len(self.obstacles):
+            own = xy[:, self.followers]  # (n, F, 2)
+            centre, radius = self.obstacles[:, :2], self.obstacles[:, 2]
+            gap = np.hypot(*np.moveaxis(own[:, :, None] - centre, -1, 0)) - radius
+            ro, f, k = np.nonzero(gap <= self.sensing_range)
+            rows.append(ro)
+            segments.append(np.stack([own[ro, f], self._edge(own[ro, f], k)], axis=1))
+        row = np.concatenate(rows)
+        order = np.argsort(row, kind="stable")
+        self._emit_segments("contacts", steps, np.bincount(row, minlength=len(steps)),
+                            np.concatenate(segments)[order])
+
+    def _edge(self, p: np.ndarray, k: np.ndarray) -> np.ndarray:
+        """The points of obstacles k's edges nearest the points p."""
+        centre, radius = self.obstacles[k, :2], self.obstacles[k, 2:3]
+        away = p - centre
+        norm = np.hypot(away[:, 0], away[:, 1])[:, None]
+        return centre + radius * np.divide(away, norm, out=np.zeros_like(away), where=norm > 0)
+
+    def _filter(self, steps: np.ndarray, pose: np.ndarray, safety: np.ndarray) -> None:
+        """At complete steps (each checked once, ascending): each follower's sensing range
+        about it, and while its filter is active a segment from it to the contact its
+        binding constraint is for (a vessel's position, an obstacle's edge); fallback apart."""
+        xy = pose[:, :, :2]
+        own = xy[:, self.followers]
+        self._emit("sensing", np.zeros(len(steps), dtype=np.int64), steps, own)
+        status, ident = safety[:, self.followers, 0], safety[:, self.followers, 1]
+        # a contact's ident is a float of the message's: one that names none (NO_CONTACT: the
+        # vessel's own way or limits bound) is no line
+        r, f = np.nonzero((status > PASS) & (np.abs(ident) < IDENTS) & (ident != NO_CONTACT))
+        contact = np.rint(ident[r, f]).astype(np.int64)
+        target = np.full((len(r), 2), np.nan)
+        vessel = (contact >= 0) & (contact < len(self.column_of))
+        col = np.where(vessel, self.column_of[np.where(vessel, contact, 0)], -1)
+        target[col >= 0] = xy[r[col >= 0], col[col >= 0]]
+        k = OBSTACLE - contact
+        charted = (contact < 0) & (k < len(self.obstacles))
+        target[charted] = self._edge(own[r[charted], f[charted]], k[charted])
+        known = ~np.isnan(target[:, 0])
+        fallback = status[r, f] >= FALLBACK
+        segments = np.stack([own[r, f], target], axis=1)
+        for kind, which in (("constrained", known & ~fallback), ("fallback", known & fallback)):
+            count = np.bincount(r[which], minlength=len(steps))
+            drawn = count > 0
+            # a row while drawn, and an empty one at the first step after: the lines cleared
+            shown = drawn | np.r_[self._shown[kind], drawn[:-1]]
+            self._emit_segments(kind, steps[shown], count[shown], segments[which])
+            self._shown[kind] = bool(drawn[-1])
+
     def _proximity(self, steps: np.ndarray, pose: np.ndarray) -> None:
         """The closest pair of each complete step (ascending, each checked once): its distance,
         and while it is too close a red segment joining it, cleared at the first step it is
         not. (A vessel's messages arrive in step order, so complete steps come in order.)"""
-        xy = pose[:, :, :2]
+        xy = pose[:, self.hull_columns, :2]  # the virtual leader is no hull
         d, a, b = fleet_minimum(xy, np.ones(xy.shape[:2], dtype=bool))
         one = np.zeros(len(steps), dtype=np.int64)
         known = np.isfinite(d)
@@ -674,6 +844,10 @@ class FleetLogger:
     def _send(self, stream: Stream, kinds: list[str]) -> None:
         for name in kinds:
             rows = stream.rows.pop(name)  # freed as soon as sent
+            if isinstance(rows, _Segments):
+                stream.buffered -= rows.size
+                _send_segments(stream.rec, SEGMENT_PATHS[name], rows, self.scenario.dt)
+                continue
             stream.buffered -= sum(len(e) for e in rows.entity)
             _send_kind(stream.rec, self.kinds[name], rows, self.scenario.dt)
 
@@ -687,6 +861,7 @@ class _Pending:
     present: np.ndarray
     pose: np.ndarray
     done: np.ndarray
+    safety: np.ndarray  # (S, V, 2) the filter's status and contact (NaN: none)
 
     @classmethod
     def empty(cls, nv: int, ne: int) -> _Pending:
@@ -695,13 +870,16 @@ class _Pending:
             np.zeros((0, nv), dtype=bool),
             np.zeros((0, nv, 3)),
             np.zeros((0, ne), dtype=bool),
+            np.zeros((0, nv, 2)),
         )
 
     def merged(self, block: RunRecord) -> _Pending:
         tr = block.track
         ne = self.done.shape[1]
+        safety = block.diagnostics[:, :, [STATUS, CONTACT]]
         if len(self.steps) == 0:
-            return _Pending(tr.steps, tr.present, tr.pose, np.zeros((len(tr.steps), ne), bool))
+            return _Pending(tr.steps, tr.present, tr.pose, np.zeros((len(tr.steps), ne), bool),
+                            safety)
         steps = np.union1d(self.steps, tr.steps)
         mine, theirs = np.searchsorted(steps, self.steps), np.searchsorted(steps, tr.steps)
         nv = self.present.shape[1]
@@ -710,16 +888,20 @@ class _Pending:
             np.zeros((len(steps), nv), dtype=bool),
             np.full((len(steps), nv, 3), np.nan),
             np.zeros((len(steps), ne), dtype=bool),
+            np.full((len(steps), nv, 2), np.nan),
         )
-        for rows, present, pose in ((mine, self.present, self.pose), (theirs, tr.present, tr.pose)):
+        for rows, present, pose, filtered in ((mine, self.present, self.pose, self.safety),
+                                              (theirs, tr.present, tr.pose, safety)):
             r, c = np.nonzero(present)
             out.present[rows[r], c] = True
             out.pose[rows[r], c] = pose[r, c]
+            out.safety[rows[r], c] = filtered[r, c]
         out.done[mine] = self.done
         return out
 
     def subset(self, keep: np.ndarray) -> _Pending:
-        return _Pending(self.steps[keep], self.present[keep], self.pose[keep], self.done[keep])
+        return _Pending(self.steps[keep], self.present[keep], self.pose[keep], self.done[keep],
+                        self.safety[keep])
 
 
 _INDEX = [
@@ -771,6 +953,19 @@ def _send_kind(rec: rr.RecordingStream, kind: _Kind, rows: _Rows, dt: float) -> 
         batch = pa.RecordBatch.from_arrays(arrays, schema=pa.schema(fields))
         chunks += Chunk.from_record_batch(batch)
     rr.send_chunks(chunks, recording=rec)
+
+
+def _send_segments(rec: rr.RecordingStream, path: str, rows: _Segments, dt: float) -> None:
+    """Send one SEGMENT_PATHS entity's buffered rows (their steps ascending, as given)."""
+    steps = np.concatenate(rows.step)
+    rr.send_columns(
+        path,
+        indexes=_time_columns(steps, dt),
+        columns=rr.LineStrips2D.columns(strips=np.concatenate(rows.segments)).partition(
+            np.concatenate(rows.count).tolist()
+        ),
+        recording=rec,
+    )
 
 
 def reference_path(scenario: Scenario) -> list[tuple[float, float]]:

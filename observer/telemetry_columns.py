@@ -27,8 +27,14 @@ from functools import cache, cached_property
 
 import numpy as np
 
-from flotilla.common.results.record import Columns, Links, message_columns
-from flotilla.common.wire.messages import LAWS, SCHEMA_VERSION, MessageError, decode_batch
+from flotilla.common.results.record import DIAGNOSTICS, Columns, Links, message_columns
+from flotilla.common.wire.messages import (
+    DIAGNOSTICS_FIELDS,
+    LAWS,
+    SCHEMA_VERSION,
+    MessageError,
+    decode_batch,
+)
 
 # a float read here is below this in magnitude (about 1.3e300): a message has under 50, so their
 # sum (which the reference checks for overflow) is finite. Checked on the float's exponent bits.
@@ -38,7 +44,11 @@ _FAST_EXPONENT = np.uint64((1023 + 997) << 52)
 _INT64 = (1 << 63) - 1
 _UINT = {0xCC: 1, 0xCD: 2, 0xCE: 4, 0xCF: 8}  # msgpack's unsigned integers: marker -> bytes
 _FLOAT64, _NIL = 0xCB, 0xC0
-_ND = 11  # the floats of a message's diagnostics (its law aside)
+_ND = len(DIAGNOSTICS)  # the floats of a message's diagnostics (its law aside)
+_ND_AFTER_LAW = _ND - 6
+# the diagnostics' array header: 16 fields or more take an array16 (a fixarray holds 15)
+_DIAGNOSTICS_HEAD = (bytes((0x90 | DIAGNOSTICS_FIELDS,)) if DIAGNOSTICS_FIELDS < 16
+                     else b"\xdc" + DIAGNOSTICS_FIELDS.to_bytes(2, "big"))
 # the columns of a message, its runtime figures aside
 _FIELDS = ("step", "vessel", "t", "pose", "nu", "diagnostics", "law")
 
@@ -265,12 +275,13 @@ def _shape(data: bytes, at: int) -> tuple[Shape, int]:
     step, p = _uint(data, p)
     p += _STATE_BYTES
     law: int | None = None
-    if data[p] == 0x9C:
-        marker = data[p + 1 + 6 * 9]
+    head = len(_DIAGNOSTICS_HEAD)
+    if data[p:p + head] == _DIAGNOSTICS_HEAD:
+        marker = data[p + head + 6 * 9]
         if marker & 0xE0 != 0xA0:
             raise ValueError("not a law")
         law = marker & 0x1F
-        p += 1 + 6 * 9 + 1 + law + 5 * 9
+        p += head + 6 * 9 + 1 + law + _ND_AFTER_LAW * 9
     elif data[p] == _NIL:
         p += 1
     else:
@@ -368,12 +379,13 @@ def _layout(shape: Shape) -> _Layout:
     if law is None:
         out.byte(_NIL)
     else:
-        out.byte(0x9C)
+        for b in _DIAGNOSTICS_HEAD:
+            out.byte(b)
         out.float(6)
         out.byte(0xA0 | law)
         out.law = (out.length, law)
         out.length += law
-        out.float(5)
+        out.float(_ND_AFTER_LAW)
     if runtime is None:
         out.byte(_NIL)
     else:
@@ -420,7 +432,7 @@ def _read(run: _Run, fill: _Filling, rows: np.ndarray, links: Links) -> np.ndarr
         code = _law_codes(column(at, f"S{length}")[:, 0], length)
         ok &= code >= 0
         out.law[rows] = code
-        out.diagnostics[rows] = floats[:, 17:28]
+        out.diagnostics[rows] = floats[:, 17:17 + _ND]
     if run.shape[3] is not None:
         fill.deadline_misses[rows] = ints[:, 2]
         k = len(run.shape[3][1])

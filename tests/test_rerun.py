@@ -19,6 +19,7 @@ from pathlib import Path
 import pytest
 
 from flotilla.agents.vessel_log import read_log
+from flotilla.common.safety.filter import NO_CONTACT
 from flotilla.common.scenario.scenario import Scenario
 from flotilla.common.simulation.fleet import simulate
 from flotilla.common.wire.messages import StateMessage, encode, encode_batch
@@ -57,6 +58,8 @@ def expected_rows(sc: Scenario, sent: list[StateMessage]) -> Counter[str]:
                 for k in ("z", "s", "tau", "law", "crab"):
                     rows[f"/vessels/{v}/{k}"] += 1
                 rows[f"/sea/estimate/{v}"] += 1
+                if sc.safety.filter.on:
+                    rows[f"/vessels/{v}/safety"] += 1
             if m.runtime is not None:
                 if m.step % MISSES_EVERY == 0 or m.runtime.deadline_misses != misses:
                     rows[f"/vessels/{v}/deadline_misses"] += 1
@@ -64,6 +67,7 @@ def expected_rows(sc: Scenario, sent: list[StateMessage]) -> Counter[str]:
                 for j, _ in m.runtime.link_ages:
                     rows[f"/links/{v}_from_{j}/age_ms"] += 1
     too_close = False
+    drawn = {"active": False, "fallback": False}  # the filter's lines at the last step
     for k, known in sorted(at.items()):
         for e in sc.formation.edges:
             if e.follower in known and e.neighbour in known:
@@ -78,16 +82,29 @@ def expected_rows(sc: Scenario, sent: list[StateMessage]) -> Counter[str]:
             if sc.sea.wind is not None:
                 rows["/map/wind"] += 1
         if len(known) == len(sc.formation.vessels):
-            # the closest pair: its distance, a segment while too close, a clear after
+            # the closest pair of hulls (the virtual leader is none): its distance, a segment
+            # while too close, a clear after
             rows["/proximity/min_distance"] += 1
+            hulls = [m for v, m in known.items() if v != 0]
             closest = min(
-                math.dist(a.pose[:2], b.pose[:2])
-                for a, b in itertools.combinations(known.values(), 2)
+                math.dist(a.pose[:2], b.pose[:2]) for a, b in itertools.combinations(hulls, 2)
             )
             now = closest < sc.safety.safety_distance_m
             if now or too_close:
                 rows["/map/too_close"] += 1
             too_close = now
+            if sc.safety.filter.on:
+                # the sensing ranges every such step, the contacts every SHAPE_EVERY; a line
+                # per follower whose filter is active (fallback apart), cleared after
+                rows["/map/sensing"] += 1
+                if k % SHAPE_EVERY == 0:
+                    rows["/map/contacts"] += 1
+                status = [m.diagnostics.safety_status for m in known.values()
+                          if m.diagnostics and m.diagnostics.safety_contact != NO_CONTACT]
+                for kind, binds in (("active", 1.0 in status), ("fallback", 2.0 in status)):
+                    if binds or drawn[kind]:
+                        rows[f"/map/constraints/{kind}"] += 1
+                    drawn[kind] = binds
     rows["/proximity/safety_distance"] = 2  # the first and the last step
     return rows
 
@@ -369,13 +386,21 @@ def test_the_command_line_does_not_import_rerun() -> None:
 def test_a_pass_too_close_is_drawn_red_and_cleared(tmp_path: Path) -> None:
     from flotilla.common.scenario.parse import parse_scenario
 
-    sc = parse_scenario(scenario_data("crossing"), "crossing")
-    r = flotilla("simulate", "crossing", "--out", str(tmp_path))
+    # without the safety filter, which would keep them apart
+    data = scenario_data("crossing")
+    data["safety"] = {**data["safety"], "filter": False}
+    sc = parse_scenario(data, "crossing")
+    path = variant(tmp_path, "crossing", safety=data["safety"])
+    r = flotilla("simulate", str(path), "--out", str(tmp_path))
     assert r.returncode == 0, r.stderr
     rrd = tmp_path / "recording.rrd"
     assert verify(rrd).returncode == 0
     sent = simulate(sc)
     assert temporal_rows(rrd) == expected_rows(sc, sent)
+    # nothing of the filter's where it is off
+    filtered = ("/map/sensing", "/map/contacts", "/map/constraints", "/vessels/1/safety")
+    assert not [e for e in temporal_rows(rrd) if e.startswith(filtered)]
+    assert not [e for e in static_entities(rrd) if e.startswith(filtered)]
     closest = json.loads((tmp_path / "metrics.json").read_text())["closest_approach"]["closest"]
     distances = temporal_values(rrd, "/proximity/min_distance", "Scalars:scalars")
     assert len(distances) == sc.steps + 1
@@ -400,3 +425,102 @@ def test_a_pass_too_close_is_drawn_red_and_cleared(tmp_path: Path) -> None:
         for s in b.column(b.schema.names.index("step")).to_pylist()
     ]
     assert clears == [steps[-1] + 1]
+
+
+# --- the safety filter ------------------------------------------------------------------------
+
+# head_on with a charted obstacle on vessel 1's way and one beside the leader's line
+OBSTACLES = [{"center": [0.5, 2.0], "radius_m": 0.4}, {"center": [6.0, 0.8], "radius_m": 0.3}]
+
+
+def static_values(rrd: Path, entity: str, component: str) -> list[object]:
+    """The values of `entity`'s static `component` (e.g. "Points2D:positions")."""
+    for chunk in chunks(rrd):
+        if chunk.is_static and str(chunk.entity_path) == entity:
+            batch = chunk.to_record_batch()
+            if component in batch.schema.names:
+                return batch.column(batch.schema.names.index(component)).to_pylist()[-1]
+    raise KeyError((entity, component))
+
+
+def _recorded(tmp_path: Path, name: str, **changes: object) -> tuple[Scenario, Path,
+                                                                      list[StateMessage]]:
+    """A bundled scenario, changed, simulated by `flotilla simulate --engine scalar` (the
+    compiled engine does not model the filter yet); its scenario, recording and messages."""
+    from flotilla.launch.inputs.scenario_file import load_scenario
+
+    path = variant(tmp_path, name, **changes)
+    out = tmp_path / "run"
+    r = flotilla("simulate", str(path), "--engine", "scalar", "--out", str(out))
+    assert r.returncode in (0, 1), r.stderr  # converged or not: the recording is whole
+    sc = load_scenario(str(path))
+    rrd = out / "recording.rrd"
+    assert verify(rrd).returncode == 0
+    return sc, rrd, simulate(sc, "scalar")
+
+
+def test_the_filter_is_drawn_where_it_binds(tmp_path: Path) -> None:
+    sc, rrd, sent = _recorded(tmp_path, "head_on")
+    assert temporal_rows(rrd) == expected_rows(sc, sent)
+    by_step: dict[int, dict[int, StateMessage]] = defaultdict(dict)
+    for m in sent:
+        by_step[m.step][m.vessel] = m
+    # a line from each active follower to its contact (the other follower here)
+    lines = dict(temporal_values(rrd, "/map/constraints/active", "LineStrips2D:strips"))
+    active = {k: [m for m in ms.values() if m.diagnostics and m.diagnostics.safety_status == 1
+                  and m.diagnostics.safety_contact != NO_CONTACT]
+              for k, ms in by_step.items()}
+    assert any(active.values()), "head_on's filter never binds"
+    for k, strips in lines.items():
+        assert len(strips) == len(active[k])  # empty: cleared after a stretch
+        for m, strip in zip(sorted(active[k], key=lambda m: m.vessel), strips, strict=True):
+            other = by_step[k][int(m.diagnostics.safety_contact)]
+            assert strip == [pytest.approx(m.pose[:2], abs=1e-5),
+                             pytest.approx(other.pose[:2], abs=1e-5)]
+    assert {k for k, a in active.items() if a} <= set(lines)
+    # the filter's change to each input, every follower message
+    changes = temporal_values(rrd, "/vessels/2/safety", "Scalars:scalars")
+    d = {m.step: m.diagnostics for m in sent if m.vessel == 2}
+    assert changes == [(k, [pytest.approx(d[k].safety_tau1), pytest.approx(d[k].safety_tau2)])
+                       for k in sorted(d)]
+    # the sensing ranges about the followers, and the contacts within them
+    r = sc.safety.sensing.range_m
+    assert static_values(rrd, "/map/sensing", "Ellipses2D:half_sizes") == [[r, r], [r, r]]
+    centres = dict(temporal_values(rrd, "/map/sensing", "Ellipses2D:centers"))
+    assert centres[100] == [pytest.approx(by_step[100][v].pose[:2], abs=1e-5) for v in (1, 2)]
+    contacts = dict(temporal_values(rrd, "/map/contacts", "LineStrips2D:strips"))
+    for k, strips in contacts.items():
+        within = sum(math.dist(a.pose[:2], b.pose[:2]) <= r
+                     for a, b in itertools.combinations(by_step[k].values(), 2))
+        assert len(strips) == within, k
+    assert {len(s) for s in contacts.values()} >= {2, 3}  # the followers come into range
+
+
+def test_obstacles_are_drawn_with_the_lines_to_their_edges(tmp_path: Path) -> None:
+    sc, rrd, sent = _recorded(tmp_path, "head_on", obstacle=OBSTACLES, duration=12.0)
+    assert temporal_rows(rrd) == expected_rows(sc, sent)
+    assert static_values(rrd, "/map/obstacles", "Points2D:positions") == [
+        pytest.approx(o["center"]) for o in OBSTACLES]
+    assert static_values(rrd, "/map/obstacles", "Points2D:radii") == pytest.approx([0.4, 0.3])
+    assert static_values(rrd, "/map/obstacles", "Points2D:labels") == ["obstacle 0", "obstacle 1"]
+    # vessel 1 steers round obstacle 0: its line ends on the obstacle's edge
+    bound = [(m.step, m.pose) for m in sent if m.vessel == 1 and m.diagnostics
+             and m.diagnostics.safety_status > 0 and m.diagnostics.safety_contact == -1]
+    assert bound, "vessel 1's filter never binds on obstacle 0"
+    lines = dict(temporal_values(rrd, "/map/constraints/active", "LineStrips2D:strips"))
+    for k, pose in bound[:: max(1, len(bound) // 10)]:
+        ((own, edge),) = [s for s in lines[k] if s[0] == pytest.approx(pose[:2], abs=1e-5)]
+        assert math.dist(edge, (0.5, 2.0)) == pytest.approx(0.4, abs=1e-5)
+        assert math.dist(own, edge) == pytest.approx(math.dist(pose[:2], (0.5, 2.0)) - 0.4,
+                                                     abs=1e-5)
+    # each follower's contacts: the vessels, and every obstacle whose edge is within range
+    contacts = dict(temporal_values(rrd, "/map/contacts", "LineStrips2D:strips"))
+    r = sc.safety.sensing.range_m
+    for k, strips in contacts.items():
+        ms = [m for m in sent if m.step == k]
+        near = sum(math.dist(m.pose[:2], o["center"]) - o["radius_m"] <= r
+                   for m in ms if m.vessel != 0 for o in OBSTACLES)
+        vessels = sum(math.dist(a.pose[:2], b.pose[:2]) <= r
+                      for a, b in itertools.combinations(ms, 2))
+        assert len(strips) == near + vessels, k
+        assert near  # obstacle 0 is within 5 m of both followers throughout
