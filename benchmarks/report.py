@@ -41,6 +41,7 @@ BENCHES: dict[str, tuple[list[str], str]] = {
     "netfaults": (["bench_netfaults.py"], "real network faults between hosts (root: namespaces)"),
     "ros2": (["bench_ros2.py"], "the ROS 2 view and the MCAP export, per vessel-step"),
     "sea": (["bench_sea.py"], "types, currents, model error: the figures of docs/sea.md"),
+    "safety": (["bench_safety.py"], "the safety filter's cost, and what it keeps clear"),
 }
 PACKAGES = ("eclipse-zenoh", "rerun-sdk", "numpy", "scipy", "msgpack", "pyarrow", "numba")
 
