@@ -108,9 +108,8 @@ class Realtime:
                         continue
                     sh.receive(j, m, now)
         self._take_presences(step)
-        if self.liveliness is not None and step % LIVELINESS_EVERY == 0:
-            for key, up in transport.take_liveliness(self.liveliness):
-                (self.alive.add if up else self.alive.discard)(keys.vessel_of(key))
+        if step % LIVELINESS_EVERY == 0:
+            self._take_liveliness()
 
     def _take_presences(self, step: int) -> None:
         """Sense every presence that arrived since the last step and is newer than the last
@@ -197,9 +196,20 @@ class Realtime:
                 out.append((j, age))
         return tuple(out)
 
+    def _neighbours_up(self) -> bool:
+        """Whether every in-neighbour's liveliness token has reached this vessel: their link
+        (direct in peer mode, through the router in router mode) is up."""
+        self._take_liveliness()
+        return self.alive >= set(self.sh.s.in_neighbours)
+
+    def _take_liveliness(self) -> None:
+        if self.liveliness is not None:
+            for key, up in transport.take_liveliness(self.liveliness):
+                (self.alive.add if up else self.alive.discard)(keys.vessel_of(key))
+
     def run(self) -> None:
         sh, o = self.sh, self.sh.o
-        start = self.start = sh.wait_start()
+        start = self.start = sh.wait_start(ready=self._neighbours_up)
         base = start + o.phase
         k = self._resume(start) if o.resume else 0
         previous = time.time()  # when the previous step began: a SIGCONT since, a stop since

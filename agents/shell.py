@@ -7,13 +7,14 @@ each clock's loop is a module of its own (`agents.lockstep`, `agents.realtime`).
 
 from __future__ import annotations
 
+import math
 import os
 import resource
 import signal
 import sys
 import threading
 import time
-from collections.abc import Set
+from collections.abc import Callable, Set
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Protocol
@@ -39,6 +40,7 @@ from flotilla.common.wire.messages import (
 Clock = Literal["lockstep", "realtime"]
 
 PROGRESS_EVERY = 25  # steps between progress reports
+READY_REPEAT_S = 0.25  # between two "ready" reports before the start
 STALL_REPORT_S = 5.0  # report a wait this long on stderr (and again every as long)
 STOP_GRACE_S = 3.0  # after a stop request, how long before the process exits regardless
 PEERS_EVERY = 10  # progress reports between looks at the linked Zenoh peers
@@ -215,15 +217,22 @@ class Shell:
         )
         self.token = transport.declare_token(session, keys.alive_key(opts.fleet, opts.vessel))
 
-    def wait_start(self) -> float:
+    def wait_start(self, ready: Callable[[], bool] | None = None) -> float:
         """The run's start on the wall clock: --start-at, or the launcher's start message, which
         it sends once every vessel is up (realtime: the time to start at; lockstep: go).
+        ``ready``: once it says so, the vessel reports progress -1 ("ready"), again every
+        READY_REPEAT_S, which the launcher waits for in realtime (launch.fleet.watch).
 
         A vessel its launcher started waits as long as the launcher lives: the launcher knows
         how long a fleet of its size may take to come up (launch.fleet.watch), and its going
         away ends the vessel (--exit-with-parent). One started by hand waits START_WAIT_S."""
         deadline = time.monotonic() + START_WAIT_S
+        said = -math.inf
         while self.start_wall is None:
+            now = time.monotonic()
+            if ready is not None and now - said > READY_REPEAT_S and ready():
+                self.report(-1)
+                said = now
             if self.start_sub is None:
                 return time.time()  # lockstep, started by hand: no one to wait for
             if self.o.exit_with_parent is None and time.monotonic() > deadline:

@@ -32,8 +32,8 @@ def watch(clock: str) -> Watch:
                  start_pub=Recorder())
 
 
-def tick(alive: list[int], slowest: int = -1) -> Tick:
-    return Tick(set(alive), set(VESSELS), slowest, 0, 0)
+def tick(alive: list[int], slowest: int = -1, ready: list[int] | None = None) -> Tick:
+    return Tick(set(alive), set(alive if ready is None else ready), set(VESSELS), slowest, 0, 0)
 
 
 @pytest.mark.parametrize("clock", ["lockstep", "realtime"])
@@ -57,6 +57,22 @@ def test_vessels_that_never_come_up_are_named_by_the_up_timeout() -> None:
     w._stall(tick([0, 2]), after)  # the stall timeout says nothing before the start
     with pytest.raises(UsageError, match=r"vessels \[1\] did not come up within 63 s"):
         w._up_timeout(tick([0, 2]), after)
+
+
+def test_realtime_starts_only_once_every_vessel_has_seen_its_in_neighbours() -> None:
+    """A vessel reports ready (progress -1) once every in-neighbour's token has reached it:
+    their link is up. Realtime waits for it (a vessel whose link came up after the start would
+    begin with no data); lockstep waits for each step's data anyway."""
+    w = watch("realtime")
+    w._start(tick(VESSELS, ready=[0, 1]))
+    assert w.start_at is None and not w.start_pub.calls  # type: ignore[union-attr]
+    with pytest.raises(UsageError, match=r"vessels \[2\] never saw every in-neighbour"):
+        w._up_timeout(tick(VESSELS, ready=[0, 1]), w.up_deadline + 1.0)
+    w._start(tick(VESSELS))
+    assert w.start_at is not None
+    lockstep = watch("lockstep")
+    lockstep._start(tick(VESSELS, ready=[]))
+    assert lockstep.start_at is not None
 
 
 def test_progress_resets_the_stall_clock() -> None:

@@ -39,6 +39,7 @@ class Tick:
     """What the fleet has reported, read at once under the state's lock."""
 
     alive: set[int]  # vessels whose alive token is up, on any host
+    ready: set[int]  # vessels that have reported progress, -1 at least: their links are up
     running: set[int]  # vessels running: this host's by their process, others' by their token
     slowest: int  # the lowest step a running vessel has reported done (-1: none yet)
     misses: int  # deadline misses, summed over the fleet
@@ -137,12 +138,13 @@ class Watch:
                 c.vessel for c in state.children if c.vessel is not None and c.proc.poll() is None
             }
             running |= alive - self.local  # another host's: seen by its alive token
+            ready = set(state.progress)
             slowest = min(
                 (state.progress.get(v, -1) for v in self.vessels if v in running), default=-1
             )
             misses = sum(state.misses.values())
             done = sum(max(0, state.progress.get(v, -1)) for v in self.vessels)
-        return Tick(alive, running, slowest, misses, done)
+        return Tick(alive, ready, running, slowest, misses, done)
 
     def _host_line(self, tick: Tick, now: float) -> None:
         if now >= self.next_line and not self.launch.quiet:
@@ -155,9 +157,14 @@ class Watch:
 
     def _start(self, tick: Tick) -> None:
         """Once every vessel is up: in realtime, when to start; in lockstep, go. The start is
-        repeated for a while: a late link still gets it."""
+        repeated for a while: a late link still gets it. In realtime every vessel must also be
+        ready (progress -1: it has seen each in-neighbour's token, so their link is up): a
+        vessel whose link to a neighbour came up after the start would begin holding, with no
+        data from it, for as long as the link took (across hosts, up to a connect retry)."""
         assert self.start_pub is not None
-        if self.start_at is None and tick.alive >= set(self.vessels):
+        fleet = set(self.vessels)
+        ready = self.launch.clock != "realtime" or tick.ready >= fleet
+        if self.start_at is None and tick.alive >= fleet and ready:
             realtime = self.launch.clock == "realtime"
             margin = START_MARGIN_S + START_MARGIN_PER_VESSEL_S * len(self.vessels)
             self.start_at = time.time() + (margin if realtime else 0.0)
@@ -168,10 +175,13 @@ class Watch:
 
     def _up_timeout(self, tick: Tick, now: float) -> None:
         if self.start_at is None and now > self.up_deadline:
-            raise UsageError(
-                f"vessels {sorted(set(self.vessels) - tick.alive)} did not come up within "
-                f"{self.up_timeout:.0f} s"
-            )
+            down = sorted(set(self.vessels) - tick.alive)
+            if not down:  # every one up, some not ready (realtime)
+                raise UsageError(
+                    f"vessels {sorted(set(self.vessels) - tick.ready)} never saw every "
+                    f"in-neighbour within {self.up_timeout:.0f} s: a link between them is down"
+                )
+            raise UsageError(f"vessels {down} did not come up within {self.up_timeout:.0f} s")
 
     def _stall(self, tick: Tick, now: float) -> None:
         """A fleet whose slowest running vessel has reported no new step for STALL_TIMEOUT_S
