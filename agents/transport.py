@@ -147,6 +147,9 @@ def _describe(opts: ZenohOptions) -> str:
     return f"mode={opts.mode}, listen={list(opts.listen)}, connect={list(opts.connect)}"
 
 
+KEEP_ALIVES = 20  # per lease: at 50 % loss all of them are lost once in a million leases
+
+
 def _insert(config: zenoh.Config, key: str, value: Any) -> None:
     try:
         config.insert_json5(key, json.dumps(value))
@@ -203,8 +206,11 @@ def build_config(opts: ZenohOptions) -> zenoh.Config:
         _insert(config, "connect/exit_on_failure", False)
     _insert(config, "connect/retry", CONNECT_RETRY)
     if opts.lease_ms is not None:
-        # keep-alives go out lease/keep_alive apart (Zenoh's default 4 of them per lease)
         _insert(config, "transport/link/tx/lease", opts.lease_ms)
+    # keep-alives go out lease / KEEP_ALIVES apart on an idle link; Zenoh's default 4 would let
+    # a lossy link close a session: over QUIC's datagrams, at 30 % loss, four in a row are all
+    # lost with a chance of 0.8 % per lease
+    _insert(config, "transport/link/tx/keep_alive", KEEP_ALIVES)
     return config
 
 
@@ -244,6 +250,17 @@ def session_scope(opts: ZenohOptions) -> Iterator[zenoh.Session]:
         yield session
     finally:
         close_session(session)
+
+
+def answers(endpoint: str, config_file: Path | None) -> bool:
+    """Whether a client session opens to ``endpoint`` (a router's) with the credentials of
+    ``config_file``: the test of a ``quic/`` listener, which a TCP connect cannot make."""
+    try:
+        session = open_session(ZenohOptions("client", (), (endpoint,), config_file))
+    except TransportError:
+        return False
+    close_session(session)
+    return True
 
 
 def close_session(session: zenoh.Session) -> None:
@@ -326,6 +343,9 @@ def declare_state_publisher(
     # anyway (measured ~0.1 ms loopback either way), and under back-pressure batching is what
     # keeps DROP from discarding samples. Express samples each take one of the only 2 batches of
     # the priority queue, so a short burst under CPU load already loses some.
+    # BEST_EFFORT in realtime: over a quic/ link (common.network.placement) the samples travel
+    # in QUIC's datagrams, which are never retransmitted, so one lost packet holds back nothing
+    # after it; over tcp/ and tls/ the link itself stays reliable. Lockstep needs every sample.
     return session.declare_publisher(
         key,
         congestion_control=(
@@ -333,6 +353,7 @@ def declare_state_publisher(
         ),
         priority=zenoh.Priority.INTERACTIVE_HIGH,
         express=False,
+        reliability=zenoh.Reliability.RELIABLE if block else zenoh.Reliability.BEST_EFFORT,
     )
 
 
@@ -347,6 +368,7 @@ def declare_presence_publisher(session: zenoh.Session, key: str) -> zenoh.Publis
         congestion_control=zenoh.CongestionControl.DROP,
         priority=zenoh.Priority.INTERACTIVE_LOW,
         express=False,
+        reliability=zenoh.Reliability.BEST_EFFORT,
     )
 
 

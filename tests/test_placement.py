@@ -25,7 +25,7 @@ TWO_HOSTS: dict[str, Any] = {
 
 
 def test_every_process_has_an_endpoint_on_its_host(paper: Scenario) -> None:
-    p = parse_placement(TWO_HOSTS, paper.formation)
+    p = parse_placement(TWO_HOSTS | {"link": "tcp"}, paper.formation)
     assert p.coordinator == "alpha"  # the leader's host, by default
     assert p.endpoint("leader", tls=True) == "tls/10.0.0.1:17010"
     assert p.endpoint("vessel-3", tls=False) == "tcp/10.0.0.2:17013"
@@ -36,14 +36,30 @@ def test_every_process_has_an_endpoint_on_its_host(paper: Scenario) -> None:
     assert p.addresses()["vessel-4"] == "10.0.0.2"
 
 
+def test_across_hosts_every_link_is_quic_with_the_state_in_its_datagrams(
+    paper: Scenario,
+) -> None:
+    """A fleet file's default link: QUIC (TLS 1.3 inside), whether or not the caller asks for
+    TLS, with mixed reliability: best-effort samples in datagrams, reliable ones in streams."""
+    p = parse_placement(TWO_HOSTS, paper.formation)
+    assert p.link == "quic"
+    for tls in (True, False):
+        assert p.endpoint("leader", tls) == "quic/10.0.0.1:17010?mixed_rel=1"
+    assert set(peer_links(p, paper.formation, 4, tls=True)) == {
+        "quic/10.0.0.2:17012?mixed_rel=1", "quic/10.0.0.2:17013?mixed_rel=1",
+        "quic/10.0.0.1:17001?mixed_rel=1", "quic/10.0.0.1:17000?mixed_rel=1",
+    }
+
+
 def test_a_vessel_dials_its_in_neighbours_the_observer_and_the_launcher(
     paper: Scenario,
 ) -> None:
-    p = parse_placement(TWO_HOSTS, paper.formation)
+    p = parse_placement(TWO_HOSTS | {"link": "tcp"}, paper.formation)
     links = peer_links(p, paper.formation, 4, tls=True)
     expected = [p.endpoint(access.subject(j), True) for j in paper.formation.in_neighbours(4)]
     assert links == [*expected, "tls/10.0.0.1:17001", "tls/10.0.0.1:17000"]
-    no_observer = parse_placement(TWO_HOSTS | {"observer": False}, paper.formation)
+    no_observer = parse_placement(TWO_HOSTS | {"observer": False, "link": "tcp"},
+                                  paper.formation)
     assert "tls/10.0.0.1:17001" not in peer_links(no_observer, paper.formation, 4, True)
 
 
@@ -59,8 +75,10 @@ def test_one_host_is_the_same_placement_on_loopback(paper: Scenario) -> None:
 def test_ipv6_addresses_are_bracketed(paper: Scenario) -> None:
     data = {"hosts": {"a": {"address": "fd00::1", "vessels": [0, 1, 2, 3, 4]}}}
     assert parse_placement(data, paper.formation).endpoint("leader", True) == (
-        "tls/[fd00::1]:7457"
+        "quic/[fd00::1]:7457?mixed_rel=1"
     )
+    assert parse_placement(data | {"link": "tcp"}, paper.formation).endpoint(
+        "leader", True) == "tls/[fd00::1]:7457"
 
 
 @pytest.mark.parametrize(
@@ -80,6 +98,7 @@ def test_ipv6_addresses_are_bracketed(paper: Scenario) -> None:
         ({"port": "7447"}, "expected an integer"),
         ({"zenoh": "mesh"}, "zenoh: expected one of"),
         ({"lease_ms": 10}, "lease_ms: 10 is outside"),
+        ({"link": "udp"}, "link: expected one of quic, tcp"),
         ({"speed": 1}, "unknown field"),
     ],
 )
@@ -138,6 +157,8 @@ def _fleet_file(tmp_path: Path, data: dict[str, Any] = TWO_HOSTS) -> Path:
          "every host must agree"),
         (["--hosts", "FILE", "--host", "bravo", "--keys", "nowhere"], "--keys nowhere: no such"),
         (["--hosts", "nofile.toml", "--host", "bravo"], "no such fleet file"),
+        (["--hosts", "FILE", "--host", "bravo", "--insecure"],
+         'says link = "quic", which is always TLS'),
     ],
 )
 def test_run_refuses_a_bad_placement_in_one_line(
@@ -156,14 +177,17 @@ def test_keys_per_host_prints_each_host_s_command(tmp_path: Path) -> None:
     r = flotilla("keys", "paper", "--hosts", str(fleet), "--out", str(tmp_path / "k"))
     assert r.returncode == 0, r.stderr
     assert "--host bravo --keys" in r.stdout
-    assert "vessel-3 tls/10.0.0.2:17013" in r.stdout
+    assert "vessel-3 quic/10.0.0.2:17013?mixed_rel=1" in r.stdout
     r = flotilla("keys", "paper", "--hosts", str(fleet), "--router", "--out", str(tmp_path / "j"))
     assert r.returncode == 2 and "the fleet file says it" in r.stderr
 
 
 def test_the_lease_reaches_zenoh_s_config() -> None:
-    from flotilla.agents.transport import ZenohOptions, build_config
+    from flotilla.agents.transport import KEEP_ALIVES, ZenohOptions, build_config
 
     config = build_config(ZenohOptions(lease_ms=2000))
     assert json.loads(config.get_json("transport/link/tx/lease")) == 2000
     assert json.loads(build_config(ZenohOptions()).get_json("transport/link/tx/lease")) == 10000
+    # more keep-alives than Zenoh's 4 per lease: a lossy link must not lose them all
+    assert json.loads(config.get_json("transport/link/tx/keep_alive")) == KEEP_ALIVES
+    assert 0.5 ** KEEP_ALIVES < 1e-5

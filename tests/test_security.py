@@ -8,6 +8,7 @@ own, then real Zenoh sessions holding stolen or no credentials against sessions 
 from __future__ import annotations
 
 import json
+import re
 import stat
 import time
 from collections.abc import Callable, Iterator
@@ -21,6 +22,7 @@ from cryptography.x509.oid import NameOID
 
 from flotilla.agents import transport
 from flotilla.common.network import access
+from flotilla.common.network.placement import QUIC_METADATA
 from flotilla.common.scenario.scenario import Scenario
 from flotilla.common.wire import keys
 from flotilla.common.wire.messages import decode_batch, encode, encode_batch, encode_float
@@ -172,12 +174,17 @@ def _wait_for(cond: Callable[[], bool], timeout: float = 10.0) -> bool:
     return True
 
 
-@pytest.fixture
-def victim(tmp_path: Path, paper: Scenario, sessions: Sessions) -> dict[str, Any]:
-    """Vessel 1 as `flotilla run` configures it, listening on TLS, subscribed like a follower
-    (its in-neighbour's state, the start key); what reaches it is in ``got``."""
+@pytest.fixture(params=["tls", "quic"])
+def victim(
+    request: pytest.FixtureRequest, tmp_path: Path, paper: Scenario, sessions: Sessions
+) -> dict[str, Any]:
+    """Vessel 1 as `flotilla run` configures it, listening on TLS over TCP (loopback's link) or
+    QUIC (a fleet file's), subscribed like a follower (its in-neighbour's state, the start key);
+    what reaches it is in ``got``."""
     creds = write_fleet(tmp_path / "secrets", paper.formation, FLEET)
-    endpoint = transport.loopback_endpoint(transport.free_tcp_port(), tls=True)
+    port = transport.free_tcp_port()
+    endpoint = (transport.loopback_endpoint(port, tls=True) if request.param == "tls"
+                else f"quic/127.0.0.1:{port}{QUIC_METADATA}")
     v1 = sessions(creds["vessel-1"].config, listen=(endpoint,))
     got: list[tuple[str, bytes]] = []
     for key in (keys.state_key(FLEET, 0), keys.state_key(FLEET, 1), keys.start_key(FLEET)):
@@ -190,9 +197,11 @@ def test_without_credentials_nothing_connects(
     tmp_path: Path, paper: Scenario, victim: dict[str, Any], sessions: Sessions
 ) -> None:
     tls_port = victim["endpoint"]
-    tcp = tls_port.replace("tls/", "tcp/")
+    # plain TCP to a TLS listener; plain UDP to a QUIC one
+    plain = re.sub(r"^tls/", "tcp/", re.sub(r"^quic/(.*)\?.*$", r"udp/\1", tls_port))
+    assert plain.startswith(("tcp/", "udp/"))
     with pytest.raises(transport.TransportError, match="Unable to connect"):
-        sessions(None, mode="client", connect=(tcp,))  # plain TCP to a TLS listener
+        sessions(None, mode="client", connect=(plain,))
     # TLS that trusts the fleet's CA but shows no certificate of its own
     no_cert = tmp_path / "no-cert.json5"
     no_cert.write_text(json.dumps({"transport": {"link": {"tls": {

@@ -30,9 +30,12 @@ from flotilla.launch.security.credentials import Credentials
 
 # one host: the launcher, the observer, the router, then the vessels 0..4 in the paper's order
 PORTS = list(range(20000, 20008))
+# link = "tcp": the argv as it was (a fleet file's default link, QUIC, changes only each
+# endpoint's scheme: tests/test_placement.py)
 TWO_HOSTS: dict[str, Any] = {
     "port": 17000,
     "lease_ms": 4000,
+    "link": "tcp",
     "hosts": {
         "alpha": {"address": "10.0.0.1", "vessels": [0, 1]},
         "bravo": {"address": "10.0.0.2", "vessels": [2, 3, 4]},

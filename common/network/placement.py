@@ -8,6 +8,7 @@ hosts::
     coordinator = "alpha"     # runs the launcher and the observer (default: the leader's host)
     zenoh = "peer"            # or "router": a router on the coordinator, vessels its clients
     lease_ms = 10000          # Zenoh's session lease on every link (optional)
+    link = "quic"             # or "tcp": what carries the fleet's traffic between processes
 
     [hosts.alpha]
     address = "10.0.0.1"      # what the other hosts dial to reach this one
@@ -35,8 +36,14 @@ from flotilla.common.network.access import LAUNCHER, OBSERVER, ROUTER, subject
 LAUNCHER_OFFSET, OBSERVER_OFFSET, ROUTER_OFFSET, VESSEL_OFFSET = 0, 1, 2, 10
 DEFAULT_PORT = 7447
 ZENOH_MODES = ("peer", "router")
+# quic: one QUIC connection per pair, the state streams in its unreliable datagrams, so that a
+# lost packet delays nothing after it, and control traffic in its reliable streams; tcp: TCP
+# (TLS in a secure fleet), where every later message waits for a lost one (docs/real-links.md)
+LINK_KINDS = ("quic", "tcp")
+DEFAULT_LINK = "quic"
+QUIC_METADATA = "?mixed_rel=1"  # best-effort samples in datagrams, reliable ones in streams
 MIN_LEASE_MS, MAX_LEASE_MS = 500, 3_600_000
-_KEYS = {"port", "coordinator", "zenoh", "lease_ms", "observer", "fleet", "hosts"}
+_KEYS = {"port", "coordinator", "zenoh", "lease_ms", "observer", "fleet", "hosts", "link"}
 _HOST_KEYS = {"address", "vessels"}
 
 
@@ -62,6 +69,7 @@ class Placement:
     lease_ms: int | None = None
     observer: bool = True
     fleet: str | None = None
+    link: str = "tcp"  # LINK_KINDS; a fleet file's default is DEFAULT_LINK, loopback's tcp
 
     def host_of(self, vessel: int) -> str:
         return next(h.name for h in self.hosts.values() if vessel in h.vessels)
@@ -77,9 +85,12 @@ class Placement:
         raise KeyError(who)
 
     def endpoint(self, who: str, tls: bool) -> str:
-        """The Zenoh endpoint process ``who`` listens on (``tls/`` in a secure fleet)."""
+        """The Zenoh endpoint process ``who`` listens on: ``quic/`` (always TLS), or ``tls/``
+        in a secure fleet and ``tcp/`` in an insecure one."""
         address = self.address(who)
         host = f"[{address}]" if ":" in address else address  # an IPv6 literal
+        if self.link == "quic":
+            return f"quic/{host}:{self.ports[who]}{QUIC_METADATA}"
         return f"{'tls' if tls else 'tcp'}/{host}:{self.ports[who]}"
 
     def subjects_on(self, host: str) -> list[str]:
@@ -175,9 +186,12 @@ def parse_placement(data: Mapping[str, Any], formation: Formation) -> Placement:
     fleet = data.get("fleet")
     if fleet is not None and not isinstance(fleet, str):
         raise PlacementError(f"fleet: expected a string, got {fleet!r}")
-    placement = Placement(hosts, coordinator, {}, zenoh, lease_ms, observer, fleet)
+    link = data.get("link", DEFAULT_LINK)
+    if link not in LINK_KINDS:
+        raise PlacementError(f"link: expected one of {', '.join(LINK_KINDS)}, got {link!r}")
+    placement = Placement(hosts, coordinator, {}, zenoh, lease_ms, observer, fleet, link)
     return Placement(
-        hosts, coordinator, file_ports(placement, port), zenoh, lease_ms, observer, fleet
+        hosts, coordinator, file_ports(placement, port), zenoh, lease_ms, observer, fleet, link
     )
 
 

@@ -161,6 +161,11 @@ def _placement_from_args(
         )
     if args.insecure and args.keys is not None:
         raise UsageError("--insecure runs without credentials: leave out --keys")
+    if args.insecure and placement.link == "quic":
+        raise UsageError(
+            f"--insecure: {args.hosts} says link = \"quic\", which is always TLS and needs "
+            "the fleet's credentials: set link = \"tcp\" there for an insecure fleet"
+        )
     if not args.insecure and args.keys is None:
         raise UsageError(
             f"--hosts: a fleet across hosts needs this host's credentials: make them once with "

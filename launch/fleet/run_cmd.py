@@ -237,7 +237,11 @@ def _run(
             config = config_file(credentials, access.ROUTER)
             router = state.spawn("router", None, router_argv(topo.router, config))
         # a client cannot wait for its router in the background: it is up before them
-        _wait_listening(state, topo.router, router)
+        # a quic/ router is probed with a session: this host's launcher's credentials, or on
+        # another host (which holds only its own processes' keys) one of its vessels'
+        if launch.coordinator or local:
+            prober = access.LAUNCHER if launch.coordinator else access.subject(min(local))
+            _wait_listening(state, topo.router, router, config_file(credentials, prober))
     # the launcher's own session: only the coordinator's launcher has one
     own = None
     if launch.coordinator:
@@ -292,10 +296,13 @@ def _run(
     return _write_results(launch, state.started, faults.log, partial=False)
 
 
-def _wait_listening(state: FleetState, endpoint: str, router: Child | None) -> None:
+def _wait_listening(
+    state: FleetState, endpoint: str, router: Child | None, probe_config: Path | None
+) -> None:
     """Wait for the router to accept connections: ours (``router``), or, on another host of
-    the fleet, the coordinator's, which may be started after this one (so wait longer)."""
-    host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
+    the fleet, the coordinator's, which may be started after this one (so wait longer). A
+    ``tcp/`` or ``tls/`` one by a TCP connect; a ``quic/`` one (UDP) by opening a client
+    session with ``probe_config``, the launcher's credentials."""
     timeout = ROUTER_LISTEN_TIMEOUT_S if router is not None else UP_TIMEOUT_S
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -303,12 +310,21 @@ def _wait_listening(state: FleetState, endpoint: str, router: Child | None) -> N
             raise UsageError(f"the router {router.describe_exit()}")
         if state.stop_signal is not None:
             return
-        try:
-            with socket.create_connection((host.strip("[]"), int(port)), timeout=0.2):
-                return
-        except OSError:
-            time.sleep(0.05)
+        if _listening(endpoint, probe_config):
+            return
+        time.sleep(0.05)
     raise UsageError(f"the router did not listen on {endpoint} within {timeout:.0f} s")
+
+
+def _listening(endpoint: str, probe_config: Path | None) -> bool:
+    if endpoint.startswith("quic/"):
+        return transport.answers(endpoint, probe_config)
+    host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=0.2):
+            return True
+    except OSError:
+        return False
 
 
 def _write_results(

@@ -140,8 +140,9 @@ def zenoh_config(directory: Path, cn: str, acl: dict[str, object]) -> dict[str, 
         "connect": {"endpoints": []},
         "transport": {
             "link": {
-                # a tcp/ endpoint (no authentication) is refused outright, not only unused
-                "protocols": ["tls"],
+                # a tcp/ or udp/ endpoint (no authentication) is refused outright, not only
+                # unused; quic/ is TLS 1.3 inside QUIC, with the same certificates
+                "protocols": ["tls", "quic"],
                 "tls": {
                     "root_ca_certificate": ca,
                     "listen_certificate": cert,
