@@ -14,6 +14,7 @@ partition. Prints one row per run; asserts nothing. Needs root (network namespac
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import tempfile
@@ -25,8 +26,8 @@ sys.path.insert(0, str(ROOT))
 from tests.fleet_lab import CASES, Outcome, host_name, run_case  # noqa: E402
 from tests.netlab import Lab, unavailable_reason  # noqa: E402
 
-COLUMNS = ("case", "settle_s", "final_mm", "converged", "link", "age_p50_ms", "age_p99_ms",
-           "age_max_ms", "recovered_s")
+COLUMNS = ("case", "transport", "settle_s", "final_mm", "converged", "link", "age_p50_ms",
+           "age_p99_ms", "age_max_ms", "recovered_s")
 
 
 def _cell(v: object) -> str:
@@ -42,6 +43,8 @@ def main() -> int:
     ap.add_argument("--case", action="append", choices=sorted(CASES), default=None,
                     help="a case of tests/fleet_lab.CASES (repeatable; default all)")
     ap.add_argument("--repeat", type=int, default=1, help="runs per case")
+    ap.add_argument("--link", choices=("quic", "tcp"), default=None,
+                    help="run every case on this link kind (default: each case's own)")
     ap.add_argument("--json", type=Path, default=None, help="also write every row here")
     a = ap.parse_args()
     reason = unavailable_reason()
@@ -57,7 +60,10 @@ def main() -> int:
             with Lab([host_name(v) for v in range(5)]) as lab, \
                     tempfile.TemporaryDirectory() as tmp:
                 try:
-                    o: Outcome = run_case(lab, Path(tmp), CASES[name])
+                    case = CASES[name]
+                    if a.link is not None:
+                        case = dataclasses.replace(case, link=a.link)
+                    o: Outcome = run_case(lab, Path(tmp), case)
                 except RuntimeError as exc:  # a run that failed is a row too
                     print(f"| {name} | failed: {str(exc).splitlines()[0]} |", flush=True)
                     continue

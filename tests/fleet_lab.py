@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from flotilla.common.network.placement import DEFAULT_LINK
 from flotilla.launch.inputs.toml_text import to_toml
 from tests.cli_helpers import ROOT, flotilla, variant
 from tests.conftest import scenario_data
@@ -41,6 +42,7 @@ class LabFleet:
     secure: bool = True
     lease_ms: int | None = None
     zenoh: str = "peer"
+    link: str | None = None  # the fleet file's link (None: its default)
     launchers: dict[str, subprocess.Popen[str]] = field(default_factory=dict)
     started_wall: float | None = None
 
@@ -57,6 +59,8 @@ class LabFleet:
             doc["lease_ms"] = self.lease_ms
         if self.zenoh != "peer":
             doc["zenoh"] = self.zenoh
+        if self.link is not None:
+            doc["link"] = self.link
         self.fleet_file = self.work / "fleet.toml"
         self.fleet_file.write_text(to_toml(doc))
         self.keys = self.work / "keys"
@@ -208,6 +212,7 @@ class Case:
     network: dict[str, Any] = field(default_factory=dict)  # the scenario's [network] changes
     controller: dict[str, Any] = field(default_factory=dict)  # ... and [controller] changes
     lease_ms: int | None = None
+    link: str | None = None  # the fleet file's link kind (None: its default)
     before: Callable[[Lab], None] | None = None
     during: Play | None = None
     watch: tuple[Link, ...] = ((1, 0),)
@@ -231,6 +236,7 @@ class Outcome:
         m, age = self.metrics, self.age()
         return {
             "case": self.case.name,
+            "transport": self.case.link or DEFAULT_LINK,
             "settle_s": m["settle_time_s"],
             "final_mm": round(m["final_error_m"] * 1000, 1),
             "converged": m["converged"],
@@ -249,7 +255,8 @@ def run_case(lab: Lab, work: Path, case: Case) -> Outcome:
     controller = scenario_data("paper")["controller"] | case.controller
     scenario = variant(work, "paper", duration=case.duration, network=network,
                        controller=controller)
-    fleet = LabFleet(lab, scenario, [0, 1, 2, 3, 4], work / "run", lease_ms=case.lease_ms)
+    fleet = LabFleet(lab, scenario, [0, 1, 2, 3, 4], work / "run", lease_ms=case.lease_ms,
+                     link=case.link)
     faults: list[Fault] = []
     if case.before is not None:
         before = {id(f) for f in lab.faults()}
@@ -322,16 +329,18 @@ def _loss_cases() -> list[Case]:
     out = []
     for percent, direction in ((10, "in"), (30, "in"), (10, "both"), (30, "both")):
         where = "into host 1" if direction == "in" else "both ways at host 1"
+        # 30 %: a fleet that settles late (15 s or so) is given time to show it
+        duration = 30.0 if percent == 30 else 20.0
+        name = f"loss {percent} % {where}"
+        out.append(Case(name, duration, during=_lossy(percent, direction)))
         for tuned in (False, True):
-            name = f"loss {percent} % {where}" + (", TCP tuned" if tuned else "")
-            # 30 %: a fleet that settles late (15 s or so) is given time to show it
-            out.append(Case(name, 30.0 if percent == 30 else 20.0,
+            out.append(Case(f"{name}, TCP" + (" tuned" if tuned else ""), duration, link="tcp",
                             before=tune_tcp_for_loss if tuned else None,
                             during=_lossy(percent, direction)))
     # what docs/real-links.md advises for a lossy link: TCP tuned, and the law told to expect old
     # messages (predict them forward; a neighbour is lost only after 1 s of silence)
     out.append(Case("loss 30 % into host 1, TCP tuned, compensation on, lost after 1 s", 30.0,
-                    network={"compensate": True, "lost_after_s": 1.0},
+                    network={"compensate": True, "lost_after_s": 1.0}, link="tcp",
                     before=tune_tcp_for_loss, during=_lossy(30, "in")))
     return out
 
@@ -365,31 +374,51 @@ def _delay_cases() -> list[Case]:
 
 
 SIDE_A, SIDE_B = [host_name(0), host_name(1)], [host_name(2), host_name(3), host_name(4)]
+
+
+def _cut_cases() -> list[Case]:
+    """Cuts and a partition, on each kind of link: the session lease, TCP's retransmission
+    timeouts and QUIC's probe timeouts decide how soon the data flows again. The rows tuned
+    for TCP are for TCP only."""
+    watch = ((1, 0), (2, 1))
+    out = []
+    for link in ("quic", "tcp"):
+        suffix = "" if link == DEFAULT_LINK else f", {link.upper()}"
+        out += [
+            Case(f"cut host 1 for 3 s{suffix}", 20.0, link=link,
+                 during=cut(host_name(1), 6.0, 3.0), watch=watch),
+            Case(f"cut host 1 for 15 s (lease 10 s){suffix}", 45.0, link=link,
+                 during=cut(host_name(1), 6.0, 15.0), watch=watch),
+            Case(f"cut host 1 for 5 s, lease 2 s{suffix}", 40.0, lease_ms=2000, link=link,
+                 during=cut(host_name(1), 6.0, 5.0), watch=watch),
+            # 30 s: 2, 3 and 4 hold without thrust through the partition and fall some 2.6 m
+            # behind, so the fleet settles again only at 16.9 s on a quiet machine; a 20 s run
+            # left too little time, and on a busy one it ended before the fleet had settled
+            Case(f"partition {{0,1}} | {{2,3,4}} for 3 s{suffix}", 30.0, link=link,
+                 during=partition(SIDE_A, SIDE_B, 6.0, 3.0), watch=((3, 0), (2, 1))),
+        ]
+    out += [
+        Case("cut host 1 for 15 s (lease 10 s), TCP, tcp_retries2 5", 45.0, link="tcp",
+             before=tune_tcp_for_cuts, during=cut(host_name(1), 6.0, 15.0), watch=watch),
+        Case("cut host 1 for 15 s (lease 10 s), TCP, tcp_retries2 5, headings wrapped", 45.0,
+             link="tcp", controller={"wrap_heading": True}, before=tune_tcp_for_cuts,
+             during=cut(host_name(1), 6.0, 15.0), watch=watch),
+        Case("cut host 1 for 15 s (lease 10 s), headings wrapped", 45.0,
+             controller={"wrap_heading": True}, during=cut(host_name(1), 6.0, 15.0),
+             watch=watch),
+    ]
+    return out
+
+
 CASES = {
     c.name: c
     for c in [
         Case("no fault", watch=((1, 0), (3, 0))),
+        Case("no fault, TCP", link="tcp", watch=((1, 0), (3, 0))),
         *_loss_cases(),
         *_delay_cases(),
-        Case("cut host 1 for 3 s", 20.0, during=cut(host_name(1), 6.0, 3.0),
-             watch=((1, 0), (2, 1))),
-        Case("cut host 1 for 15 s (lease 10 s)", 45.0, during=cut(host_name(1), 6.0, 15.0),
-             watch=((1, 0), (2, 1))),
-        Case("cut host 1 for 15 s (lease 10 s), tcp_retries2 5", 45.0,
-             before=tune_tcp_for_cuts, during=cut(host_name(1), 6.0, 15.0),
-             watch=((1, 0), (2, 1))),
-        Case("cut host 1 for 15 s (lease 10 s), tcp_retries2 5, headings wrapped", 45.0,
-             controller={"wrap_heading": True}, before=tune_tcp_for_cuts,
-             during=cut(host_name(1), 6.0, 15.0), watch=((1, 0), (2, 1))),
-        Case("cut host 1 for 5 s, lease 2 s", 40.0, lease_ms=2000,
-             during=cut(host_name(1), 6.0, 5.0), watch=((1, 0), (2, 1))),
-        Case("leader's host at 640 kbit/s", before=_thin(640)),
-        Case("leader's host at 320 kbit/s", before=_thin(320)),
-        Case("leader's host at 160 kbit/s", before=_thin(160)),
-        # 30 s: 2, 3 and 4 hold without thrust through the partition and fall some 2.6 m
-        # behind, so the fleet settles again only at 16.9 s on a quiet machine; a 20 s run
-        # left too little time, and on a busy one it ended before the fleet had settled
-        Case("partition {0,1} | {2,3,4} for 3 s", 30.0,
-             during=partition(SIDE_A, SIDE_B, 6.0, 3.0), watch=((3, 0), (2, 1))),
+        *_cut_cases(),
+        *(Case(f"leader's host at {kbit} kbit/s{suffix}", before=_thin(kbit), link=link)
+          for link, suffix in (("quic", ""), ("tcp", ", TCP")) for kbit in (640, 320, 160)),
     ]
 }

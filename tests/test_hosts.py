@@ -80,6 +80,21 @@ def test_packet_loss_on_a_host_s_link(lab: Lab, tmp_path: Path, name: str) -> No
     assert o.age()["p99_ms"] > o.age((3, 0))["p99_ms"], o.metrics["links"]
 
 
+def test_over_quic_no_state_waits_for_a_lost_packet(lab: Lab, tmp_path: Path) -> None:
+    """30 % of the packets lost both ways at vessel 1's host, on a fleet file's default link
+    (QUIC, the state streams in its datagrams): what is lost stays lost, and what arrives is
+    as fresh as on a clean link. Over TCP the same loss makes the same link's messages
+    seconds old (docs/real-links.md's table). 12 s of the benchmark's 30 s row: ages only."""
+    o = _case(lab, tmp_path, "loss 30 % both ways at host 1", duration=12.0)
+    assert o.case.link is None  # the default: QUIC
+    link = o.metrics["neighbours"]["1"]["links"]["1<-0"]
+    steps = o.metrics["steps"]
+    # about 30 % of the 11 s under loss never came; nothing held the rest back
+    assert 0.55 * steps < link["received"] < 0.92 * steps, link
+    assert o.age()["p50_ms"] < 20 and o.age()["p99_ms"] < 250, o.metrics["links"]
+    assert o.age((3, 0))["p99_ms"] < 20, o.metrics["links"]  # a clean link is untouched
+
+
 def test_a_fixed_delay_agrees_with_the_in_process_delay(lab: Lab, tmp_path: Path) -> None:
     """100 ms on the link 0 -> 1, held by the kernel (NFQUEUE) or in vessel 1's own inbox
     (`[[network.link]]`), with delay compensation: the law sees the same ages, and the fleet
@@ -103,7 +118,7 @@ def test_a_fixed_delay_agrees_with_the_in_process_delay(lab: Lab, tmp_path: Path
 def test_a_3_s_cut_within_the_lease_recovers(lab: Lab, tmp_path: Path) -> None:
     """Vessel 1's cable out for 3 s: Zenoh's sessions (lease 10 s) survive, TCP delivers what
     was queued, and 1 and its follower 2 are fresh again at once."""
-    o = _case(lab, tmp_path, "cut host 1 for 3 s")
+    o = _case(lab, tmp_path, "cut host 1 for 3 s, TCP")
     assert o.converged, o.row()
     assert o.recovered_s is not None and o.recovered_s < 2.0, o.row()
 
@@ -111,7 +126,7 @@ def test_a_3_s_cut_within_the_lease_recovers(lab: Lab, tmp_path: Path) -> None:
 def test_a_cut_longer_than_the_lease_reconnects(lab: Lab, tmp_path: Path) -> None:
     """With a 2 s lease, a 5 s cut closes the sessions on both sides; the followers' connectors
     dial again, and the fleet recovers once the link is back."""
-    o = _case(lab, tmp_path, "cut host 1 for 5 s, lease 2 s")
+    o = _case(lab, tmp_path, "cut host 1 for 5 s, lease 2 s, TCP")
     assert o.converged, o.row()
     # the sessions did close: what was queued during the cut never came (a surviving session
     # delivers it when the cable is back, some 5 s old, as the 3 s cut's does)
@@ -124,7 +139,7 @@ def test_a_thin_link_ages_the_messages(lab: Lab, tmp_path: Path) -> None:
     """The leader's host sends through a 160 kbit/s tbf, less than its state streams need: the
     queue fills and its links' messages age, while the other links' do not."""
     # ages only: 10 s of the benchmark's 20 s row are enough to see them
-    o = _case(lab, tmp_path, "leader's host at 160 kbit/s", duration=10.0)
+    o = _case(lab, tmp_path, "leader's host at 160 kbit/s, TCP", duration=10.0)
     assert o.age()["p50_ms"] > 20, o.metrics["links"]
     assert o.age((4, 2))["p50_ms"] < 20, o.metrics["links"]
 
@@ -132,6 +147,6 @@ def test_a_thin_link_ages_the_messages(lab: Lab, tmp_path: Path) -> None:
 def test_a_partition_heals(lab: Lab, tmp_path: Path) -> None:
     """{0, 1} and {2, 3, 4} cannot reach each other for 3 s: 2 loses 1 and 3 loses the leader;
     after the heal they are fresh again and the fleet converges."""
-    o = _case(lab, tmp_path, "partition {0,1} | {2,3,4} for 3 s")
+    o = _case(lab, tmp_path, "partition {0,1} | {2,3,4} for 3 s, TCP")
     assert o.converged, o.row()
     assert o.recovered_s is not None and o.recovered_s < 2.0, o.row()
