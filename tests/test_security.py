@@ -114,7 +114,7 @@ def test_secrets_are_readable_by_the_owner_only(tmp_path: Path, paper: Scenario)
         text = c.config.read_text()
         assert "PRIVATE KEY" not in text  # the config names the key file, never holds it
         doc = json.loads(text)
-        assert doc["transport"]["link"]["protocols"] == ["tls"]
+        assert doc["transport"]["link"]["protocols"] == ["tls", "quic"]  # no tcp/, no udp/
         assert doc["transport"]["link"]["tls"]["enable_mtls"] is True
     with pytest.raises(FileExistsError):  # never written over
         write_fleet(d, paper.formation, FLEET)
