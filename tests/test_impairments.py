@@ -8,7 +8,15 @@ import pytest
 
 from flotilla.common.formation.graph import Edge
 from flotilla.common.link.impairments import Burst, Jitter, LinkChannel, LinkImpairment
-from flotilla.common.link.neighbours import FRESH, LOST, STALE, LinkPolicy, NeighbourView, predict
+from flotilla.common.link.neighbours import (
+    FRESH,
+    LOST,
+    SMALL_TURN,
+    STALE,
+    LinkPolicy,
+    NeighbourView,
+    predict,
+)
 from flotilla.common.wire.messages import StateMessage
 
 
@@ -111,13 +119,52 @@ def test_lockstep_delays_count_in_whole_steps() -> None:
     assert view.links[1].newest is not None  # 43 ms -> 4 steps
 
 
-def test_prediction_is_exact_for_cubic_motion() -> None:
-    # x(t) = t + t^2 (qdd 2) + t^3 (jerk 6), from the message's state
+def test_prediction_is_exact_on_a_line_at_constant_acceleration() -> None:
+    # x(t) = t + t^2, no turn: the model's jerk is zero
     p = predict(msg(0, 0.0)._replace(qd=(1.0, 0.0, 0.0), qdd=(2.0, 0.0, 0.0),
                                      qddd=(6.0, 0.0, 0.0)), 0.3)
-    assert p.pose[0] == pytest.approx(0.3 + 0.09 + 0.027)
-    assert p.qd[0] == pytest.approx(1.0 + 2 * 0.3 + 3 * 0.09)
-    assert p.qdd[0] == pytest.approx(2.0 + 6 * 0.3)
+    assert p.pose[0] == pytest.approx(0.3 + 0.09)
+    assert p.qd[0] == pytest.approx(1.0 + 2 * 0.3)
+    assert p.qdd[0] == pytest.approx(2.0)
+    assert p.qddd == (0.0, 0.0, 0.0)  # the published jerk (noise, as a vessel sends it) unused
+    assert p.t == pytest.approx(0.3)
+
+
+@pytest.mark.parametrize("h", [0.01, 0.1, 0.5, 2.0])
+@pytest.mark.parametrize("rate", [1.25, -0.4, 1e-5])
+def test_prediction_is_exact_on_a_circle(h: float, rate: float) -> None:
+    """A vessel on a circle of radius r about (cx, cy) at turn rate w, heading along it:
+    p(t) = c + r (sin(w t + phi), -cos(w t + phi)), computed here from the circle, not from the
+    model; the series branch (|w h| < 1e-3) included."""
+    r, cx, cy, phi = 0.7, 0.2, 1.0, 0.3
+    speed = r * rate
+
+    def at(t: float) -> tuple[tuple[float, ...], ...]:
+        a = rate * t + phi
+        pose = (cx + r * math.sin(a), cy - r * math.cos(a), a)
+        vel = (speed * math.cos(a), speed * math.sin(a), rate)
+        acc = (-speed * rate * math.sin(a), speed * rate * math.cos(a), 0.0)
+        jerk = (-speed * rate**2 * math.cos(a), -speed * rate**2 * math.sin(a), 0.0)
+        return pose, vel, acc, jerk
+
+    pose, vel, acc, _ = at(0.0)
+    p = predict(msg(0, 0.0)._replace(pose=pose, qd=vel, qdd=acc), h)
+    want = at(h)
+    for got, exact in zip((p.pose, p.qd, p.qdd, p.qddd), want, strict=True):
+        assert got == pytest.approx(exact, abs=1e-12)
+
+
+def test_the_turn_s_series_meets_its_closed_form() -> None:
+    """Either side of |w h| = SMALL_TURN the two ways of taking the turn's integrals agree, to
+    what the closed form's cancellation leaves there (about 1e-11 m at h = 0.5 s)."""
+    h = 0.5
+    base = msg(0, 0.0)._replace(qd=(0.8, 0.1, 0.0), qdd=(0.3, -0.2, 0.05))
+    w = SMALL_TURN / h
+    below = predict(base._replace(qd=(0.8, 0.1, w * (1 - 1e-9))), h)
+    above = predict(base._replace(qd=(0.8, 0.1, w * (1 + 1e-9))), h)
+    for a, b in zip((below.pose, below.qd, below.qdd, below.qddd),
+                    (above.pose, above.qd, above.qdd, above.qddd), strict=True):
+        assert a == pytest.approx(b, abs=1e-10)
 
 
 def test_counters_of_a_lossy_duplicating_link() -> None:

@@ -58,6 +58,20 @@ def test_compensation_removes_most_of_a_100ms_delay(paper: Scenario) -> None:
     assert with_.converged and with_.final_error_m < 0.02
 
 
+@pytest.mark.parametrize("loss", [0.0, 0.3])
+@pytest.mark.parametrize("delay_ms", [100.0, 200.0, 500.0])
+def test_prediction_never_hurts_the_paper_s_fleet(
+    paper: Scenario, delay_ms: float, loss: float
+) -> None:
+    """Each delay with and without 30 % loss (issue 21's table): compensated, the fleet
+    converges to under 2 cm, and never ends further off than without compensation (the cubic
+    Taylor expansion it replaced diverged at 500 ms, and at 100 ms with 30 % loss)."""
+    without = metrics(with_network(paper, delay_ms=delay_ms, loss=loss, seed=0))
+    with_ = metrics(with_network(paper, delay_ms=delay_ms, loss=loss, compensate=True, seed=0))
+    assert with_.converged and with_.final_error_m < 0.02, with_
+    assert with_.final_error_m <= without.final_error_m
+
+
 @pytest.mark.parametrize(
     ("label", "network"),
     [
@@ -85,6 +99,9 @@ def test_impaired_links_still_converge_and_repeat(label: str, network: dict) -> 
 
 def test_a_cut_off_vessel_is_held_then_rejoins() -> None:
     data = copy.deepcopy(scenario_data("paper"))
+    # 40 s: the fleet settles again some 5 s after the cut ends, and the last edges to close
+    # up (1 <- 0, 4 <- 2) are still within 2 cm of their slots at 30 s
+    data["duration"] = 40.0
     data["fault"] = [{"vessel": 1, "kind": "cut", "at_s": 15.0, "duration_s": 3.0}]
     sc = parse_scenario(data)
     rows = simulate(sc)

@@ -18,6 +18,7 @@ A lost neighbour whose messages come back is fresh again at once.
 from __future__ import annotations
 
 import heapq
+import math
 from collections.abc import Mapping, Set
 from dataclasses import dataclass, field
 
@@ -42,25 +43,53 @@ def predict(m: StateMessage, h: float) -> StateMessage:
     """The neighbour h seconds after its message: as of its message's t + h."""
     if h == 0.0:
         return m
-    q, qd, qdd = predicted_motion(m.pose, m.qd, m.qdd, m.qddd, h)
-    return m._replace(t=m.t + h, pose=q, qd=qd, qdd=qdd)
+    q, qd, qdd, qddd = predicted_motion(m.pose, m.qd, m.qdd, h)
+    return m._replace(t=m.t + h, pose=q, qd=qd, qdd=qdd, qddd=qddd)
+
+
+SMALL_TURN = 1e-3  # |w h| below which the turn's integrals are taken by their series
 
 
 @kernel
-def predicted_motion(
-    q: Vec3, qd: Vec3, qdd: Vec3, qddd: Vec3, h: float
-) -> tuple[Vec3, Vec3, Vec3]:
-    """q, q' and q'' h seconds on, by the cubic Taylor expansion of q that the message's rates
-    give (its jerk held)."""
-    h2, h3 = h * h / 2.0, h * h * h / 6.0
+def predicted_motion(q: Vec3, qd: Vec3, qdd: Vec3, h: float) -> tuple[Vec3, Vec3, Vec3, Vec3]:
+    """q, q', q'' and q''' h seconds on, moving as a vessel does in a turn: its velocity
+    turns at its yaw rate w = q'_3 (in a steady turn the course turns with the heading), and
+    what the turn does not explain of its acceleration, a_r = q''_{1,2} - w J q'_{1,2} (J the
+    quarter turn), is held in the frame that turns with it: a constant-turn-rate and
+    constant-acceleration model (CTRA). In complex form, v(t) = e^{i w t} (v0 + a_r t):
+
+        p(h) = p0 + I0 v0 + I1 a_r,    I0 = int_0^h e^{i w t} dt,  I1 = int_0^h t e^{i w t} dt
+        v(h) = e^{i w h} u,            u = v0 + a_r h
+        a(h) = e^{i w h} (i w u + a_r)
+        j(h) = e^{i w h} (-w^2 u + 2 i w a_r)
+
+    Exact on a circle at constant speed (a_r = 0) and on a line at constant acceleration
+    (w = 0). The heading moves by its rate and its yaw acceleration, held. The message's own
+    jerk is not used: it is a difference of an acceleration that carries the vessel's control
+    from step to step, and extrapolated over h it multiplies that noise by h (docs/faults.md,
+    "Delay compensation"); the jerk returned is the model's."""
+    vx, vy, w = qd
+    ax, ay, dw = qdd
+    rx, ry = ax + w * vy, ay - w * vx  # a_r = a - w J v0
+    wh = w * h
+    c, sn = math.cos(wh), math.sin(wh)
+    if abs(wh) < SMALL_TURN:
+        w2, h2, h3 = w * w, h * h, h * h * h
+        i0r, i0i = h - w2 * h3 / 6.0, w * h2 / 2.0 - w2 * w * h2 * h2 / 24.0
+        i1r, i1i = h2 / 2.0 - w2 * h2 * h2 / 8.0, w * h3 / 3.0 - w2 * w * h3 * h2 / 30.0
+    else:
+        i0r, i0i = sn / w, (1.0 - c) / w
+        i1r, i1i = h * sn / w + (c - 1.0) / (w * w), -h * c / w + sn / (w * w)
+    px = q[0] + i0r * vx - i0i * vy + i1r * rx - i1i * ry
+    py = q[1] + i0r * vy + i0i * vx + i1r * ry + i1i * rx
+    ux, uy = vx + rx * h, vy + ry * h
+    bx, by = -w * uy + rx, w * ux + ry  # i w u + a_r
+    jx, jy = -w * w * ux - 2.0 * w * ry, -w * w * uy + 2.0 * w * rx  # -w^2 u + 2 i w a_r
     return (
-        (q[0] + h * qd[0] + h2 * qdd[0] + h3 * qddd[0],
-         q[1] + h * qd[1] + h2 * qdd[1] + h3 * qddd[1],
-         q[2] + h * qd[2] + h2 * qdd[2] + h3 * qddd[2]),
-        (qd[0] + h * qdd[0] + h2 * qddd[0],
-         qd[1] + h * qdd[1] + h2 * qddd[1],
-         qd[2] + h * qdd[2] + h2 * qddd[2]),
-        (qdd[0] + h * qddd[0], qdd[1] + h * qddd[1], qdd[2] + h * qddd[2]),
+        (px, py, q[2] + h * w + 0.5 * h * h * dw),
+        (c * ux - sn * uy, sn * ux + c * uy, w + h * dw),
+        (c * bx - sn * by, sn * bx + c * by, dw),
+        (c * jx - sn * jy, sn * jx + c * jy, 0.0),
     )
 
 
