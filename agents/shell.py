@@ -235,7 +235,7 @@ class Shell:
                 said = now
             if self.start_sub is None:
                 return time.time()  # lockstep, started by hand: no one to wait for
-            if self.o.exit_with_parent is None and time.monotonic() > deadline:
+            if self.o.exit_with_parent is None and now > deadline:
                 raise Stopped(f"no start time received in {START_WAIT_S:.0f} s")
             for payload in transport.take_payloads(self.start_sub):
                 try:

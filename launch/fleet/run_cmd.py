@@ -302,7 +302,7 @@ def _wait_listening(
     """Wait for the router to accept connections: ours (``router``), or, on another host of
     the fleet, the coordinator's, which may be started after this one (so wait longer). A
     ``tcp/`` or ``tls/`` one by a TCP connect; a ``quic/`` one (UDP) by opening a client
-    session with ``probe_config``, the launcher's credentials."""
+    session with ``probe_config``, the credentials of a process of this host."""
     timeout = ROUTER_LISTEN_TIMEOUT_S if router is not None else UP_TIMEOUT_S
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
