@@ -12,8 +12,16 @@
   Only a process that was stopped (SIGSTOP, told apart by the SIGCONT that wakes it) for longer
   than the lost threshold, or killed and restarted, is carried over as drifting with no thrust
   (law `down`).
-- State streams use congestion control DROP; telemetry goes out in batches every
-  TELEMETRY_EVERY steps.
+- The clock: the start time and the schedule are on the coordinating launcher's clock. Each
+  vessel measures its own against it (agents.clock_sync: NTP exchanges with the launcher) and
+  steps, stamps and ages messages on the fleet's time, its own clock plus the correction
+  (common.network.clock); a SIGCONT's time is on its own clock.
+- State streams use congestion control DROP, in the compact layout (common.wire.compact);
+  telemetry (the full messages) goes out in batches every TELEMETRY_EVERY steps.
+- The send rate (common.link.send_rate): a vessel sends its state on the steps its rate picks
+  (every step while its links carry it), and every REPORT_EVERY_S tells each in-neighbour what
+  it heard of its stream; what its out-neighbours tell it sets its rate. Every step is logged,
+  sent or not.
 - Presence (agents.presence), where the vessels sense each other: each follower publishes it
   at its sensing instants, best effort, and senses what arrives as it arrives, at its
   step (the sensor's latency and the contacts' ages are the follower's: Follower.sensed);
@@ -26,16 +34,25 @@ import sys
 import time
 
 from flotilla.agents import transport
-from flotilla.agents.shell import PROGRESS_EVERY, Shell
+from flotilla.agents.clock_sync import FleetClock
+from flotilla.agents.shell import PROGRESS_EVERY_S, Shell
 from flotilla.agents.vessel_log import read_log
 from flotilla.common.link.neighbours import LOST
 from flotilla.common.link.plausibility import AHEAD_STEPS, clock_problem
+from flotilla.common.link.send_rate import (
+    REPORT_EVERY_S,
+    Hearing,
+    SendRate,
+    decode_report,
+    encode_report,
+    rate_bounds,
+)
 from flotilla.common.wire import keys
+from flotilla.common.wire.compact import decode_compact, encode_compact
 from flotilla.common.wire.messages import (
     MessageError,
     RuntimeInfo,
     StateMessage,
-    decode_batch,
     encode_batch,
 )
 
@@ -49,6 +66,7 @@ INBOX_PER_NEIGHBOUR = 64  # newest messages kept per in-neighbour between two st
 RATE_PER_STEP = 2
 RATE_BURST = 8
 PRESENCE_RING = 4  # newest presences kept per vessel between two steps (one per instant)
+REPORT_RING = 4  # newest link reports kept per out-neighbour between two report periods
 
 
 class Realtime:
@@ -71,11 +89,27 @@ class Realtime:
         self.sensed_step: dict[int, int] = {}  # per vessel, the instant last sensed
         shell.subs += [*self.inputs.values(), self.liveliness, *self.presences.values()]
         self.tokens = {j: float(RATE_BURST) for j in shell.s.in_neighbours}
+        self.hearings = {j: Hearing() for j in shell.s.in_neighbours}
+        self.report_pubs = {
+            j: transport.declare_state_publisher(s, keys.hears_key(o.fleet, o.vessel, j))
+            for j in shell.s.in_neighbours
+        }
+        self.reports = {
+            r: transport.subscribe_latest(s, keys.hears_key(o.fleet, r, o.vessel), REPORT_RING)
+            for r in o.out_neighbours
+        }
+        shell.subs += list(self.reports.values())
+        self.rate = SendRate(o.dt, o.out_neighbours,
+                             *rate_bounds(o.dt, o.lost_after_s, o.max_kbit_s))
+        self.report_every = max(1, round(REPORT_EVERY_S / o.dt))
+        self.progress_every = max(1, round(PROGRESS_EVERY_S / o.dt))
         self.alive: set[int] = set()
         self.statuses: dict[int, str] = {}
         self.telemetry: list[bytes] = []
         self.last: StateMessage | None = None
         self.start = 0.0  # the run's start on the wall clock, once known
+        self.clock = FleetClock(s, o.fleet, o.vessel)  # the fleet's time (the launcher's clock)
+        shell.clock_stats = self.clock.stats
 
     # -- receiving -------------------------------------------------------------------------
 
@@ -90,26 +124,50 @@ class Realtime:
                 sh.reject(j, "rate", len(payloads) - allowed)
                 payloads = payloads[len(payloads) - allowed:] if allowed else []
             self.tokens[j] = tokens - len(payloads)
+            dt = sh.o.dt
             for payload in payloads:
                 try:
-                    batch = decode_batch(payload)
+                    m, period, seq = decode_compact(payload, dt)
                 except MessageError as exc:
                     sh.dropped("state", exc, j)
                     continue
-                if any(m.vessel != j for m in batch):
+                if m.vessel != j:
                     sh.dropped("state", MessageError(
                         f"a message of another vessel on vessel {j}'s key"), j, "wrong_vessel")
                     continue
-                sh.received_from[j] = sh.received_from.get(j, 0) + len(batch)
-                for m in batch:
-                    if clock_problem(m, self.start, sh.o.dt, wall) is not None:
-                        sh.bad += 1
-                        sh.reject(j, "clock")
-                        continue
-                    sh.receive(j, m, now)
+                sh.received_from[j] = sh.received_from.get(j, 0) + 1
+                if clock_problem(m, self.start, dt, wall) is not None:
+                    sh.bad += 1
+                    sh.reject(j, "clock")
+                    continue
+                if sh.receive(j, m, now, (period - 1) * dt) is None:
+                    # only what the view took says what the link carries: a forged message
+                    # must not move the sender's rate (its quickest delay, its sequence)
+                    self.hearings[j].heard(seq, m.sent_wall, wall, len(payload))
+                    sh.heard[j].add(m.step)
+                    sh.heard_bytes[j] = sh.heard_bytes.get(j, 0) + len(payload)
         self._take_presences(step)
         if step % LIVELINESS_EVERY == 0:
             self._take_liveliness()
+        if step % self.report_every == 0:
+            self._exchange_reports(now, wall)
+
+    def _exchange_reports(self, now: float, wall: float) -> None:
+        """Tell each in-neighbour what this vessel heard of it; hear what the out-neighbours
+        heard of this one, and set the send rate from it (common.link.send_rate)."""
+        for j, hearing in self.hearings.items():
+            report = hearing.report(wall)
+            if report is not None:
+                self.report_pubs[j].put(encode_report(report))
+        for r, sub in self.reports.items():
+            for payload in transport.take_payloads(sub):
+                try:
+                    self.rate.hear(r, decode_report(payload), wall)
+                except ValueError as exc:
+                    self.sh.dropped("link report", MessageError(str(exc)))
+        rates = self.sh.rates
+        if round(self.rate.update(wall), 2) != (rates[-1][1] if rates else None):
+            rates.append((round(now, 3), round(self.rate.rate, 2)))
 
     def _take_presences(self, step: int) -> None:
         """Sense every presence that arrived since the last step and is newer than the last
@@ -126,7 +184,14 @@ class Realtime:
     # -- recording -------------------------------------------------------------------------
 
     def _publish(self, msg: StateMessage) -> None:
-        self.sh.state_pub.put(encode_batch([self._record(msg)]))
+        """Log the step's message; send it if the rate says so."""
+        self._record(msg)
+        if self.rate.due():
+            sh = self.sh
+            payload = encode_compact(msg, self.rate.period, len(sh.sent))
+            sh.state_pub.put(payload)
+            sh.sent.add(msg.step)
+            sh.sent_bytes += len(payload)
 
     def _record(self, msg: StateMessage) -> bytes:
         """Log a step's message and queue it for the observers."""
@@ -165,7 +230,7 @@ class Realtime:
         if not mine:
             return 0
         self.last = mine[-1]
-        now_step = int((time.time() - start - o.phase) / o.dt) + 1
+        now_step = int((self.clock.now() - start - o.phase) / o.dt) + 1
         print(f"vessel {o.vessel}: resuming from step {self.last.step} at step {now_step}",
               file=sys.stderr)
         return self._carry(now_step, down=True)
@@ -196,6 +261,11 @@ class Realtime:
                 out.append((j, age))
         return tuple(out)
 
+    def _ready(self) -> bool:
+        """Whether the vessel may say it is ready: its in-neighbours' links are up and it knows
+        the coordinator's clock (or has waited for it long enough: agents.clock_sync)."""
+        return self._neighbours_up() and self.clock.ready()
+
     def _neighbours_up(self) -> bool:
         """Whether every in-neighbour's liveliness token has reached this vessel: their link
         (direct in peer mode, through the router in router mode) is up."""
@@ -209,16 +279,19 @@ class Realtime:
 
     def run(self) -> None:
         sh, o = self.sh, self.sh.o
-        start = self.start = sh.wait_start(ready=self._neighbours_up)
+        start = self.start = sh.wait_start(ready=self._ready)
         base = start + o.phase
         k = self._resume(start) if o.resume else 0
-        previous = time.time()  # when the previous step began: a SIGCONT since, a stop since
+        # when the previous step began, on this host's clock (Stop.continued_at's): a SIGCONT
+        # since, a stop since
+        previous = time.time()
         while k <= o.steps:
             due = base + k * o.dt
-            pause = due - time.time()
+            pause = due - self.clock.now()
             if pause > 0:
                 time.sleep(pause)
-            wall = time.time()
+            own = time.time()
+            wall = self.clock.fleet(own)  # the step's instant on the fleet's time
             behind = int((wall - base) / o.dt) - k
             if behind > 0 and self.last is not None:
                 # whole periods late: the steps missed are history, the step due now is not
@@ -230,20 +303,22 @@ class Realtime:
                 if k > o.steps:
                     break
                 due = base + k * o.dt
-            previous = wall
+            previous = own
+            self.clock.stepping = True
             now = k * o.dt
             self._take(k, now, wall)
             if sh.presence is not None:
                 sh.presence.before_step(k)
             msg = sh.s.step(k, now, wall, self.alive)
             self._note_statuses(now)
-            msg = StateMessage(*msg[:10], RuntimeInfo(sh.deadline_misses, self._ages(wall)))
+            msg = StateMessage(*msg[:10], RuntimeInfo(sh.deadline_misses, self._ages(wall),
+                                                      self.rate.rate))
             self._publish(msg)
-            if k % PROGRESS_EVERY == 0 or k == o.steps:
+            if k % self.progress_every == 0 or k == o.steps:
                 sh.report(k)
             if k < o.steps:
                 sh.s.advance(msg)
-            overrun = time.time() - (due + o.dt)
+            overrun = self.clock.now() - (due + o.dt)
             if overrun > 0:
                 sh.deadline_misses += 1
                 sh.worst_overrun = max(sh.worst_overrun, overrun)

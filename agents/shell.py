@@ -27,6 +27,7 @@ from flotilla.agents.usage import peak_rss_mb, thread_cpu
 from flotilla.agents.vessel_log import FLUSH_EVERY, VesselLog, write_stats
 from flotilla.common.link.plausibility import start_problem
 from flotilla.common.results.stats import Histogram
+from flotilla.common.results.steps import StepSet
 from flotilla.common.wire import keys
 from flotilla.common.wire.messages import (
     MessageError,
@@ -39,7 +40,10 @@ from flotilla.common.wire.messages import (
 
 Clock = Literal["lockstep", "realtime"]
 
-PROGRESS_EVERY = 25  # steps between progress reports
+# realtime: between two progress reports. Each one costs its link a datagram and the ACK it
+# asks for: on a 64 kbit/s radio, four a second to the launcher from every vessel were a tenth
+# of the coordinator's link
+PROGRESS_EVERY_S = 1.0
 READY_REPEAT_S = 0.25  # between two "ready" reports before the start
 STALL_REPORT_S = 5.0  # report a wait this long on stderr (and again every as long)
 STOP_GRACE_S = 3.0  # after a stop request, how long before the process exits regardless
@@ -62,9 +66,9 @@ class Stepper(Protocol):
     @property
     def in_neighbours(self) -> tuple[int, ...]: ...
 
-    def receive(self, msg: StateMessage, now: float) -> str | None:
-        """An in-neighbour's message reached the vessel at `now`; why it was rejected, or
-        None."""
+    def receive(self, msg: StateMessage, now: float, gap_s: float = 0.0) -> str | None:
+        """An in-neighbour's message reached the vessel at `now` (its sender waits `gap_s`
+        longer than a step between two); why it was rejected, or None."""
         ...
 
     def step(self, step: int, now: float, wall: float = 0.0,
@@ -106,6 +110,10 @@ class ProcessOptions:
     # scenario's safety filter is off); and the fleet's vessels, in the formation's order
     sensing_period: int = 0
     vessels: tuple[int, ...] = ()
+    # realtime: the send rate's bounds (common.link.send_rate): the receivers' lost threshold,
+    # and the link budget
+    lost_after_s: float = 0.5
+    max_kbit_s: float | None = None
 
 
 class Stopped(Exception):
@@ -200,6 +208,13 @@ class Shell:
         self.rejected: dict[int, dict[str, int]] = {j: {} for j in stepper.in_neighbours}
         self.fault_said = False
         self.received_from: dict[int, int] = {}
+        # realtime, each in-neighbour's steps that arrived and their bytes; the steps this
+        # vessel sent, their bytes, and its send rate (t, Hz) at every change (agents.realtime)
+        self.heard = {j: StepSet() for j in stepper.in_neighbours}
+        self.heard_bytes: dict[int, int] = {}
+        self.sent = StepSet()
+        self.sent_bytes = 0
+        self.rates: list[tuple[float, float]] = []
         self.ages = {j: Histogram() for j in stepper.in_neighbours}
         self.deadline_misses = 0
         self.late_steps = 0
@@ -211,6 +226,8 @@ class Shell:
         self.peers: set[str] = set()  # every Zenoh peer linked at some progress report
         self.events: list[dict[str, object]] = []  # neighbour status changes, for the record
         self.reports = 0
+        # realtime: what the vessel knows of the coordinator's clock (agents.clock_sync)
+        self.clock_stats: Callable[[], dict[str, Any]] | None = None
         waits = opts.start_at is None if opts.clock == "realtime" else opts.await_start
         self.start_sub = (
             transport.subscribe_latest(session, keys.start_key(opts.fleet), 1) if waits else None
@@ -262,15 +279,17 @@ class Shell:
         counts = self.rejected.setdefault(link, {})
         counts[reason] = counts.get(reason, 0) + n
 
-    def receive(self, link: int, m: StateMessage, now: float) -> None:
+    def receive(self, link: int, m: StateMessage, now: float, gap_s: float = 0.0) -> str | None:
         """Hand an in-neighbour's message to the stepper; a message the view rejects as
-        implausible is a bad message too (the view counts it on its link, by reason)."""
-        reason = self.s.receive(m, now)
+        implausible is a bad message too (the view counts it on its link, by reason). Why it
+        was rejected, or None."""
+        reason = self.s.receive(m, now, gap_s)
         if reason is not None:
             self.bad += 1
             if self.bad <= 3:
                 print(f"vessel {self.o.vessel}: dropped an implausible state message of vessel "
                       f"{link} ({reason}): step {m.step}, pose {m.pose}", file=sys.stderr)
+        return reason
 
     def record(self, msg: StateMessage) -> bytes:
         """Encode a step's message and append it to the vessel's own log."""
@@ -320,8 +339,11 @@ class Shell:
             "max_rss_mb": round(peak_rss_mb(), 1),
             "thread_cpu_s": thread_cpu(),
             "received_from": {str(v): n for v, n in sorted(self.received_from.items())},
+            "sent": {"steps": self.sent.ranges(), "bytes": self.sent_bytes,
+                     "rates": self.rates},
             "zenoh_peers": len(self.peers),
             "link_age": {f"{self.o.vessel}<-{j}": h.summary_ms() for j, h in self.ages.items()},
+            "clock_sync": None if self.clock_stats is None else self.clock_stats(),
         }
 
     def _links(self, view: Any) -> dict[str, dict[str, Any]]:
@@ -333,6 +355,8 @@ class Shell:
             for reason, n in self.rejected.get(j, {}).items():
                 rejected[reason] = rejected.get(reason, 0) + n
             c["rejected"] = rejected
+            c["heard_steps"] = self.heard[j].ranges()
+            c["heard_bytes"] = self.heard_bytes.get(j, 0)
             out[f"{self.o.vessel}<-{j}"] = c
         return out
 

@@ -84,6 +84,9 @@ class ZenohOptions:
     connect: tuple[str, ...] = ()
     config_file: Path | None = None
     lease_ms: int | None = None  # Zenoh's default (10 s) when None
+    # (key, Hz): at most Hz puts a second on the key from any one link, the rest dropped by
+    # Zenoh as they arrive (ingress_limits); () for none
+    ingress: tuple[tuple[str, float], ...] = ()
 
 
 def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
@@ -211,7 +214,24 @@ def build_config(opts: ZenohOptions) -> zenoh.Config:
     # a lossy link close a session: over QUIC's datagrams, at 30 % loss, four in a row are all
     # lost with a chance of 0.8 % per lease
     _insert(config, "transport/link/tx/keep_alive", KEEP_ALIVES)
+    if opts.ingress:
+        _insert(config, "downsampling", ingress_limits(opts.ingress))
     return config
+
+
+def ingress_limits(limits: tuple[tuple[str, float], ...]) -> list[dict[str, Any]]:
+    """Zenoh's ``downsampling`` section that caps the puts on each key at its Hz, per link, on
+    arrival: what a flood on the key costs the receiver is then Zenoh's decoding of it, not its
+    routing and delivery (benchmarks/bench_flood.py). Zenoh passes a put only once 1/Hz has gone
+    by since the last one it passed on that link and key: of samples that arrive together (a
+    batch after a stall) it keeps the *oldest*, so a cap meant for a flood must stay well above
+    the stream's own rate."""
+    return [{
+        "id": "ingress-limits",
+        "flows": ["ingress"],
+        "messages": ["put"],
+        "rules": [{"key_expr": key, "freq": float(hz)} for key, hz in limits],
+    }]
 
 
 def _open_error(error: zenoh.ZError, opts: ZenohOptions) -> TransportError:
@@ -414,10 +434,15 @@ def subscribe_latest(
     return session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity))
 
 
-def take_payloads(subscriber: Polled) -> list[bytes]:
-    """Every PUT payload a polled subscription holds, oldest first."""
+def take_payloads(subscriber: Polled, limit: int | None = None) -> list[bytes]:
+    """Every PUT payload a polled subscription holds, oldest first; at most ``limit`` samples
+    taken (None: until it is empty). A ring that a flood refills while it is read empties only
+    when the reader outruns Zenoh's receiving thread: ``limit`` bounds the reading, and a ring
+    of ``limit`` samples (subscribe_latest) makes the ones taken the newest."""
     out = []
-    while (sample := subscriber.try_recv()) is not None:
+    n = 0
+    while (limit is None or n < limit) and (sample := subscriber.try_recv()) is not None:
+        n += 1
         if sample.kind == zenoh.SampleKind.PUT:
             out.append(sample.payload.to_bytes())
     return out

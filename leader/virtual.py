@@ -21,7 +21,7 @@ class VirtualLeader:
     def from_scenario(cls, scenario: Scenario) -> VirtualLeader:
         return cls(LeaderStepper(scenario), scenario.leader.theta0)
 
-    def receive(self, msg: StateMessage, now: float) -> None:
+    def receive(self, msg: StateMessage, now: float, gap_s: float = 0.0) -> None:
         raise AssertionError("the leader listens to no one")
 
     def step(self, step: int, now: float, wall: float = 0.0,

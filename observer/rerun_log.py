@@ -22,6 +22,14 @@ Entities (2D, metres, the inertial frame):
     links/<i>_from_<j>/age_ms      realtime: age of the neighbour message a follower used
     vessels/<id>/deadline_misses   realtime: deadline misses so far, every MISSES_EVERY steps
                                    and at each step it changed
+    vessels/<id>/send_hz           realtime: the rate the vessel sends its state at (Hz,
+                                   common.link.send_rate), every MISSES_EVERY steps and at
+                                   each step it changed
+    links/<i>_from_<j>/kbit_s      realtime: what the sender j puts on that link (kbit/s on the
+                                   air), at j's send_hz rows: send_hz x 8/1000 x
+                                   common.link.send_rate.on_air_bytes(), an estimate from the
+                                   compact message's size plus a per-datagram overhead (IP, UDP,
+                                   QUIC, Zenoh), not a measurement
     proximity/min_distance  the distance of the fleet's closest pair of hulls (m; the virtual
                             leader is none), every step at which
                             every vessel is known (common.results.proximity.fleet_minimum)
@@ -71,6 +79,7 @@ from rerun.chunk import Chunk
 
 from flotilla.agents import atomic_file
 from flotilla.common.formation.graph import LEADER
+from flotilla.common.link.send_rate import on_air_bytes
 from flotilla.common.results.interventions import CONTACT, IDENTS, STATUS
 from flotilla.common.results.metrics import edge_errors
 from flotilla.common.results.palette import vessel_colour
@@ -89,7 +98,9 @@ CURRENT_ARROW_S = 10.0  # the current's arrow: how far it carries the water in t
 WIND_ARROW_S = 0.5  # the wind's arrow: how far the air moves in this time
 TRAIL_EVERY = 10  # steps between trail points
 SHAPE_EVERY = 10  # steps between formation polygon / graph rows
-MISSES_EVERY = 10  # steps between deadline-miss rows (besides the steps it changes)
+MISSES_EVERY = 10  # steps between deadline-miss (and send-rate) rows, besides the steps it changes
+# a link's kbit/s on the air per message a second: the compact message and a datagram's headers
+KBIT_S_PER_HZ = on_air_bytes() * 8 / 1000
 KEEP_STEPS = 256  # steps an incomplete step is kept waiting for the ends of its edges
 # simulated seconds per chunk in the file: some 12 entities a vessel at 100 steps a second make
 # a chunk per 40 messages at 5 s, 2 us of each message's CPU; at 20 s, 0.5 us, for some 0.6 MB
@@ -154,17 +165,26 @@ def _up_to_cursor(timeline: str) -> rrb.VisibleTimeRange:
 
 
 def blueprint(scenario: Scenario) -> rrb.Blueprint:
-    """The map large on the left, the error plots and per-vessel series beside it."""
+    """The map large on the left, the error plots and per-vessel series beside it; beside the
+    vessels' tabs the links' (realtime): their ages, what they carry, the send rates."""
     whole_run = rrb.VisibleTimeRange(
         "sim_time", start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.infinite()
     )
 
-    def series(origin: str, name: str) -> rrb.TimeSeriesView:
-        return rrb.TimeSeriesView(origin=origin, name=name, time_ranges=whole_run)
+    def series(origin: str, name: str, contents: Sequence[str] = ("$origin/**",)
+               ) -> rrb.TimeSeriesView:
+        return rrb.TimeSeriesView(origin=origin, name=name, contents=list(contents),
+                                  time_ranges=whole_run)
 
+    fm = scenario.formation
+    links = [edge_path(e.follower, e.neighbour) for e in fm.edges]
     per_vessel = rrb.Tabs(
-        *[series(f"/vessels/{v}", f"vessel {v}") for v in scenario.formation.followers],
-        series("/links", "link age (ms)"),
+        # a vessel's send rate (some 100 Hz) has a tab of its own, off its controller's scale
+        *[series(f"/vessels/{v}", f"vessel {v}", ("+ $origin/**", "- $origin/send_hz"))
+          for v in fm.followers],
+        series("/links", "link age (ms)", [f"+ /links/{p}/age_ms" for p in links]),
+        series("/links", "link on air (kbit/s)", [f"+ /links/{p}/kbit_s" for p in links]),
+        series("/vessels", "send rate (Hz)", [f"+ /vessels/{v}/send_hz" for v in fm.vessels]),
     )
     # a trail's rows are its segments: the map shows them all up to the cursor
     trails = rrb.VisibleTimeRanges([_up_to_cursor("sim_time"), _up_to_cursor("step")])
@@ -369,6 +389,12 @@ class FleetLogger:
             np.array([col[e.neighbour] for e in edges], dtype=np.int64),
         )
         self.edge_offsets = np.array([e.offset for e in edges], dtype=float).reshape(-1, 3)
+        # each vessel column's out-edges (the edges it is the neighbour of): the edges in
+        # order of their neighbour's column, the first of each column's, and their count
+        senders = self.edge_ends[1]
+        self.out_edges = np.argsort(senders, kind="stable")
+        self.out_count = np.bincount(senders, minlength=nv)
+        self.out_first = np.cumsum(self.out_count) - self.out_count
         # per vessel column: its index among the followers (-1 for the leader)
         self.follower_index = np.full(nv, -1, dtype=np.int64)
         for i, v in enumerate(followers):
@@ -395,6 +421,8 @@ class FleetLogger:
             "heading": _Kind(tuple(f"errors/heading/{p}" for p in epaths), scalars),
             "age": _Kind(tuple(f"links/{p}/age_ms" for p in epaths), scalars),
             "misses": _Kind(tuple(f"vessels/{v}/deadline_misses" for v in self.vessels), scalars),
+            "send_hz": _Kind(tuple(f"vessels/{v}/send_hz" for v in self.vessels), scalars),
+            "kbit_s": _Kind(tuple(f"links/{p}/kbit_s" for p in epaths), scalars),
             "slots": _Kind(("map/slots",), c["points"]),
             "formation": _Kind(("map/formation",), strips),
             "graph": _Kind(("map/graph",), c["arrows"]),
@@ -423,6 +451,7 @@ class FleetLogger:
         self._trail_step = np.full(nv, -1, dtype=np.int64)
         self._trail_xy = np.full((nv, 2), np.nan)
         self._misses = np.full(nv, -1, dtype=np.int64)
+        self._send_hz = np.full(nv, np.nan)  # each vessel's last send rate logged
         self._pending = _Pending.empty(nv, len(edges))
         hull = {v: sc.followers[v].hull if v in sc.followers else sc.model_vessel
                 for v in self.vessels}
@@ -485,9 +514,16 @@ class FleetLogger:
                     rr.SeriesLines(colors=[rgb(e.follower)], names=[e.name]),
                     static=True,
                 )
+            for series in ("age_ms", "kbit_s"):
+                rec.log(
+                    f"links/{edge_path(e.follower, e.neighbour)}/{series}",
+                    rr.SeriesLines(names=[e.name]),
+                    static=True,
+                )
+        for v in sc.formation.vessels:
             rec.log(
-                f"links/{edge_path(e.follower, e.neighbour)}/age_ms",
-                rr.SeriesLines(names=[e.name]),
+                f"vessels/{v}/send_hz",
+                rr.SeriesLines(colors=[rgb(v)], names=[f"{v}: send rate (Hz)"]),
                 static=True,
             )
         safety = sc.safety.safety_distance_m
@@ -670,22 +706,29 @@ class FleetLogger:
         self._trail_step[cv[tail]] = steps[i][tail]
 
     def _runtime(self, block: RunRecord, c: np.ndarray, r: np.ndarray, steps: np.ndarray) -> None:
-        assert block.runtime is not None
-        misses = block.runtime.deadline_misses[r, c]
+        """The realtime figures of the messages at (r, c), vessel-major: deadline misses and
+        send rates where they change and every MISSES_EVERY steps, each send rate row as
+        kbit/s on the air on each of its vessel's out-links too; every link age."""
+        rt = block.runtime
+        assert rt is not None
+        misses = rt.deadline_misses[r, c]
         known = misses >= 0
-        cm, mm = c[known], misses[known]
-        lead = np.ones(len(cm), dtype=bool)
-        lead[1:] = cm[1:] != cm[:-1]
-        prev = np.empty_like(mm)
-        prev[1:] = mm[:-1]
-        prev[lead] = self._misses[cm[lead]]
-        sm = steps[known]
-        row = (sm % MISSES_EVERY == 0) | (mm != prev)
+        cm, sm, mm = c[known], steps[known], misses[known]
+        row = _every_or_changed(cm, sm, mm, self._misses)
         self._emit("misses", cm[row], sm[row], mm[row].astype(float))
-        tail = np.ones(len(cm), dtype=bool)
-        tail[:-1] = cm[1:] != cm[:-1]
-        self._misses[cm[tail]] = mm[tail]
-        ages = block.runtime.link_age_s
+        hz = rt.send_hz[r, c]
+        known = ~np.isnan(hz)
+        ch, sh, hh = c[known], steps[known], hz[known]
+        row = _every_or_changed(ch, sh, hh, self._send_hz)
+        ch, sh, hh = ch[row], sh[row], hh[row]
+        self._emit("send_hz", ch, sh, hh)
+        # each row again for each edge its vessel is the neighbour of
+        count = self.out_count[ch]
+        at = np.repeat(np.arange(len(ch)), count)
+        within = np.arange(len(at)) - np.repeat(np.cumsum(count) - count, count)
+        edge = self.out_edges[self.out_first[ch][at] + within]
+        self._emit("kbit_s", edge, sh[at], hh[at] * KBIT_S_PER_HZ)
+        ages = rt.link_age_s
         k, ra = np.nonzero(~np.isnan(ages.T))
         self._emit("age", k, block.steps[ra], ages[ra, k] * 1000.0)
 
@@ -850,6 +893,26 @@ class FleetLogger:
                 continue
             stream.buffered -= sum(len(e) for e in rows.entity)
             _send_kind(stream.rec, self.kinds[name], rows, self.scenario.dt)
+
+
+def _every_or_changed(
+    c: np.ndarray, steps: np.ndarray, values: np.ndarray, last: np.ndarray
+) -> np.ndarray:
+    """Which rows of a per-vessel figure are logged: those every MISSES_EVERY steps and those
+    where it changed from the vessel's row before. The rows are vessel columns `c` (each
+    vessel's together, in the order they came), their steps and values; `last` holds each
+    column's value before these rows (what no row has given compares unequal: -1, NaN) and
+    is updated to its last one."""
+    lead = np.ones(len(c), dtype=bool)
+    lead[1:] = c[1:] != c[:-1]
+    prev = np.empty_like(values)
+    prev[1:] = values[:-1]
+    prev[lead] = last[c[lead]]
+    tail = np.ones(len(c), dtype=bool)
+    tail[:-1] = c[1:] != c[:-1]
+    last[c[tail]] = values[tail]
+    out: np.ndarray = (steps % MISSES_EVERY == 0) | (values != prev)
+    return out
 
 
 @dataclass

@@ -54,21 +54,23 @@ _FIELDS = ("step", "vessel", "t", "pose", "nu", "diagnostics", "law")
 
 # A message's shape: the width of each integer (0: a positive fixint, else its bytes after the
 # marker), the length of its law (None: no diagnostics), and its runtime figures (None: none;
-# else the width of its deadline misses and of each link age's neighbour).
+# else the width of its deadline misses and of each link age's neighbour; its send rate, a
+# float, comes last and is the same in every shape).
 Shape = tuple[int, int, int | None, tuple[int, tuple[int, ...]] | None]
 
 
 @dataclass(frozen=True, eq=False)
 class Telemetry:
     """Messages as columns, in the order given (runtime figures aside), and their runtime
-    figures: each message's deadline misses, and the link ages they give, one entry an age (a
-    matrix of messages by links would grow as the square of the fleet)."""
+    figures: each message's deadline misses and send rate, and the link ages they give, one
+    entry an age (a matrix of messages by links would grow as the square of the fleet)."""
 
-    columns: Columns  # deadline_misses and link_age_s None
+    columns: Columns  # deadline_misses, link_age_s and send_hz None
     deadline_misses: np.ndarray  # (n,) int64, -1 where none
     age_message: np.ndarray  # (k,) the row of the message that gives it
     age_link: np.ndarray  # (k,) the link's index
     age_s: np.ndarray  # (k,)
+    send_hz: np.ndarray  # (n,) NaN where none
 
 
 class TelemetryColumns:
@@ -154,6 +156,7 @@ class _Filling:
 
     columns: Columns
     deadline_misses: np.ndarray
+    send_hz: np.ndarray
     ages: list[tuple[np.ndarray, np.ndarray, np.ndarray]]  # (message, link, age) arrays
 
     @classmethod
@@ -167,15 +170,17 @@ class _Filling:
             np.full((n, _ND), np.nan),
             np.full(n, -1, dtype=np.int8),
         )
-        return cls(cols, np.full(n, -1, dtype=np.int64), [])
+        return cls(cols, np.full(n, -1, dtype=np.int64), np.full(n, np.nan), [])
 
     def put(self, at: int, cols: Columns) -> None:
         """The reference's columns of a payload, at its rows."""
         rows = slice(at, at + len(cols.step))
         for name in _FIELDS:
             getattr(self.columns, name)[rows] = getattr(cols, name)
-        assert cols.deadline_misses is not None and cols.link_age_s is not None
+        assert (cols.deadline_misses is not None and cols.link_age_s is not None
+                and cols.send_hz is not None)
         self.deadline_misses[rows] = cols.deadline_misses
+        self.send_hz[rows] = cols.send_hz
         r, k = np.nonzero(~np.isnan(cols.link_age_s))
         self.ages.append((r + at, k, cols.link_age_s[r, k]))
 
@@ -193,13 +198,13 @@ class _Filling:
             message, link, age = (np.concatenate(x) for x in zip(*self.ages, strict=True))
         else:
             message, link, age = np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
-        cols, misses = self.columns, self.deadline_misses
+        cols, misses, send_hz = self.columns, self.deadline_misses, self.send_hz
         if not valid.all():
             kept = valid[message]
             message, link, age = (np.cumsum(valid) - 1)[message[kept]], link[kept], age[kept]
             cols = Columns(*(getattr(cols, f)[valid] for f in _FIELDS))
-            misses = misses[valid]
-        return Telemetry(cols, misses, message, link, age)
+            misses, send_hz = misses[valid], send_hz[valid]
+        return Telemetry(cols, misses, message, link, age, send_hz)
 
 
 @dataclass(eq=False)
@@ -287,7 +292,7 @@ def _shape(data: bytes, at: int) -> tuple[Shape, int]:
     else:
         raise ValueError("not diagnostics")
     runtime = None
-    if data[p] == 0x92:
+    if data[p] == 0x93:
         misses, p = _uint(data, p + 1)
         if data[p] & 0xF0 != 0x90:  # a fixarray: under 16 link ages
             raise ValueError("not link ages")
@@ -299,6 +304,7 @@ def _shape(data: bytes, at: int) -> tuple[Shape, int]:
             w, p = _uint(data, p + 1)
             widths.append(w)
             p += 9
+        p += 9  # the send rate
         runtime = (misses, tuple(widths))
     elif data[p] == _NIL:
         p += 1
@@ -390,13 +396,14 @@ def _layout(shape: Shape) -> _Layout:
         out.byte(_NIL)
     else:
         misses, widths = runtime
-        out.byte(0x92)
+        out.byte(0x93)
         out.uint(misses)
         out.byte(0x90 | len(widths))
         for w in widths:
             out.byte(0x92)
             out.uint(w)
             out.float()
+        out.float()  # the send rate
     return out
 
 
@@ -435,9 +442,12 @@ def _read(run: _Run, fill: _Filling, rows: np.ndarray, links: Links) -> np.ndarr
         out.diagnostics[rows] = floats[:, 17:17 + _ND]
     if run.shape[3] is not None:
         fill.deadline_misses[rows] = ints[:, 2]
+        send_hz = floats[:, -1]  # the message's last float
+        ok &= send_hz >= 0.0  # -0.0 too, as the reference has it
+        fill.send_hz[rows] = send_hz
         k = len(run.shape[3][1])
         if k:
-            neighbour, age = ints[:, 3:], floats[:, -k:]
+            neighbour, age = ints[:, 3:], floats[:, -1 - k : -1]
             link = links.find(np.repeat(ints[:, 0], k), neighbour.ravel()).reshape(-1, k)
             r, j = np.nonzero(link >= 0)
             fill.ages.append((rows[r], link[r, j], age[r, j]))

@@ -47,6 +47,8 @@ class TelemetryRecords:
         t[r, c] = cols.t[kept]
         misses = np.full(tr.t.shape, -1, dtype=np.int64)
         misses[r, c] = tel.deadline_misses[kept]
+        send_hz = np.full(tr.t.shape, np.nan)
+        send_hz[r, c] = tel.send_hz[kept]
         row = np.full(n, -1, dtype=np.int64)
         row[kept] = r
         at = row[tel.age_message]  # -1: a message not kept
@@ -54,4 +56,5 @@ class TelemetryRecords:
         ages = np.full((len(tr.steps), len(self.links)), np.nan)
         ages[at[given], tel.age_link[given]] = tel.age_s[given]
         track = Track(tr.vessels, tr.steps, tr.present, t, tr.pose)
-        return RunRecord(track, rec.nu, rec.diagnostics, rec.law, Runtime(self.links, misses, ages))
+        runtime = Runtime(self.links, misses, ages, send_hz)
+        return RunRecord(track, rec.nu, rec.diagnostics, rec.law, runtime)

@@ -21,7 +21,7 @@ from flotilla.common.wire.messages import encode, encode_batch, encode_float
 from flotilla.common.wire.presence import Presence, encode_presence
 from tests.cli_helpers import ROOT, to_toml
 from tests.conftest import scenario_data
-from tests.hand_fleet import HandFleet
+from tests.hand_fleet import SUBSCRIBED_WITHIN_S, HandFleet
 
 FLOODER = """
 import sys, zenoh
@@ -159,6 +159,40 @@ def test_a_forged_start_time_is_dropped_and_the_real_one_taken(
     stats = read_stats(tmp_path, 0)
     assert stats is not None and stats["bad_messages"] == 3
     assert len(read_log(tmp_path, 0)) == 101
+
+
+
+def test_an_ingress_limit_drops_a_flood_before_it_reaches_the_ring() -> None:
+    """agents.transport's ingress limit (Zenoh's downsampling, per link and key): a burst of
+    2 000 puts on a limited key leaves the subscriber at most one per 1/Hz gone by, the first
+    of the burst (Zenoh keeps the oldest of samples that arrive together); the same burst on a
+    key without a limit fills the ring. take_payloads takes at most its limit."""
+    from flotilla.agents import transport
+
+    port = transport.free_tcp_port()
+    limited, free = "flood/0/state", "flood/1/state"
+    opts = transport.ZenohOptions(listen=(f"tcp/127.0.0.1:{port}",),
+                                  ingress=((limited, 1.0),))
+    with transport.session_scope(opts) as victim, transport.session_scope(
+        transport.ZenohOptions(connect=(f"tcp/127.0.0.1:{port}",))
+    ) as flooder:
+        rings = {k: transport.subscribe_latest(victim, k, 64) for k in (limited, free)}
+        pubs = {k: transport.declare_state_publisher(flooder, k, block=True) for k in rings}
+        deadline = time.monotonic() + SUBSCRIBED_WITHIN_S
+        while not all(transport.has_subscribers(p) for p in pubs.values()):
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        began = time.monotonic()
+        for k, pub in pubs.items():
+            for i in range(2000):
+                pub.put(f"{k} {i}".encode())
+        time.sleep(0.5)
+        seconds = time.monotonic() - began
+        got = transport.take_payloads(rings[limited])
+        assert 1 <= len(got) <= 1 + seconds * 1.0, got
+        assert got[0] == f"{limited} 0".encode()
+        assert len(transport.take_payloads(rings[free], limit=8)) == 8
+        assert len(transport.take_payloads(rings[free])) == 64 - 8
 
 
 if __name__ == "__main__":  # the figures of docs/messages.md: misses with and without a flood

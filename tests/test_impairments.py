@@ -176,3 +176,19 @@ def test_counters_of_a_lossy_duplicating_link() -> None:
     assert c.received == 2000
     assert c.lost / 2000 == pytest.approx(0.2, abs=0.03)
     assert c.duplicated / 2000 == pytest.approx(0.16, abs=0.03)
+
+
+def test_what_a_cut_held_back_is_expired_not_taken_as_fresh() -> None:
+    """After a cut, a link releases the samples it held (QUIC's send buffer did: up to 4.4 s
+    old). Older than the quickest of the link by more than lost_after_s, they are dropped and
+    counted; the link's own delay (here 0.3 s, steady) is not."""
+    view = NeighbourView(EDGES[:1], policy=LinkPolicy(stale_after_s=0.05, lost_after_s=0.5))
+    for k in range(10):
+        view.receive(msg(k, k * 0.01), k * 0.01 + 0.3)
+    assert view.newest_step(1) == 9 and "expired" not in view.counters[1].rejected
+    for k in range(10, 20):  # held through a cut, released 4 s later
+        view.receive(msg(k, k * 0.01), 4.4)
+    assert view.counters[1].rejected == {"expired": 10}
+    assert view.newest_step(1) == 9
+    view.receive(msg(440, 4.4), 4.4 + 0.3)  # what was sent after the cut is taken
+    assert view.newest_step(1) == 440 and view.status(1, 4.7) == FRESH

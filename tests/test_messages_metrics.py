@@ -33,10 +33,51 @@ MSG = StateMessage(
 
 def test_round_trip_is_exact() -> None:
     assert decode(encode(MSG)) == MSG
-    timed = MSG._replace(runtime=RuntimeInfo(2, ((1, 0.0101), (2, 0.0099))))
+    timed = MSG._replace(runtime=RuntimeInfo(2, ((1, 0.0101), (2, 0.0099)), 61.25))
     assert decode(encode(timed)) == timed
+    got = decode(encode(timed)).runtime
+    assert got is not None and got.send_hz == 61.25
     leader = MSG._replace(vessel=0, diagnostics=None)
     assert decode(encode(leader)) == leader
+
+
+def test_the_send_rate_is_the_runtime_figures_third() -> None:
+    """[deadline_misses, [[vessel, age], ...], send_hz]; given as two, it is 0 (not given)."""
+    untimed = MSG._replace(runtime=RuntimeInfo(2, ((1, 0.01),)))
+    assert untimed.runtime is not None and untimed.runtime.send_hz == 0.0
+    assert msgpack.unpackb(encode(untimed))[11] == [2, [[1, 0.01]], 0.0]
+    assert decode(encode(untimed)) == untimed
+    # an integer rate is a number all the same (written by another sender): read as a float
+    raw = msgpack.unpackb(encode(untimed))
+    raw[11][2] = 100
+    got = decode(msgpack.packb(raw)).runtime
+    assert got is not None and got.send_hz == 100.0 and type(got.send_hz) is float
+
+
+def _runtime_raw(runtime: object) -> bytes:
+    raw = msgpack.unpackb(encode(MSG._replace(runtime=RuntimeInfo(2, ((1, 0.01),), 50.0))))
+    raw[11] = runtime
+    return msgpack.packb(raw)
+
+
+@pytest.mark.parametrize(
+    ("runtime", "match"),
+    [
+        ([2, [[1, 0.01]]], r"runtime: expected \[deadline_misses, .*send_hz\]"),  # schema 3's
+        ([2, [[1, 0.01]], 50.0, 1.0], r"runtime: expected \[deadline_misses"),
+        ([2, [[1, 0.01]], -1.0], "runtime.send_hz: expected a non-negative rate"),
+        ([2, [[1, 0.01]], -1], "runtime.send_hz: expected a non-negative rate"),
+        ([2, [[1, 0.01]], math.nan], "runtime.send_hz: expected a finite number"),
+        ([2, [[1, 0.01]], math.inf], "runtime.send_hz: expected a finite number"),
+        ([2, [[1, 0.01]], "50"], "runtime.send_hz: expected a finite number"),
+        ([2, [[1, 0.01]], True], "runtime.send_hz: expected a finite number"),
+        ([2, [[1, 0.01]], None], "runtime.send_hz: expected a finite number"),
+        ([-2, [[1, 0.01]], 50.0], "runtime.deadline_misses"),
+    ],
+)
+def test_bad_runtime_figures_are_rejected(runtime: object, match: str) -> None:
+    with pytest.raises(MessageError, match=match):
+        decode(_runtime_raw(runtime))
 
 
 @pytest.mark.parametrize("n", [1, 15, 16, 65535, 65536])

@@ -36,8 +36,10 @@ LINKS = ((1, 0), (2, 1), (3, 0), (4, 2), (4, 3))
 IN = {f: tuple(j for i, j in LINKS if i == f) for f in VESSELS}
 
 
-def message(vessel: int, step: int, law: str = "sliding", misses: int = 0) -> StateMessage:
-    """A message as a realtime vessel sends it, its values drawn from its vessel and step."""
+def message(vessel: int, step: int, law: str = "sliding", misses: int = 0,
+            send_hz: float | None = None) -> StateMessage:
+    """A message as a realtime vessel sends it, its values drawn from its vessel and step (its
+    send rate by default too: the step rate, cut at some steps)."""
     x = vessel + step * 1e-3
     diag = None if vessel == 0 else Diagnostics(
         0.1 * x, -0.2, 0.01 * x, 0.02, -0.03, 0.04 * x, law, 0.05, -0.06, 0.07, 0.08, -0.09
@@ -45,7 +47,9 @@ def message(vessel: int, step: int, law: str = "sliding", misses: int = 0) -> St
     ages = tuple((j, 0.01 + 1e-4 * (step % 7) + 1e-5 * j) for j in IN.get(vessel, (0,)))
     return StateMessage(
         vessel, step, step * 0.01, 1.7e9 + step * 0.01, (x, -x, 0.1 * x), (0.5, 0.0, 0.01 * x),
-        (0.1, 0.2, 0.3), (0.0, 0.1, 0.0), (0.0, 0.0, 0.01), diag, RuntimeInfo(misses, ages),
+        (0.1, 0.2, 0.3), (0.0, 0.1, 0.0), (0.0, 0.0, 0.01), diag,
+        RuntimeInfo(misses, ages,
+                    (100.0 if step % 5 else 70.0 - vessel) if send_hz is None else send_hz),
     )
 
 
@@ -98,6 +102,7 @@ def assert_same(payloads: Sequence[bytes]) -> RunRecord:
         pairs += [
             (got.runtime.deadline_misses, want.runtime.deadline_misses),
             (got.runtime.link_age_s, want.runtime.link_age_s),
+            (got.runtime.send_hz, want.runtime.send_hz),
         ]
     for a, b in pairs:
         assert a.shape == b.shape and a.dtype == b.dtype
@@ -114,7 +119,10 @@ def test_a_simulated_run_reads_as_the_reference_reads_it(
     streams: dict[int, list[StateMessage]] = {}
     for m in paper_rows[: 600 * len(VESSELS)]:
         ages = tuple((j, 0.01 + rng.random() * 0.002) for j in IN[m.vessel])
-        streams.setdefault(m.vessel, []).append(m._replace(runtime=RuntimeInfo(m.step // 97, ages)))
+        hz = rng.choice((100.0, 100.0, 70.0, 49.0, 4.0))
+        streams.setdefault(m.vessel, []).append(
+            m._replace(runtime=RuntimeInfo(m.step // 97, ages, hz))
+        )
     payloads = []
     for ms in streams.values():
         behind, i = rng.random() * 50, 0
@@ -139,6 +147,18 @@ def _diag_law(m: StateMessage, law: object) -> list[object]:
     diag = list(r[10])
     diag[6] = law
     r[10] = diag
+    return r
+
+
+def _runtime(m: StateMessage, runtime: object) -> list[object]:
+    r = raw(m)
+    r[11] = runtime
+    return r
+
+
+def _send_hz(m: StateMessage, value: object) -> list[object]:
+    r = raw(m)
+    r[11] = [*r[11][:2], value]
     return r
 
 
@@ -185,13 +205,52 @@ DEVIATIONS = {
     "... and again": batch([message(3, k) for k in range(250, 260)]),
     "... and past 65535": batch([message(3, k) for k in range(65530, 65540)]),
     "deadline misses past 127": batch([message(1, 400, misses=m) for m in (126, 127, 128, 300)]),
+    "the send rate changes": batch([message(2, k, send_hz=hz)
+                                    for k, hz in enumerate([100.0, 70.0, 49.0, 4.0, 0.0])]),
+    "a send rate of -0.0": batch([message(2, 300, send_hz=-0.0)]),
+    "a negative send rate": batch([message(2, 300, send_hz=-1.0)]),
+    "a negative send rate, in bulk": batch([message(2, 300), message(2, 301, send_hz=-1e-300)]),
+    "a NaN send rate": batch([message(2, 300, send_hz=math.nan)]),
+    "an infinite send rate": batch([message(2, 300, send_hz=math.inf)]),
+    "a send rate past the fast bound": batch([message(2, 300, send_hz=FAST_BOUND * 2)]),
+    "a send rate as an integer": raw_batch([_send_hz(M, 100)]),
+    "a send rate as a string": raw_batch([_send_hz(M, "100")]),
+    "a send rate of nil": raw_batch([_send_hz(M, None)]),
+    "runtime figures without a send rate": raw_batch([_runtime(M, raw(M)[11][:2])]),
+    "runtime figures of four": raw_batch([_runtime(M, [*raw(M)[11], 1.0])]),
 }
+
+# refused by both ways: a send rate that is not a finite non-negative number
+BAD_SEND_RATES = ("a negative send rate", "a negative send rate, in bulk", "a NaN send rate",
+                  "an infinite send rate", "a send rate as a string", "a send rate of nil",
+                  "runtime figures without a send rate", "runtime figures of four")
 
 
 @pytest.mark.parametrize("name", list(DEVIATIONS))
 def test_a_payload_that_deviates_is_taken_or_refused_as_the_reference_does(name: str) -> None:
     good = [batch([message(v, 299)]) for v in VESSELS]
     assert_same([*good, DEVIATIONS[name], batch([message(4, 302)])])
+
+
+@pytest.mark.parametrize("name", BAD_SEND_RATES)
+def test_a_bad_send_rate_is_refused_by_both(name: str) -> None:
+    with pytest.raises(MessageError, match="runtime"):
+        decode_batch(DEVIATIONS[name])
+    good = batch([message(4, 302)])
+    assert reference([good, DEVIATIONS[name]])[1] == 1
+    record = assert_same([good, DEVIATIONS[name]])
+    assert record.runtime is not None and record.runtime.send_hz[0, 4] == 100.0
+
+
+def test_the_send_rates_are_each_messages() -> None:
+    """Read in bulk, by the reference, and NaN where a message has no runtime figures."""
+    fast = batch([message(v, 300, send_hz=10.0 * v + 0.5) for v in (1, 2, 3)])
+    slow = raw_batch([_send_hz(message(4, 300), 7)])  # an integer: read by the reference
+    bare = batch([message(0, 300)._replace(runtime=None)])
+    record = assert_same([fast, slow, bare])
+    assert record.runtime is not None
+    assert np.array_equal(record.runtime.send_hz, [[np.nan, 10.5, 20.5, 30.5, 7.0]],
+                          equal_nan=True)
 
 
 def test_the_last_given_of_a_vessel_and_step_is_kept_whichever_way_it_was_read() -> None:

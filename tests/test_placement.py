@@ -99,6 +99,9 @@ def test_ipv6_addresses_are_bracketed(paper: Scenario) -> None:
         ({"zenoh": "mesh"}, "zenoh: expected one of"),
         ({"lease_ms": 10}, "lease_ms: 10 is outside"),
         ({"link": "udp"}, "link: expected one of quic, tcp"),
+        ({"max_kbit_s": 0}, "max_kbit_s: expected a number in"),
+        ({"max_kbit_s": "64"}, "max_kbit_s: expected a number in"),
+        ({"max_kbit_s": True}, "max_kbit_s: expected a number in"),
         ({"speed": 1}, "unknown field"),
     ],
 )
@@ -167,6 +170,28 @@ def test_run_refuses_a_bad_placement_in_one_line(
     fleet = str(_fleet_file(tmp_path))
     flags = [fleet if f == "FILE" else f for f in flags]
     r = flotilla("run", "paper", "--out", str(tmp_path / "out"), *flags, timeout=60)
+    assert r.returncode == 2, r.stderr
+    assert message in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+@pytest.mark.parametrize(
+    ("where", "message"),
+    [
+        ("file", "fleet.toml: max_kbit_s: 5 kbit/s is below the 10.4 kbit/s"),
+        ("flag", "--max-kbit-s: 5 kbit/s is below the 10.4 kbit/s"),
+    ],
+)
+def test_a_budget_too_thin_for_the_state_stream_is_refused_in_one_line(
+    tmp_path: Path, where: str, message: str
+) -> None:
+    """5 kbit/s cannot carry the 8 messages a second (4 per lost_after_s of 0.5 s) of 162 bytes
+    on the air that keep a sender alive at its receivers."""
+    budget = {"max_kbit_s": 5} if where == "file" else {}
+    fleet = _fleet_file(tmp_path, TWO_HOSTS | budget | {"link": "tcp"})
+    flag = ["--max-kbit-s", "5"] if where == "flag" else []
+    r = flotilla("run", "paper", "--out", str(tmp_path / "out"), "--hosts", str(fleet),
+                 "--host", "bravo", "--insecure", *flag, timeout=60)
     assert r.returncode == 2, r.stderr
     assert message in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1, r.stderr

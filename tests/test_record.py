@@ -73,14 +73,17 @@ def test_runtime_figures_by_link() -> None:
     def msg(vessel: int, step: int, ages: tuple[tuple[int, float], ...]) -> StateMessage:
         z = (0.0, 0.0, 0.0)
         return StateMessage(vessel, step, step * 0.01, 0.0, z, z, z, z, z, None,
-                            RuntimeInfo(step, ages))
+                            RuntimeInfo(step, ages, 100.0 - 10 * vessel - step))
 
     builder = RecordBuilder({0, 1, 2}, [(1, 0), (2, 1), (2, 0)])
     builder.add([msg(0, 0, ()), msg(1, 0, ((0, 0.011),)), msg(2, 1, ((1, 0.012), (0, 0.013))),
-                 msg(2, 2, ((5, 0.5),))])  # no link 2 <- 5: left out
+                 msg(2, 2, ((5, 0.5),)),  # no link 2 <- 5: left out
+                 msg(1, 2, ())._replace(runtime=None)])  # no figures: none
     rt = builder.take().runtime
     assert rt is not None
     assert rt.deadline_misses.tolist() == [[0, 0, -1], [-1, -1, 1], [-1, -1, 2]]
+    assert np.array_equal(rt.send_hz, [[100.0, 90.0, np.nan], [np.nan, np.nan, 79.0],
+                                       [np.nan, np.nan, 78.0]], equal_nan=True)
     assert np.array_equal(rt.link_age_s, [[0.011, np.nan, np.nan], [np.nan, 0.012, 0.013],
                                           [np.nan, np.nan, np.nan]], equal_nan=True)
 

@@ -51,7 +51,7 @@ def expected_rows(sc: Scenario, sent: list[StateMessage]) -> Counter[str]:
         rows[f"/map/vessels/{v}"] += len(ms)
         points = [m for i, m in enumerate(ms) if i == 0 or m.step % TRAIL_EVERY == 0]
         rows[f"/map/trails/{v}"] += len(points) - 1  # a row per segment between two points
-        misses = -1
+        misses, hz = -1, math.nan
         for m in ms:
             at[m.step][v] = m
             if m.diagnostics is not None:
@@ -66,6 +66,14 @@ def expected_rows(sc: Scenario, sent: list[StateMessage]) -> Counter[str]:
                 misses = m.runtime.deadline_misses
                 for j, _ in m.runtime.link_ages:
                     rows[f"/links/{v}_from_{j}/age_ms"] += 1
+                # the send rate likewise, and with each of its rows what v puts on each link
+                # it is the neighbour of
+                if m.step % MISSES_EVERY == 0 or m.runtime.send_hz != hz:
+                    rows[f"/vessels/{v}/send_hz"] += 1
+                    for e in sc.formation.edges:
+                        if e.neighbour == v:
+                            rows[f"/links/{e.follower}_from_{v}/kbit_s"] += 1
+                hz = m.runtime.send_hz
     too_close = False
     drawn = {"active": False, "fallback": False}  # the filter's lines at the last step
     for k, known in sorted(at.items()):
@@ -235,6 +243,62 @@ def test_the_observer_does_not_care_how_messages_are_batched(tmp_path: Path, nam
     assert temporal_rows(rrd) == expected_rows(sc, sent)
 
 
+def _send_hz(vessel: int, step: int) -> float:
+    """A send rate that a vessel's rate controller could have: the step rate, cut and grown
+    back at times of the vessel's own."""
+    return 100.0 if (step + 13 * vessel) % 70 < 40 else 70.0 - 7 * vessel
+
+
+def test_send_rates_and_what_each_link_carries_are_recorded(tmp_path: Path) -> None:
+    """vessels/<id>/send_hz every MISSES_EVERY steps and where it changes; with each of its rows
+    links/<i>_from_<j>/kbit_s on each link out of j: j's rate times its messages' bytes on the
+    air. Read back from the file, through the observer's reading of telemetry."""
+    from flotilla.common.link.send_rate import on_air_bytes
+    from flotilla.common.scenario.parse import parse_scenario
+    from flotilla.common.wire.messages import RuntimeInfo
+    from flotilla.observer.process import Ingest
+    from flotilla.observer.rerun_log import close_recording, open_recording
+
+    data = scenario_data("paper")
+    data["duration"] = 2.0
+    sc = parse_scenario(data, "paper")
+    fm = sc.formation
+    sent = [
+        m._replace(runtime=RuntimeInfo(
+            m.step // 50, tuple((j, 0.01) for j in fm.in_neighbours(m.vessel)),
+            _send_hz(m.vessel, m.step),
+        ))
+        for m in simulate(sc)
+    ]
+    rrd = tmp_path / "recording.rrd"
+    logger = open_recording(sc, rrd)
+    ingest = Ingest(sc, logger)
+    for v in fm.vessels:
+        mine = [encode(m) for m in sent if m.vessel == v]
+        for i in range(0, len(mine), 10):  # as realtime vessels send them: ten steps a batch
+            ingest.payload(encode_batch(mine[i : i + 10]))
+        ingest.log()
+    assert ingest.complete()
+    close_recording(logger)
+    rows = temporal_rows(rrd)
+    assert rows == expected_rows(sc, sent)
+    for v in fm.vessels:
+        logged = [(k, _send_hz(v, k)) for k in range(sc.steps + 1)
+                  if k % MISSES_EVERY == 0 or _send_hz(v, k) != _send_hz(v, k - 1)]
+        assert len(logged) < sc.steps // 4  # not every step
+        got = temporal_values(rrd, f"/vessels/{v}/send_hz", "Scalars:scalars")
+        assert got == [(k, [hz]) for k, hz in logged], v
+        for e in fm.edges:
+            if e.neighbour != v:
+                continue
+            got = temporal_values(rrd, f"/links/{e.follower}_from_{v}/kbit_s", "Scalars:scalars")
+            assert [k for k, _ in got] == [k for k, _ in logged], e.name
+            want = [hz * on_air_bytes() * 8 / 1000 for _, hz in logged]
+            assert [x for _, (x,) in got] == pytest.approx(want, rel=1e-12), e.name
+    # the figures a run with no runtime figures never had: styles only, no rows
+    assert {"/vessels/1/send_hz", "/links/1_from_0/kbit_s"} <= static_entities(rrd)
+
+
 @pytest.mark.serial
 def test_realtime_run_records_every_entity(tmp_path: Path, paper: Scenario) -> None:
     path = variant(tmp_path, "paper", duration=8.0)
@@ -251,9 +315,14 @@ def test_realtime_run_records_every_entity(tmp_path: Path, paper: Scenario) -> N
     steps = round(8.0 / paper.dt) + 1
     assert len(sent) == steps * len(paper.formation.vessels)
     rows, expected = temporal_rows(rrd), expected_rows(paper, sent)
-    assert {f"/links/{e.follower}_from_{e.neighbour}/age_ms" for e in paper.formation.edges} | {
-        f"/vessels/{v}/deadline_misses" for v in paper.formation.vessels
+    assert {f"/links/{e.follower}_from_{e.neighbour}/{k}" for e in paper.formation.edges
+            for k in ("age_ms", "kbit_s")} | {
+        f"/vessels/{v}/{k}" for v in paper.formation.vessels
+        for k in ("deadline_misses", "send_hz")
     } <= set(expected)
+    # every vessel sends at its step rate while its links carry it (loopback: all the run)
+    rates = [m.runtime.send_hz for m in sent if m.runtime is not None]
+    assert rates and max(rates) == pytest.approx(1.0 / paper.dt)
     assert set(rows) == set(expected)
     if all(seen[str(v)] == steps for v in paper.formation.vessels):
         assert rows == expected

@@ -25,7 +25,8 @@ from flotilla.common.network import access
 from flotilla.common.network.placement import QUIC_METADATA
 from flotilla.common.scenario.scenario import Scenario
 from flotilla.common.wire import keys
-from flotilla.common.wire.messages import decode_batch, encode, encode_batch, encode_float
+from flotilla.common.wire.compact import decode_compact, encode_compact
+from flotilla.common.wire.messages import encode_float
 from flotilla.launch.security.credentials import CA_FILE, write_fleet
 
 FLEET = "f"
@@ -45,11 +46,14 @@ def test_a_vessel_publishes_only_its_own_keys_and_hears_only_its_in_neighbours(
     assert set(g) == {"leader", "vessel-1", "vessel-2", "vessel-3", "vessel-4", "launcher",
                       "observer"}
     v4 = g["vessel-4"]  # in-neighbours 2 and 3, no out-neighbour
-    assert v4.put == ("flotilla/f/4/state", "flotilla/f/4/telemetry", "flotilla/f/4/progress")
+    assert v4.put == ("flotilla/f/4/state", "flotilla/f/4/telemetry", "flotilla/f/4/progress",
+                      "flotilla/f/4/hears/2", "flotilla/f/4/hears/3", "flotilla/f/4/clock")
     assert v4.token == ("flotilla/f/4/alive",)
-    assert v4.subscribe == ("flotilla/f/2/state", "flotilla/f/3/state", "flotilla/f/start")
+    assert v4.subscribe == ("flotilla/f/2/state", "flotilla/f/3/state", "flotilla/f/start",
+                            "flotilla/f/4/clock_reply")
     v2 = g["vessel-2"]  # hears 1, heard by 4: it reads 4's progress (lockstep flow control)
-    assert v2.subscribe == ("flotilla/f/1/state", "flotilla/f/4/progress", "flotilla/f/start")
+    assert v2.subscribe == ("flotilla/f/1/state", "flotilla/f/4/hears/2", "flotilla/f/4/progress",
+                            "flotilla/f/start", "flotilla/f/2/clock_reply")
     # only the launcher puts the start time; the observer puts nothing at all
     assert [s for s, x in g.items() if keys.start_key(FLEET) in x.put] == ["launcher"]
     assert g["observer"].put == () and g["observer"].token == ("flotilla/f/observer",)
@@ -70,7 +74,8 @@ def test_the_access_control_denies_by_default_and_every_rule_names_a_subject(
     v3_in = rules["vessel-3/in-put"]
     assert v3_in["flows"] == ["ingress"] and v3_in["messages"] == ["put"]
     assert v3_in["key_exprs"] == [keys.state_key(FLEET, 3), keys.telemetry_key(FLEET, 3),
-                                  keys.progress_key(FLEET, 3)]
+                                  keys.progress_key(FLEET, 3), keys.hears_key(FLEET, 3, 0),
+                                  keys.clock_key(FLEET, 3)]
     # the launcher's wildcard subscription may be asked of vessel 3 (Zenoh compares by
     # inclusion, and flotilla/f/*/progress is not included in flotilla/f/3/progress)
     assert keys.progress_key(FLEET, "*") in rules["vessel-3/out-sub"]["key_exprs"]
@@ -99,6 +104,30 @@ def test_intersects() -> None:
 def test_a_router_relays_what_the_fleet_sends(paper: Scenario) -> None:
     g = _by_subject(paper, router=True)
     assert set(g["router"].put) == {e for s, x in g.items() if s != "router" for e in x.put}
+
+
+def test_only_the_launcher_answers_a_vessel_s_clock_and_only_to_it(paper: Scenario) -> None:
+    """common.network.clock: a vessel puts its own clock requests and hears only the replies
+    to it; the launcher alone puts replies, one key per vessel of the graph, and hears every
+    request. No one else may do either."""
+    g = _by_subject(paper)
+    replies = {keys.clock_reply_key(FLEET, v) for v in paper.formation.order}
+    for v in paper.formation.order:
+        x = g[access.subject(v)]
+        assert [k for k in x.put if k.endswith("/clock")] == [keys.clock_key(FLEET, v)]
+        assert [k for k in x.subscribe if "clock" in k] == [keys.clock_reply_key(FLEET, v)]
+        assert not replies & set(x.put)
+    assert set(g["launcher"].put) == {keys.start_key(FLEET), *replies}
+    assert keys.clock_key(FLEET, "*") in g["launcher"].subscribe
+    assert not any("clock" in k for k in (*g["observer"].put, *g["observer"].subscribe))
+    # vessel 1's ingress takes a reply on its key from the launcher and from no one else
+    acl = access.access_control(access.grants(paper.formation, FLEET),
+                                access.linked(paper.formation,
+                                              access.grants(paper.formation, FLEET), "vessel-1"))
+    takes = {r["id"].split("/")[0] for r in acl["rules"] if r["flows"] == ["ingress"]
+             and "put" in r["messages"] and any(access.intersects(e, keys.clock_reply_key(
+                 FLEET, 1)) for e in r["key_exprs"])}
+    assert takes == {"launcher"}, takes
 
 
 # -- the credentials -------------------------------------------------------------------------
@@ -252,6 +281,28 @@ def test_stolen_vessel_3_credentials_cannot_speak_for_vessel_1_the_leader_or_the
     assert {p for _, p in got} == {b"leader", b"start"}, got
 
 
+def test_no_vessel_can_answer_another_s_clock(
+    tmp_path: Path, victim: dict[str, Any], sessions: Sessions
+) -> None:
+    """Vessel 1's clock replies come from the launcher alone: vessel 3 (not linked to it) and
+    vessel 2 (its out-neighbour, linked), their own access control off, put forged replies on
+    vessel 1's reply key, and vessel 1 never hears them; the launcher's does arrive."""
+    got, ep, creds = victim["got"], victim["endpoint"], victim["creds"]
+    key = keys.clock_reply_key(FLEET, 1)
+    transport.subscribe(victim["session"], key, lambda k, p: got.append((k, p)))
+    for who in ("vessel-3", "vessel-2"):
+        config = _edited(creds[who].config, tmp_path / f"{who}.json5",
+                         lambda d: d.pop("access_control"))
+        thief = sessions(config, connect=(ep,))
+        pub = thief.declare_publisher(key)
+        for _ in range(50):
+            pub.put(b"forged")
+            time.sleep(0.01)
+    launcher = sessions(creds["launcher"].config, connect=(ep,))
+    assert _publish_until_heard(launcher, key, b"reply", got)
+    assert {p for k, p in got if k == key} == {b"reply"}, got
+
+
 def test_the_victim_drops_a_thief_s_puts_even_when_it_tells_the_thief_what_it_wants(
     tmp_path: Path, paper: Scenario, sessions: Sessions
 ) -> None:
@@ -368,12 +419,12 @@ def test_a_realtime_fleet_ignores_a_spoofed_leader_and_a_fake_start(tmp_path: Pa
             start.put(encode_float(1e300))
             sent["start"] += 1
             for payload in transport.take_payloads(heard):
-                for m in decode_batch(payload):
-                    x, y, psi = m.pose
-                    fake = m._replace(step=m.step + 1000, pose=(x + 20.0, y, psi))
-                    spoof.put(encode_batch([encode(fake)]))
-                    spoof_1.put(encode_batch([encode(fake._replace(vessel=1))]))
-                    sent["spoof"] += 1
+                m, period, seq = decode_compact(payload, 0.01)
+                x, y, psi = m.pose
+                fake = m._replace(step=m.step + 1000, pose=(x + 20.0, y, psi))
+                spoof.put(encode_compact(fake, period, seq + 1))
+                spoof_1.put(encode_compact(fake._replace(vessel=1), period, seq + 1))
+                sent["spoof"] += 1
             time.sleep(0.01)
         stdout, stderr = run.communicate()
     finally:

@@ -292,9 +292,10 @@ class Follower:
     def in_neighbours(self) -> tuple[int, ...]:
         return tuple(e.neighbour for e in self.setup.edges)
 
-    def receive(self, msg: StateMessage, now: float) -> str | None:
-        """Why the view rejected `msg` (common.link.plausibility), or None."""
-        return self.view.receive(msg, now)
+    def receive(self, msg: StateMessage, now: float, gap_s: float = 0.0) -> str | None:
+        """Why the view rejected `msg` (common.link.plausibility), or None; its sender waits
+        `gap_s` longer than a step between two messages."""
+        return self.view.receive(msg, now, gap_s)
 
     def senses_at(self, step: int) -> bool:
         """Whether `step` is a sensing instant ([sensing] rate_hz), where the filter is on."""

@@ -13,6 +13,13 @@ message arrived and `age` how old that message is (own simulated time minus the 
   weights of the remaining neighbours are scaled to sum to 1 again.
 - no neighbour left: the follower holds: no thrust, so it drifts to rest ("hold").
 A lost neighbour whose messages come back is fresh again at once.
+A neighbour that sends less often than it steps (a realtime sender on a thin link,
+common.link.send_rate: `gap_s` longer between two messages than a step) is stale only `gap_s`
+later than one that sends every step, and its messages are predicted forward by their age
+whether `compensate` is on or not: the sender left them that old on purpose.
+A message that arrives more than lost_after_s older than the quickest of its link ever did
+(the samples a link held while it was cut, released when it is back) is dropped, "expired":
+taken as fresh it would be predicted seconds forward, or used seconds old.
 """
 
 from __future__ import annotations
@@ -98,6 +105,8 @@ class _Link:
     channel: LinkChannel | None
     newest: StateMessage | None = None
     arrived: float = 0.0  # when the newest message arrived
+    gap_s: float = 0.0  # how much longer than a step the sender waits between two messages
+    quickest: float = math.inf  # the youngest age at arrival of any of its messages so far
     queue: list[tuple[float, int, StateMessage]] = field(default_factory=list)
 
 
@@ -141,9 +150,10 @@ class NeighbourView:
         # Only an impaired link queues deliveries; with none, release has nothing to do.
         self._queues = any(link.channel is not None for link in self.links.values())
 
-    def receive(self, m: StateMessage, now: float) -> str | None:
-        """A message of in-neighbour m.vessel reached this vessel's network stack at `now`.
-        Returns why it was rejected (counted on its link; nothing else changes), or None."""
+    def receive(self, m: StateMessage, now: float, gap_s: float = 0.0) -> str | None:
+        """A message of in-neighbour m.vessel reached this vessel's network stack at `now`;
+        its sender waits `gap_s` longer than a step between two. Returns why it was rejected
+        (counted on its link; nothing else changes), or None."""
         link = self.links.get(m.vessel)
         if link is None:
             self.strangers += 1
@@ -156,6 +166,7 @@ class NeighbourView:
                 c.reject(reason)
                 return reason
         c.received += 1
+        link.gap_s = gap_s
         if link.channel is None:  # a nominal link: delivered as it arrives (the common case)
             self._deliver(m.vessel, link, m, now)
             return None
@@ -181,6 +192,11 @@ class NeighbourView:
                 self._deliver(j, link, m, at)
 
     def _deliver(self, j: int, link: _Link, m: StateMessage, at: float) -> None:
+        age = at - m.t
+        link.quickest = min(link.quickest, age)
+        if age > link.quickest + self.policy.lost_after_s + 1e-12:
+            self.counters[j].reject("expired")
+            return
         if link.newest is not None and m.step <= link.newest.step:
             if m.step < link.newest.step:
                 self.counters[j].out_of_order += 1
@@ -201,7 +217,8 @@ class NeighbourView:
         quiet = now - link.arrived
         if quiet > self.policy.lost_after_s + 1e-12:
             return LOST
-        return STALE if quiet > self.policy.stale_after_s + 1e-12 else FRESH
+        stale_after = self.policy.stale_after_s + link.gap_s
+        return STALE if quiet > stale_after + 1e-12 else FRESH
 
     def inputs(
         self, now: float, alive: Set[int] | None = None
@@ -218,7 +235,8 @@ class NeighbourView:
                 continue
             m = link.newest
             assert m is not None
-            inbox[j] = predict(m, now - m.t) if (st == STALE or compensate) else m
+            ahead = st == STALE or compensate or link.gap_s > 0.0
+            inbox[j] = predict(m, now - m.t) if ahead else m
         edges = self.edges
         if len(inbox) < len(edges):
             kept = [e for e in edges if e.neighbour in inbox]

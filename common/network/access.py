@@ -7,6 +7,9 @@ Every process of a secure run is identified by the common name of its TLS certif
   token; it subscribes to its in-neighbours' state (the inputs of its law), its out-neighbours'
   progress (lockstep flow control), the start key, and the fleet's alive tokens (to tell a lost
   neighbour from a late one: who is up is no secret inside the fleet);
+* in realtime vessel i tells each in-neighbour j what it heard of j's stream (i/hears/j) and
+  hears what its out-neighbours heard of its own (o/hears/i): each sender's rate follows its
+  receivers (common.link.send_rate);
 * where the vessels sense each other (``presence``: the scenario's safety filter is on), a
   follower also puts its own presence and asks, and subscribes to every follower's presence,
   asks and progress (in lockstep one asks for a presence it lost, from those whose progress
@@ -14,6 +17,8 @@ Every process of a secure run is identified by the common name of its TLS certif
   (common.network.topology). The virtual leader is sensed by no one: it has none;
 * the observer only subscribes (every telemetry, every alive token) and declares its own token;
 * the launcher alone puts the start time; it subscribes to every progress and alive token;
+* in realtime vessel i puts its own clock requests (i/clock) and hears only the replies to it
+  (i/clock_reply), which the launcher alone may put (common.network.clock);
 * a router (``--zenoh router``) relays what the others may send and receive;
 * with the ROS 2 view (``ros2``), the observer also puts the view's topics and a ROS 2 bridge
   (subject ``ros2``, e.g. zenoh-bridge-ros2dds) may subscribe to them, and to nothing else.
@@ -83,15 +88,19 @@ def grants(
                     keys.state_key(fleet, v),
                     keys.telemetry_key(fleet, v),
                     keys.progress_key(fleet, v),
+                    *(keys.hears_key(fleet, v, j) for j in formation.in_neighbours(v)),
                     *((keys.presence_key(fleet, v), keys.ask_key(fleet, v)) if senses else ()),
+                    keys.clock_key(fleet, v),
                 ),
                 token=(keys.alive_key(fleet, v),),
                 subscribe=(
                     *(keys.state_key(fleet, j) for j in formation.in_neighbours(v)),
+                    *(keys.hears_key(fleet, o, v) for o in formation.out_neighbours(v)),
                     *progress,
                     *((keys.presence_key(fleet, "*"), keys.ask_key(fleet, "*")) if senses
                       else ()),
                     keys.start_key(fleet),
+                    keys.clock_reply_key(fleet, v),
                 ),
                 watch=(every_alive,),
             )
@@ -99,8 +108,9 @@ def grants(
     out.append(
         Grant(
             LAUNCHER,
-            put=(keys.start_key(fleet),),
-            subscribe=(keys.progress_key(fleet, "*"),),
+            put=(keys.start_key(fleet),
+                 *(keys.clock_reply_key(fleet, v) for v in formation.order)),
+            subscribe=(keys.progress_key(fleet, "*"), keys.clock_key(fleet, "*")),
             watch=(every_alive, keys.observer_key(fleet)),
         )
     )

@@ -9,6 +9,7 @@ hosts::
     zenoh = "peer"            # or "router": a router on the coordinator, vessels its clients
     lease_ms = 10000          # Zenoh's session lease on every link (optional)
     link = "quic"             # or "tcp": what carries the fleet's traffic between processes
+    max_kbit_s = 32           # the most a vessel's state stream takes on one link (optional)
 
     [hosts.alpha]
     address = "10.0.0.1"      # what the other hosts dial to reach this one
@@ -43,7 +44,9 @@ LINK_KINDS = ("quic", "tcp")
 DEFAULT_LINK = "quic"
 QUIC_METADATA = "?mixed_rel=1"  # best-effort samples in datagrams, reliable ones in streams
 MIN_LEASE_MS, MAX_LEASE_MS = 500, 3_600_000
-_KEYS = {"port", "coordinator", "zenoh", "lease_ms", "observer", "fleet", "hosts", "link"}
+_KEYS = {"port", "coordinator", "zenoh", "lease_ms", "observer", "fleet", "hosts", "link",
+         "max_kbit_s"}
+MAX_KBIT_S = 1e6
 _HOST_KEYS = {"address", "vessels"}
 
 
@@ -70,6 +73,7 @@ class Placement:
     observer: bool = True
     fleet: str | None = None
     link: str = "tcp"  # LINK_KINDS; a fleet file's default is DEFAULT_LINK, loopback's tcp
+    max_kbit_s: float | None = None  # per link (common.link.send_rate); None: no budget
 
     def host_of(self, vessel: int) -> str:
         return next(h.name for h in self.hosts.values() if vessel in h.vessels)
@@ -189,10 +193,16 @@ def parse_placement(data: Mapping[str, Any], formation: Formation) -> Placement:
     link = data.get("link", DEFAULT_LINK)
     if link not in LINK_KINDS:
         raise PlacementError(f"link: expected one of {', '.join(LINK_KINDS)}, got {link!r}")
-    placement = Placement(hosts, coordinator, {}, zenoh, lease_ms, observer, fleet, link)
-    return Placement(
-        hosts, coordinator, file_ports(placement, port), zenoh, lease_ms, observer, fleet, link
-    )
+    budget = data.get("max_kbit_s")
+    if budget is not None and (isinstance(budget, bool) or not isinstance(budget, int | float)
+                               or not 0.0 < budget <= MAX_KBIT_S):
+        raise PlacementError(f"max_kbit_s: expected a number in (0, {MAX_KBIT_S:g}], "
+                             f"got {budget!r}")
+    max_kbit_s = None if budget is None else float(budget)
+    placement = Placement(hosts, coordinator, {}, zenoh, lease_ms, observer, fleet, link,
+                          max_kbit_s)
+    return Placement(hosts, coordinator, file_ports(placement, port), zenoh, lease_ms,
+                     observer, fleet, link, max_kbit_s)
 
 
 def file_ports(placement: Placement, port: int) -> dict[str, int]:

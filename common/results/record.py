@@ -77,12 +77,14 @@ class Track:
 
 @dataclass(frozen=True, eq=False)
 class Runtime:
-    """Realtime figures the vessels reported: deadline misses so far, and per link
-    (follower, neighbour) the age of the neighbour message the follower used."""
+    """Realtime figures the vessels reported: deadline misses so far, per link (follower,
+    neighbour) the age of the neighbour message the follower used, and the rate each vessel
+    sent its state at (messages.RuntimeInfo.send_hz)."""
 
     links: tuple[tuple[int, int], ...]
     deadline_misses: np.ndarray  # (S, V) int64, -1 where absent
     link_age_s: np.ndarray  # (S, L) float64, NaN where absent
+    send_hz: np.ndarray  # (S, V) float64 (Hz), NaN where absent
 
 
 @dataclass(frozen=True, eq=False)
@@ -133,6 +135,7 @@ class Columns:
     law: np.ndarray  # (n,) int8
     deadline_misses: np.ndarray | None = None  # (n,) int64, -1 where absent
     link_age_s: np.ndarray | None = None  # (n, L), NaN where absent
+    send_hz: np.ndarray | None = None  # (n,), NaN where absent
 
 
 def message_columns(msgs: Sequence[StateMessage], links: Links | None = None) -> Columns:
@@ -159,11 +162,12 @@ def message_columns(msgs: Sequence[StateMessage], links: Links | None = None) ->
             chain.from_iterable((*d[:6], *d[7:]) for d in ds), float, _ND * len(ds)
         ).reshape(-1, _ND)
         law[given] = [LAW_CODE[d[6]] for d in ds]
-    misses = ages = None
+    misses = ages = send_hz = None
     if links is not None:
         runtimes = list(map(_FIELD["runtime"], msgs))
         misses = np.fromiter((-1 if r is None else r[0] for r in runtimes), np.int64, n)
         ages = _link_ages(msgs, runtimes, links)
+        send_hz = np.fromiter((np.nan if r is None else r[2] for r in runtimes), float, n)
     return Columns(
         numbers("step", np.int64),
         numbers("vessel", np.int64),
@@ -174,6 +178,7 @@ def message_columns(msgs: Sequence[StateMessage], links: Links | None = None) ->
         law,
         misses,
         ages,
+        send_hz,
     )
 
 
@@ -301,13 +306,16 @@ class RecordBuilder:
         if self.links is not None:
             misses = np.full(shape, -1, dtype=np.int64)
             ages = np.full((len(steps), len(self.links)), np.nan)
+            send_hz = np.full(shape, np.nan)
             if c.deadline_misses is not None and c.link_age_s is not None:
                 misses[rows, cols] = c.deadline_misses[src]
                 # a link's age is the follower's figure: at most one message per row gives it
                 given = ~np.isnan(c.link_age_s[src])
                 r, k = np.nonzero(given)
                 ages[rows[r], k] = c.link_age_s[src][r, k]
-            runtime = Runtime(self.links, misses, ages)
+            if c.send_hz is not None:
+                send_hz[rows, cols] = c.send_hz[src]
+            runtime = Runtime(self.links, misses, ages, send_hz)
         return RunRecord(Track(self.vessels, steps, present, t, pose), nu, diag, law, runtime)
 
 

@@ -169,6 +169,7 @@ FIELDS: dict[str, Bound] = {
     "until_s": Bound(0.0, TIME_S, "s", open_low=True, inf_ok=True),
     "stale_after_s": Bound(0.0, 3600.0, "s", open_low=True),
     "lost_after_s": Bound(0.0, 3600.0, "s", open_low=True),
+    "max_kbit_s": Bound(0.0, 1e6, "kbit/s", open_low=True),
     # [[fault]], [[formation_change]]
     "at_s": Bound(0.0, TIME_S, "s"),
     "duration_s": Bound(0.0, TIME_S, "s", open_low=True, inf_ok=True),

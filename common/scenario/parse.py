@@ -31,6 +31,7 @@ from flotilla.common.formation.changes import FormationChange, first_overlap
 from flotilla.common.formation.graph import LEADER, Formation, GraphError, build_formation
 from flotilla.common.link.impairments import NOMINAL, Burst, Jitter, LinkImpairment
 from flotilla.common.link.neighbours import LinkPolicy
+from flotilla.common.link.send_rate import budget_problem
 from flotilla.common.plant.disturbance import (
     ConstantDisturbance,
     Disturbance,
@@ -456,6 +457,11 @@ def _parse_network(t: Table, formation: Formation) -> NetworkConfig:
     )
     if policy.lost_after_s < policy.stale_after_s:
         raise ScenarioError(t.key("lost_after_s"), "must not be below stale_after_s")
+    max_kbit_s = t.number("max_kbit_s", None) if t.has("max_kbit_s") else None
+    if max_kbit_s is not None:
+        problem = budget_problem(max_kbit_s, policy.lost_after_s)
+        if problem is not None:
+            raise ScenarioError(t.key("max_kbit_s"), problem)
     seed = t.integer("seed", 0)
     links: dict[tuple[int, int], LinkImpairment] = {}
     raw_links = t.raw("link", [])
@@ -471,7 +477,7 @@ def _parse_network(t: Table, formation: Formation) -> NetworkConfig:
         links[key] = _parse_impairment(lt, default)
         lt.done()
     t.done()
-    return NetworkConfig(default, links, seed, policy)
+    return NetworkConfig(default, links, seed, policy, max_kbit_s)
 
 
 def _parse_faults(raw: Any, formation: Formation) -> tuple[Fault, ...]:

@@ -102,6 +102,9 @@ class NetworkConfig:
     links: Mapping[tuple[int, int], LinkImpairment] = field(default_factory=dict)
     seed: int = 0
     policy: LinkPolicy = field(default_factory=LinkPolicy)
+    # realtime processes: the most one vessel's state stream may take on one link, kbit/s on
+    # the air (common.link.send_rate); None: as much as the step rate
+    max_kbit_s: float | None = None
 
     def impairments(
         self, follower: int, neighbour: int, faults: tuple[Fault, ...] = ()
@@ -187,7 +190,7 @@ def with_network(
     policy = net.policy if compensate is None else replace(net.policy, compensate=compensate)
     return replace(scenario, network=NetworkConfig(
         change(net.default), {k: change(v) for k, v in net.links.items()},
-        net.seed if seed is None else seed, policy,
+        net.seed if seed is None else seed, policy, net.max_kbit_s,
     ))
 
 

@@ -7,6 +7,11 @@ flotilla/<fleet>/<id>/presence   a follower's pose and velocity at each sensing 
                                  every other follower (common/wire/presence.py)
 flotilla/<fleet>/<id>/asks       lockstep: the presences a follower waits for and lost
 flotilla/<fleet>/<id>/alive      liveliness token while the vessel process runs
+flotilla/<fleet>/<id>/hears/<j>  realtime: what vessel <id> heard of in-neighbour j's state
+                                 stream, for j's send rate (common/link/send_rate.py)
+flotilla/<fleet>/<id>/clock      realtime: the vessel's clock requests to the coordinating
+                                 launcher (common/wire/clock.py)
+flotilla/<fleet>/<id>/clock_reply  the launcher's replies to them
 flotilla/<fleet>/start           realtime: the wall-clock start time, from the launcher
 flotilla/<fleet>/ros2/<topic>    the observer's ROS 2 view (common/ros2/view.py): a ROS topic
                                  name as zenoh-bridge-ros2dds maps it, under this prefix
@@ -48,6 +53,18 @@ def ask_key(fleet: str, vessel: int | str) -> str:
 
 def alive_key(fleet: str, vessel: int | str) -> str:
     return f"{PREFIX}/{fleet}/{vessel}/alive"
+
+
+def hears_key(fleet: str, receiver: int | str, sender: int | str) -> str:
+    return f"{PREFIX}/{fleet}/{receiver}/hears/{sender}"
+
+
+def clock_key(fleet: str, vessel: int | str) -> str:
+    return f"{PREFIX}/{fleet}/{vessel}/clock"
+
+
+def clock_reply_key(fleet: str, vessel: int | str) -> str:
+    return f"{PREFIX}/{fleet}/{vessel}/clock_reply"
 
 
 def start_key(fleet: str) -> str:

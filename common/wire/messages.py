@@ -15,7 +15,8 @@ import msgpack
 
 from flotilla.common.plant.model import Vec3
 
-SCHEMA_VERSION = 3  # 2: diagnostics carry the current estimate and the crab; 3: the safety filter
+SCHEMA_VERSION = 4  # 2: diagnostics carry the current estimate and the crab; 3: the safety filter;
+# 4: the runtime figures carry the vessel's send rate (an adaptive rate: common.link.send_rate)
 # sliding, hybrid: the controller's laws; hold: no live neighbour, no thrust; down: the process was
 # down (killed, or frozen beyond the lost threshold), its plant drifted with no thrust; late: the
 # process was late for this step, its plant moved on with the previous step's command held
@@ -58,11 +59,13 @@ DIAGNOSTICS_FIELDS = len(Diagnostics._fields)
 
 
 class RuntimeInfo(NamedTuple):
-    """Realtime figures of the sending vessel: its deadline misses so far, and the age (s) of
-    the message of each in-neighbour it used for this step."""
+    """Realtime figures of the sending vessel: its deadline misses so far, the age (s) of the
+    message of each in-neighbour it used for this step, and the rate (Hz) it sends its state
+    at as of this step (common.link.send_rate; 0: not given)."""
 
     deadline_misses: int
     link_ages: tuple[tuple[int, float], ...]
+    send_hz: float = 0.0
 
 
 class StateMessage(NamedTuple):
@@ -100,7 +103,11 @@ def encode(msg: StateMessage) -> bytes:
             ],
             None
             if msg.runtime is None
-            else [msg.runtime.deadline_misses, [list(a) for a in msg.runtime.link_ages]],
+            else [
+                msg.runtime.deadline_misses,
+                [list(a) for a in msg.runtime.link_ages],
+                float(msg.runtime.send_hz),
+            ],
         ],
         use_bin_type=True,
     )
@@ -176,13 +183,14 @@ def _well_formed(raw: Any) -> StateMessage | None:
         total += sum(diag[:6]) + sum(diag[7:])
         diag = Diagnostics(*diag)
     if runtime is not None:
-        if not (type(runtime) is tuple and len(runtime) == 2 and type(runtime[0]) is int
+        if not (type(runtime) is tuple and len(runtime) == 3 and type(runtime[0]) is int
                 and runtime[0] >= 0 and type(runtime[1]) is tuple
                 and all(type(a) is tuple and len(a) == 2 and type(a[0]) is int and a[0] >= 0
-                        and type(a[1]) is float for a in runtime[1])):
+                        and type(a[1]) is float for a in runtime[1])
+                and type(runtime[2]) is float and runtime[2] >= 0.0):  # NaN is not >= 0
             return None
-        total += sum(a[1] for a in runtime[1])
-        runtime = RuntimeInfo(runtime[0], runtime[1])
+        total += sum(a[1] for a in runtime[1]) + runtime[2]
+        runtime = RuntimeInfo(runtime[0], runtime[1], runtime[2])
     if not math.isfinite(total):
         return None
     return StateMessage(vessel, step, t, sent, pose, nu, qd, qdd, qddd, diag, runtime)
@@ -205,14 +213,20 @@ def _checked(raw: Any) -> StateMessage:
         diag = Diagnostics._make([*floats[:6], diag[6], *floats[6:]])
     runtime = raw[11]
     if runtime is not None:
-        if not isinstance(runtime, tuple) or len(runtime) != 2 or not isinstance(runtime[1], tuple):
-            raise MessageError("runtime: expected [deadline_misses, [[vessel, age], ...]]")
+        if not isinstance(runtime, tuple) or len(runtime) != 3 or not isinstance(runtime[1], tuple):
+            raise MessageError(
+                "runtime: expected [deadline_misses, [[vessel, age], ...], send_hz]"
+            )
+        misses = _int(runtime[0], "runtime.deadline_misses")
         ages = []
         for a in runtime[1]:
             if not isinstance(a, tuple) or len(a) != 2:
                 raise MessageError("runtime: expected [vessel, age] pairs")
             ages.append((_int(a[0], "runtime.vessel"), _float(a[1], "runtime.age")))
-        runtime = RuntimeInfo(_int(runtime[0], "runtime.deadline_misses"), tuple(ages))
+        send_hz = _float(runtime[2], "runtime.send_hz")
+        if send_hz < 0.0:
+            raise MessageError(f"runtime.send_hz: expected a non-negative rate, got {send_hz!r}")
+        runtime = RuntimeInfo(misses, tuple(ages), send_hz)
     msg = StateMessage(
         vessel,
         step,

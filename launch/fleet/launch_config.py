@@ -16,7 +16,11 @@ from flotilla.common.wire import keys
 from flotilla.launch.errors import UsageError
 from flotilla.launch.fleet import ros2_live
 from flotilla.launch.inputs.hosts_file import check_host, load_placement
-from flotilla.launch.inputs.network_flags import apply_network_arguments, network_argv
+from flotilla.launch.inputs.network_flags import (
+    apply_network_arguments,
+    network_argv,
+    with_budget,
+)
 from flotilla.launch.inputs.scenario_file import keep_with_run, load_scenario, resolve
 from flotilla.launch.inputs.sea_flags import apply_sea_arguments, sea_argv
 from flotilla.launch.results.run_dir import RUN_FILES, claim
@@ -84,6 +88,10 @@ def launch_config(args: argparse.Namespace) -> LaunchConfig:
     scenario = apply_network_arguments(load_scenario(args.scenario), args)
     scenario = apply_sea_arguments(scenario, args)
     placement, host = _placement_from_args(args, scenario)
+    if placement is not None and placement.max_kbit_s is not None and args.max_kbit_s is None:
+        # the fleet file's budget, handed on to the vessels as the flag would be
+        args.max_kbit_s = placement.max_kbit_s
+        scenario = with_budget(scenario, args.max_kbit_s, f"{args.hosts}: max_kbit_s")
     fleet = args.fleet or (placement.fleet if placement else None)
     # one host: a fleet name of its own, so that two runs on one machine never mix; across
     # hosts, every host must say the same name

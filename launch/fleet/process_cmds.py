@@ -69,7 +69,7 @@ def _common_arguments(p: argparse.ArgumentParser) -> None:
     add_schedule_argument(p)
     transport.add_zenoh_arguments(p)
     add_lease_argument(p)
-    add_network_arguments(p)
+    add_network_arguments(p, processes=True)
     add_sea_arguments(p)
 
 
@@ -138,6 +138,8 @@ def _options(args: argparse.Namespace, scenario: Scenario, vessel: int) -> Proce
         resume=args.resume,
         phase=phase(scenario.formation, vessel, scenario.dt, args.schedule),
         down_after_s=scenario.network.policy.lost_after_s,
+        lost_after_s=scenario.network.policy.lost_after_s,
+        max_kbit_s=scenario.network.max_kbit_s,
         await_start=args.await_start,
         sensing_period=sensing_period(scenario),
         vessels=scenario.formation.order,

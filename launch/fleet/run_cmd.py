@@ -32,6 +32,7 @@ from flotilla.common.network.topology import topology
 from flotilla.common.wire import keys
 from flotilla.launch.errors import UsageError
 from flotilla.launch.fleet import ros2_live
+from flotilla.launch.fleet.clock_server import ClockServer
 from flotilla.launch.fleet.faults import FaultScript
 from flotilla.launch.fleet.fleet_state import Child, FleetState
 from flotilla.launch.fleet.launch_config import LaunchConfig, launch_config
@@ -147,7 +148,7 @@ def add_parser(sub: Any) -> None:
         "per-run certificates and access control from the graph)",
     )
     add_schedule_argument(p)
-    add_network_arguments(p)
+    add_network_arguments(p, processes=True)
     add_sea_arguments(p)
     ros2_live.add_argument(p)
     p.set_defaults(handler=run)
@@ -254,6 +255,9 @@ def _run(
             transport.watch_liveliness(session, keys.alive_key(launch.fleet, "*"), state.on_alive)
             transport.watch_liveliness(session, keys.observer_key(launch.fleet), state.on_observer)
             start_pub = session.declare_publisher(keys.start_key(launch.fleet))
+            if launch.clock == "realtime":  # the fleet's clock is this launcher's: served by
+                # a thread of its own (which holds it) until the session closes
+                ClockServer(session, launch.fleet, sc.formation.order, sc.dt)
         elif not launch.quiet:
             print(
                 f"host {launch.host}: vessels {', '.join(map(str, local))}; the start and the "

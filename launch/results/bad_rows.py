@@ -89,6 +89,7 @@ def _number(x: object) -> bool:
     return type(x) in (int, float) and math.isfinite(x)  # type: ignore[arg-type]
 
 
+MAX_STEP = 1 << 40  # no run has more steps (common.scenario.bounds)
 _COUNTS = ("deadline_misses", "late_steps", "down_steps", "worst_overrun_ms", "bad_messages")
 _AGES = ("p50_ms", "p99_ms", "max_ms")
 
@@ -108,7 +109,30 @@ def usable_stats(s: dict[str, Any]) -> bool:
             isinstance(a, dict) and all(a.get(k) is None or _number(a.get(k)) for k in _AGES)
             for a in ages.values()
         )
+        and _sent(s.get("sent", {}))
+        and all(isinstance(c, dict) and _ranges(c.get("heard_steps", []))
+                and _count(c.get("heard_bytes", 0)) for c in s.get("links", {}).values())
     )
+
+
+def _count(x: object) -> bool:
+    return type(x) is int and x >= 0  # type: ignore[operator]
+
+
+def _ranges(r: object) -> bool:
+    """Step ranges as a vessel writes them (common.results.steps): [[first, last], ...]."""
+    return isinstance(r, list) and all(
+        isinstance(p, list) and len(p) == 2 and _count(p[0]) and _count(p[1]) and p[0] <= p[1]
+        and p[1] <= MAX_STEP for p in r
+    )
+
+
+def _sent(d: object) -> bool:
+    """A sender's record (agents.realtime): its steps, bytes and rates."""
+    return isinstance(d, dict) and _ranges(d.get("steps", [])) and _count(d.get("bytes", 0)) \
+        and isinstance(d.get("rates", []), list) and all(
+            isinstance(r, list) and len(r) == 2 and _number(r[0]) and _number(r[1])
+            for r in d.get("rates", []))
 
 
 UNUSABLE_STATS = "figures file unusable"  # DIR/vessels/<id>.json: not the types usable_stats reads

@@ -67,7 +67,7 @@ def step_blocks(record: RunRecord, block_messages: int = BLOCK_MESSAGES) -> Iter
         s = slice(lo, lo + n)
         track = Track(tr.vessels, tr.steps[s], tr.present[s], tr.t[s], tr.pose[s])
         runtime = None if rt is None else Runtime(rt.links, rt.deadline_misses[s],
-                                                  rt.link_age_s[s])
+                                                  rt.link_age_s[s], rt.send_hz[s])
         yield RunRecord(track, record.nu[s], record.diagnostics[s], record.law[s], runtime)
 
 

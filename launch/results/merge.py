@@ -16,6 +16,7 @@ import numpy as np
 
 from flotilla.agents.vessel_log import READ_BLOCK, read_log_blocks, read_stats, stats_path
 from flotilla.common.formation.graph import LEADER
+from flotilla.common.results.link_traffic import link_traffic
 from flotilla.common.results.record import (
     DIAGNOSTICS,
     NO_LAW,
@@ -35,6 +36,7 @@ from flotilla.launch.inputs.network_flags import add_network_arguments, apply_ne
 from flotilla.launch.inputs.scenario_file import keep_with_run, load_scenario
 from flotilla.launch.inputs.sea_flags import add_sea_arguments, apply_sea_arguments
 from flotilla.launch.results.bad_rows import UNUSABLE_STATS, screen, usable_stats
+from flotilla.launch.results.clocks import clock_lines, clock_summary
 from flotilla.launch.results.files import (
     RunFilesWriter,
     intervention_tracker,
@@ -116,7 +118,8 @@ def merge_run(
         "neighbours": {
             str(v): {
                 "events": s.get("neighbour_events", []),
-                "links": s.get("links", {}),
+                "links": {e: {k: x for k, x in c.items() if k not in _RANGES}
+                          for e, c in s.get("links", {}).items()},
                 "down_steps": s.get("down_steps", 0),
                 "fault": s.get("fault"),
             }
@@ -126,7 +129,8 @@ def merge_run(
     }
     if clock == "realtime":
         doc_extra["links"] = {
-            e: a for s in stats.values() for e, a in s.get("link_age", {}).items()
+            e: {**a, **_traffic(stats, e, scenario)}
+            for s in stats.values() for e, a in s.get("link_age", {}).items()
         }
         fields = ("deadline_misses", "late_steps", "worst_overrun_ms", "bad_messages", "rejected")
         doc_extra["vessels"] = {
@@ -134,6 +138,7 @@ def merge_run(
         }
         misses = sum(s.get("deadline_misses", 0) for s in stats.values())
         doc_extra["deadline_miss_rate"] = misses / max(1, sum(counts.values()))
+        doc_extra["clocks"] = clock_summary(stats, scenario.dt)
     filtered = intervention_tracker(scenario)
     filtered.add(record)
     doc = metrics_document(
@@ -149,6 +154,19 @@ def merge_run(
         doc["converged"] = False
     write_metrics(out / "metrics.json", doc)
     return doc
+
+
+_RANGES = ("heard_steps",)  # a link's raw step ranges: metrics.json says what they add up to
+
+
+def _traffic(stats: dict[int, dict[str, Any]], link: str, scenario: Scenario) -> dict[str, Any]:
+    """What link "i<-j" carried (common.results.link_traffic), from j's and i's stats."""
+    i, j = (int(v) for v in link.split("<-"))
+    sender, receiver = stats.get(j), stats.get(i)
+    if sender is None or receiver is None or "sent" not in sender:
+        return {}
+    return link_traffic(sender["sent"], receiver["links"].get(link, {}), scenario.dt,
+                        (scenario.steps + 1) * scenario.dt)
 
 
 class RunColumns:
@@ -258,10 +276,12 @@ def report(doc: dict[str, Any], out: Path, plot: bool, f: TextIO | None = None) 
     f = f or sys.stdout
     print(summary_table(doc), file=f)
     if doc["mode"] == "realtime":
-        print(f"{'link':>8}  {'age p50':>9}  {'p99':>9}  {'max':>9}", file=f)
+        print(f"{'link':>8}  {'age p50':>9}  {'p99':>9}  {'max':>9}  {'sent':>8}  {'lowest':>8}"
+              f"  {'on air':>12}  {'missing':>7}", file=f)
         for name, a in doc["links"].items():
             print(
-                f"{name:>8}  {a['p50_ms']:>6} ms  {a['p99_ms']:>6} ms  {a['max_ms']:>6} ms",
+                f"{name:>8}  {a['p50_ms']:>6} ms  {a['p99_ms']:>6} ms  {a['max_ms']:>6} ms"
+                + _traffic_cells(a),
                 file=f,
             )
         for v, s in doc["vessels"].items():
@@ -278,6 +298,8 @@ def report(doc: dict[str, Any], out: Path, plot: bool, f: TextIO | None = None) 
                 "keep up (late vessels held their commands, see law 'late' in trajectory.csv)",
                 file=f,
             )
+    for line in clock_lines(doc):
+        print(line, file=f)
     for line in rejection_lines(doc):
         print(line, file=f)
     written = ["trajectory.csv", "metrics.json"]
@@ -289,6 +311,16 @@ def report(doc: dict[str, Any], out: Path, plot: bool, f: TextIO | None = None) 
         written += [p.name for p in write_figures(out)]
     incomplete = "" if doc["complete"] else " (incomplete: some steps are missing)"
     print(f"wrote {', '.join(str(out / w) for w in written)}{incomplete}", file=f)
+
+
+def _traffic_cells(a: dict[str, Any]) -> str:
+    """A link's send rate (mean and lowest), its bytes on the air and the messages that never
+    arrived, as the summary's columns; blank where the run has no such figures."""
+    if "rate_hz" not in a:
+        return ""
+    low = "—" if a["min_rate_hz"] is None else f"{a['min_rate_hz']:.1f}"
+    return (f"  {a['rate_hz']:>5.1f} Hz  {low:>5} Hz  {a['on_air_kbit_s']:>5.1f} kbit/s"
+            f"  {a['missing']:>7}")
 
 
 def run(args: argparse.Namespace) -> int:
