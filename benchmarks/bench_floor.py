@@ -49,7 +49,7 @@ def payload_size() -> int:
     v = (0.1234567890123, -1.234567890123, 0.5)
     m = StateMessage(3, 1234, 12.34, time.time(), v, v, v, v, v,
                      Diagnostics(0.5, -0.1, 0.01, 0.02, 0.0, 0.03, "sliding"),
-                     RuntimeInfo(0, ((1, 0.002), (2, 0.003))))
+                     RuntimeInfo(0, ((1, 0.002), (2, 0.003)), 1.0 / DT))
     return len(encode_batch([encode(m)]))
 
 

@@ -73,7 +73,7 @@ def payloads(
                 (j, dt + rng.uniform(0.0, 0.002))
                 for j in scenario.formation.in_neighbours(m.vessel)
             )
-            msg = m._replace(step=g, t=g * dt, runtime=RuntimeInfo(g // 5000, ages))
+            msg = m._replace(step=g, t=g * dt, runtime=RuntimeInfo(g // 5000, ages, 1.0 / dt))
             per_vessel.setdefault(m.vessel, []).append(encode(msg))
     return [encode_batch(b) for b in per_vessel.values()]
 

@@ -43,6 +43,7 @@ class LabFleet:
     lease_ms: int | None = None
     zenoh: str = "peer"
     link: str | None = None  # the fleet file's link (None: its default)
+    observer: bool = True  # the fleet file's observer (on the coordinator)
     launchers: dict[str, subprocess.Popen[str]] = field(default_factory=dict)
     started_wall: float | None = None
 
@@ -61,6 +62,8 @@ class LabFleet:
             doc["zenoh"] = self.zenoh
         if self.link is not None:
             doc["link"] = self.link
+        if not self.observer:
+            doc["observer"] = False
         self.fleet_file = self.work / "fleet.toml"
         self.fleet_file.write_text(to_toml(doc))
         self.keys = self.work / "keys"
@@ -216,6 +219,7 @@ class Case:
     before: Callable[[Lab], None] | None = None
     during: Play | None = None
     watch: tuple[Link, ...] = ((1, 0),)
+    observer: bool = True  # the fleet file's: an observer on the coordinator
 
 
 @dataclass
@@ -245,6 +249,7 @@ class Outcome:
             "age_p99_ms": age["p99_ms"],
             "age_max_ms": age["max_ms"],
             "recovered_s": None if self.recovered_s is None else round(self.recovered_s, 2),
+            **clock_row(m),
         }
 
 
@@ -256,7 +261,7 @@ def run_case(lab: Lab, work: Path, case: Case) -> Outcome:
     scenario = variant(work, "paper", duration=case.duration, network=network,
                        controller=controller)
     fleet = LabFleet(lab, scenario, [0, 1, 2, 3, 4], work / "run", lease_ms=case.lease_ms,
-                     link=case.link)
+                     link=case.link, observer=case.observer)
     faults: list[Fault] = []
     if case.before is not None:
         before = {id(f) for f in lab.faults()}
@@ -410,6 +415,71 @@ def _cut_cases() -> list[Case]:
     return out
 
 
+def _thin_everywhere(kbit: float) -> Callable[[Lab], None]:
+    def before(lab: Lab) -> None:
+        for name in lab.hosts:
+            lab.rate_limit(name, kbit=kbit)
+
+    return before
+
+
+def thin_case(kbit: float, percent: float = 0.0) -> Case:
+    """A radio's air rate out of every host (tbf), with loss both ways at host 1 (as the loss
+    rows): the send rate must fit the link (common.link.send_rate). No observer (the fleet
+    file's observer = false): its telemetry, every step's full message of every vessel, is
+    more than such a link carries; the vessels' logs are merged after the run."""
+    lossy = f", loss {percent:g} % both ways at host 1" if percent else ""
+    return Case(f"every host at {kbit:g} kbit/s{lossy}", 30.0, before=_thin_everywhere(kbit),
+                during=_lossy(percent, "both") if percent else None, watch=((1, 0), (2, 1)),
+                observer=False)
+
+
+# the issue's thin links; bench_netfaults.py --heat-map runs the whole grid of rates and losses
+THIN_LINKS = ((64.0, 0.0), (64.0, 10.0), (160.0, 30.0))
+
+# Hosts' clocks (tests/netlab.Lab.skew_clock), as offsets from the machine's and the
+# coordinator's (host v0's, the leader's): hosts 1 and 4 ahead, 2 and 3 behind, so that every
+# link of the paper's graph joins two clocks that disagree (1<-0, 3<-0 by the offset; 2<-1,
+# 4<-2, 4<-3 by twice it).
+CLOCK_SIGNS = {0: 0.0, 1: 1.0, 2: -1.0, 3: -1.0, 4: 1.0}
+
+
+def _clocks(offset_s: float, drift_ppm: float = 0.0) -> Callable[[Lab], None]:
+    def before(lab: Lab) -> None:
+        for v, sign in CLOCK_SIGNS.items():
+            if sign:
+                lab.skew_clock(host_name(v), sign * offset_s, sign * drift_ppm)
+
+    return before
+
+
+def clock_case(offset_ms: float, drift_ppm: float = 0.0, duration: float = 20.0) -> Case:
+    drift = f", drifting +-{drift_ppm:g} ppm" if drift_ppm else ""
+    return Case(f"clocks off by +-{offset_ms:g} ms{drift}", duration,
+                before=_clocks(offset_ms / 1e3, drift_ppm), watch=((2, 1), (1, 0)))
+
+
+def clock_row(metrics: dict[str, Any]) -> dict[str, Any]:
+    """A row's clock columns: the largest offset a vessel measured, the largest left after
+    its correction (ms), the warnings, and the messages its receivers rejected as from the
+    future or off the schedule's clock."""
+    clocks = metrics.get("clocks") or {}
+    rejected = sum(
+        n for v in metrics["neighbours"].values() for c in v["links"].values()
+        for reason, n in (c.get("rejected") or {}).items() if reason in ("future", "clock"))
+    return {
+        "clock_ms": clocks.get("largest_offset_ms"),
+        "residual_ms": clocks.get("largest_residual_ms"),
+        "clock_warnings": len(clocks.get("warnings", [])),
+        "future_or_clock": rejected,
+    }
+
+
+# the issue's skews (a chrony-synchronised fleet's few ms, tens of ms, a host without NTP), a
+# slow drift, and one beyond the correction's bound (common.network.clock.MAX_CORRECTION_S)
+CLOCK_CASES = (clock_case(5.0), clock_case(50.0), clock_case(500.0),
+               clock_case(20.0, 500.0, duration=30.0), clock_case(1000.0))
+
 CASES = {
     c.name: c
     for c in [
@@ -420,5 +490,7 @@ CASES = {
         *_cut_cases(),
         *(Case(f"leader's host at {kbit} kbit/s{suffix}", before=_thin(kbit), link=link)
           for link, suffix in (("quic", ""), ("tcp", ", TCP")) for kbit in (640, 320, 160)),
+        *(thin_case(kbit, percent) for kbit, percent in THIN_LINKS),
+        *CLOCK_CASES,
     ]
 }

@@ -15,6 +15,12 @@ processes, not the in-process impairments of common/link/impairments.py. ``Lab``
   ``numgen random``, a fixed delay with iptables NFQUEUE and tests/delay_queue.py at real-time
   priority. Then link down/up; a tbf rate limit; a partition as nftables drops on the bridge.
 
+Hosts' clocks can disagree too (``skew_clock``): the processes a Lab starts on a host then see
+that host's wall clock, an offset from the machine's and a drift, through libfaketime preloaded
+into them (the ``libfaketime`` package of the `test` extra bundles it; Debian's ``libfaketime``
+does too), in their Python and in Zenoh's Rust threads alike; their monotonic clock stays the
+machine's, as a host's does when NTP or a user sets its wall clock.
+
 Every fault returns a ``Fault`` whose ``undo()`` removes it; ``close()`` undoes everything:
 it ends the processes the lab started (by process group), and deletes the namespaces, which
 takes the veths, the rules and the qdiscs with them. ``close()`` runs from ``__exit__``, from an
@@ -30,7 +36,9 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import importlib.util
 import ipaddress
+import math
 import os
 import re
 import secrets
@@ -54,6 +62,13 @@ NETNS_DIR = Path("/run/netns")
 # flt<owner pid>x<random hex>-<host or "hub">
 PREFIX_RE = re.compile(r"^flt(\d+)x[0-9a-f]+-")
 TOOLS = ("ip", "nft", "iptables", "tc", "chrt")
+# libfaketime: the `test` extra's wheel, or Debian's package
+FAKETIME_IN_WHEEL = Path("vendor", "libfaketime", "src", "libfaketime.so.1")
+FAKETIME_DEBIAN = (Path("/usr/lib/x86_64-linux-gnu/faketime/libfaketime.so.1"),
+                   Path("/usr/lib/faketime/libfaketime.so.1"))
+MAX_CLOCK_OFFSET_S = 3600.0
+MAX_DRIFT_PPM = 1e5
+SHM = Path("/dev/shm")  # where libfaketime leaves a semaphore and a segment per process tree
 CAP_NET_ADMIN = 12
 CAP_SYS_ADMIN = 21  # mounting /run/netns/NAME
 
@@ -84,6 +99,55 @@ class Fault:
 
     # a partition reads better healed than undone
     heal = undo
+
+
+@dataclass(frozen=True)
+class HostClock:
+    """A host's wall clock: ``offset_s`` from the machine's when a process starts, running
+    ``drift_ppm`` parts per million fast (negative: slow) from there.
+
+    libfaketime counts the drift from each process's own start, so two processes of one host
+    started s seconds apart disagree by drift * s (2 ms for 1000 ppm and 2 s): the processes of
+    a host that measure and step (a vessel) measure their own clock."""
+
+    offset_s: float
+    drift_ppm: float = 0.0
+
+    def faketime(self) -> str:
+        """The FAKETIME setting: "+0.050000" seconds, then " x1.001000000" with a drift.
+        Plain seconds only: a unit letter (m, h, d, y) anywhere in it multiplies the offset."""
+        spec = f"{self.offset_s:+.6f}"
+        return spec + (f" x{1.0 + self.drift_ppm * 1e-6:.9f}" if self.drift_ppm else "")
+
+    def env(self, library: Path) -> list[str]:
+        """``env`` and its assignments, to put before a command: only that command (not
+        ``ip netns exec`` before it) is preloaded. DONT_FAKE_MONOTONIC: a faked monotonic clock
+        jumps to the wall clock's value, and Python's time.sleep, which sleeps to a monotonic
+        deadline, then never wakes. NO_FAKE_STAT: faking files' times takes a semaphore that the
+        host's processes share, at every stat() (every import), and Flotilla reads no file
+        times."""
+        return ["env", f"LD_PRELOAD={library}", f"FAKETIME={self.faketime()}",
+                "DONT_FAKE_MONOTONIC=1", "FAKETIME_DONT_FAKE_MONOTONIC=1", "NO_FAKE_STAT=1"]
+
+
+def faketime_library() -> Path | None:
+    """libfaketime's shared library: the `libfaketime` wheel's (the `test` extra), else
+    Debian's; None where neither is installed. The wheel's package is found without importing
+    it (its module needs python-dateutil; only its library is used)."""
+    spec = importlib.util.find_spec("libfaketime")
+    for where in (spec.submodule_search_locations or []) if spec else []:
+        lib = Path(where) / FAKETIME_IN_WHEEL
+        if lib.is_file():
+            return lib
+    return next((p for p in FAKETIME_DEBIAN if p.is_file()), None)
+
+
+def clock_unavailable_reason() -> str | None:
+    """Why hosts' clocks cannot be skewed here (no libfaketime), or None."""
+    if faketime_library() is None:
+        return ("no libfaketime: pip install -e '.[test]' (the libfaketime wheel), or "
+                "apt-get install libfaketime")
+    return None
 
 
 def _capabilities() -> int:
@@ -202,6 +266,8 @@ class Lab:
         self._faults: list[Fault] = []
         self._namespaces: list[str] = []
         self._queue_nums: dict[str, int] = {}
+        self._clocks: dict[str, HostClock] = {}
+        self._clocked: list[int] = []  # pids of the processes started with a host's clock
         self._table_seq = 0
         self._closed = False
         self._lock = threading.RLock()
@@ -284,6 +350,7 @@ class Lab:
 
     def _teardown(self) -> None:
         self._stop_processes(self._procs)
+        self._remove_faketime_leftovers()
         for fault in self._faults:
             # nothing to run: its rules and qdiscs go with the namespace, its processes went above
             fault.done = True
@@ -329,8 +396,19 @@ class Lab:
     def _in(self, ns: str, argv: Sequence[str]) -> list[str]:
         return ["ip", "netns", "exec", ns, *argv]
 
-    def popen(self, host: str, argv: list[str], **kw: Any) -> subprocess.Popen[Any]:
-        """Start ``argv`` inside the host's namespace, in a process group of its own.
+    def _clocked_argv(self, host: str, argv: Sequence[str]) -> list[str]:
+        """``argv`` under the host's clock (skew_clock), if it has one."""
+        clock = self._clocks.get(host)
+        if clock is None:
+            return list(argv)
+        library = faketime_library()
+        assert library is not None  # skew_clock checked
+        return [*clock.env(library), *argv]
+
+    def popen(self, host: str, argv: list[str], *, clock: bool = True,
+              **kw: Any) -> subprocess.Popen[Any]:
+        """Start ``argv`` inside the host's namespace, in a process group of its own; on the
+        host's clock (skew_clock) unless ``clock`` is False.
 
         The lab remembers it: ``close()`` ends its whole group (SIGTERM, a grace, SIGKILL), so
         children it forks go too, and nothing outside the group is ever signalled.
@@ -340,14 +418,19 @@ class Lab:
         kw.setdefault("start_new_session", True)
         if not kw["start_new_session"]:
             raise ValueError("lab processes need their own session (start_new_session=True)")
-        p = subprocess.Popen(self._in(self._host(host).netns, argv), **kw)
+        command = self._clocked_argv(host, argv) if clock else list(argv)
+        p = subprocess.Popen(self._in(self._host(host).netns, command), **kw)
         self._procs.append(p)
+        if command != argv:
+            self._clocked.append(p.pid)  # ip netns exec and env exec: the pid is the program's
         return p
 
     def run(self, host: str, argv: list[str], check: bool = True,
             input: str | None = None, timeout: float = 30) -> subprocess.CompletedProcess[str]:
-        """Run ``argv`` to its end inside the host's namespace; output captured as text."""
-        return self._run_ns(self._host(host).netns, argv, check, input, timeout)
+        """Run ``argv`` to its end inside the host's namespace, on the host's clock
+        (skew_clock); output captured as text."""
+        return self._run_ns(self._host(host).netns, self._clocked_argv(host, argv), check, input,
+                            timeout)
 
     @staticmethod
     def _run_ns(ns: str, argv: Sequence[str], check: bool = True, input: str | None = None,
@@ -443,7 +526,9 @@ class Lab:
                                                capture_output=True).returncode == 0
         if realtime:
             argv = ["chrt", "-f", "50", *argv]
-        proc = self.popen(host, argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        # the network's machinery, not the host's: on the machine's clock
+        proc = self.popen(host, argv, clock=False, stdout=subprocess.PIPE,
+                          stderr=subprocess.PIPE, text=True)
         self._await_ready(proc, f"delay_queue in {h.netns}")
         rules = []
         for way in ways:
@@ -535,6 +620,41 @@ class Lab:
         fault = self._nft_table(self.hub, "bridge", {"forward": ("forward", rules)})
         fault.description = f"partition {group_a} | {group_b}"
         return fault
+
+    def skew_clock(self, host: str, offset_s: float, drift_ppm: float = 0.0) -> Fault:
+        """The host's wall clock ``offset_s`` from the machine's, and ``drift_ppm`` fast from
+        there (HostClock), for every process started on it from now on (popen, run; not the
+        delay queues, which are the network's). ``undo()``: the processes started afterwards
+        are on the machine's clock again; those running keep theirs.
+
+        Raises ValueError for an offset beyond MAX_CLOCK_OFFSET_S or a drift beyond
+        MAX_DRIFT_PPM (or not finite), RuntimeError where there is no libfaketime
+        (clock_unavailable_reason)."""
+        self._host(host)
+        if not (math.isfinite(offset_s) and abs(offset_s) <= MAX_CLOCK_OFFSET_S):
+            raise ValueError(f"offset_s must be within +-{MAX_CLOCK_OFFSET_S:g} s, not {offset_s}")
+        if not (math.isfinite(drift_ppm) and abs(drift_ppm) <= MAX_DRIFT_PPM):
+            raise ValueError(f"drift_ppm must be within +-{MAX_DRIFT_PPM:g}, not {drift_ppm}")
+        reason = clock_unavailable_reason()
+        if reason is not None:
+            raise RuntimeError(reason)
+        clock = HostClock(offset_s, drift_ppm)
+        self._clocks[host] = clock
+
+        def undo() -> None:
+            if self._clocks.get(host) == clock:
+                del self._clocks[host]
+
+        drift = f", drift {drift_ppm:+g} ppm" if drift_ppm else ""
+        return self._add(f"clock {offset_s * 1e3:+g} ms{drift} at {host}", undo)
+
+    def _remove_faketime_leftovers(self) -> None:
+        """libfaketime's semaphore and segment of each process tree started on a host's clock
+        (the first process makes them and its children share them; one killed leaves them)."""
+        for pid in self._clocked:
+            for name in (f"faketime_shm_{pid}", f"sem.faketime_sem_{pid}"):
+                with contextlib.suppress(OSError):
+                    (SHM / name).unlink()
 
     # --- introspection --------------------------------------------------------------------
 

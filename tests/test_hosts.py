@@ -20,7 +20,8 @@ import numpy as np
 import pytest
 
 from tests.cli_helpers import flotilla, variant
-from tests.fleet_lab import CASES, LabFleet, Outcome, host_name, run_case
+from tests.fleet_lab import CASES, CLOCK_SIGNS, LabFleet, Outcome, host_name, run_case
+from tests.lab_attacks import FORGERIES, STOLEN, RouterRun, rate_cuts, run_router
 from tests.netlab import Lab, lab_or_skip
 
 pytestmark = pytest.mark.serial  # on the wall clock: one at a time (conftest.py)
@@ -135,13 +136,19 @@ def test_a_cut_longer_than_the_lease_reconnects(lab: Lab, tmp_path: Path) -> Non
     assert o.recovered_s is not None and o.recovered_s < 4.0, o.row()
 
 
-def test_a_thin_link_ages_the_messages(lab: Lab, tmp_path: Path) -> None:
-    """The leader's host sends through a 160 kbit/s tbf, less than its state streams need: the
-    queue fills and its links' messages age, while the other links' do not."""
-    # ages only: 10 s of the benchmark's 20 s row are enough to see them
-    o = _case(lab, tmp_path, "leader's host at 160 kbit/s, TCP", duration=10.0)
-    assert o.age()["p50_ms"] > 20, o.metrics["links"]
-    assert o.age((4, 2))["p50_ms"] < 20, o.metrics["links"]
+def test_a_link_thinner_than_the_state_streams_is_fitted(lab: Lab, tmp_path: Path) -> None:
+    """64 kbit/s out of every host, a third of what the leader's two streams take at 100 Hz:
+    each sender lowers its rate to what its links carry (common.link.send_rate), the receivers
+    predict it between messages, and the fleet converges under 2 cm (settled by 14 s of the
+    row's 30; the final error is the largest of the last 5 s)."""
+    o = _case(lab, tmp_path, "every host at 64 kbit/s")
+    assert o.converged and o.metrics["final_error_m"] < 0.02, o.row()
+    for link in ("1<-0", "3<-0"):
+        a = o.metrics["links"][link]
+        # the leader's two copies fit the 64 kbit/s with room for the rest (ACKs, progress)
+        assert a["rate_hz"] < 30 and 2 * a["on_air_kbit_s"] < 64, a
+        assert a["missing"] < 0.2 * a["sent"], a  # a queue kept short loses little
+        assert a["p50_ms"] < 500, a  # not the seconds a full queue holds
 
 
 def test_a_partition_heals(lab: Lab, tmp_path: Path) -> None:
@@ -150,3 +157,136 @@ def test_a_partition_heals(lab: Lab, tmp_path: Path) -> None:
     o = _case(lab, tmp_path, "partition {0,1} | {2,3,4} for 3 s, TCP")
     assert o.converged, o.row()
     assert o.recovered_s is not None and o.recovered_s < 2.0, o.row()
+
+
+def _clocks_as_set(o: Outcome, offset_ms: float) -> dict[str, dict[str, Any]]:
+    """Every vessel measured its host's clock against the coordinator's as the lab set it
+    (tests/fleet_lab.CLOCK_SIGNS: the coordinator minus the vessel is minus the host's offset),
+    within 1 ms, and stepped within 1 ms of the coordinator's clock."""
+    clocks = o.metrics["clocks"]["vessels"]
+    assert set(clocks) == {str(v) for v in VESSELS}, clocks
+    for v, c in clocks.items():
+        truth = -CLOCK_SIGNS[int(v)] * offset_ms
+        assert c["exchanges"] >= 20 and c["bad_replies"] == 0, (v, c)
+        assert abs(c["offset_ms"] - truth) < 1.0, (v, c)
+        assert abs(c["correction_ms"] - truth) < 1.0, (v, c)
+    return dict(clocks)
+
+
+def test_clocks_50_ms_apart_converge(lab: Lab, tmp_path: Path) -> None:
+    """Hosts 1 and 4 50 ms ahead of the coordinator's clock, 2 and 3 50 ms behind (libfaketime,
+    tests/netlab.Lab.skew_clock): twice the 25 ms the schedule tolerates uncorrected, so each
+    is warned of, and each vessel steps on the coordinator's clock as it measured it: no message
+    rejected as from the future or off the schedule, and the fleet converges."""
+    o = _case(lab, tmp_path, "clocks off by +-50 ms")
+    _clocks_as_set(o, 50.0)
+    warnings = o.metrics["clocks"]["warnings"]
+    assert len(warnings) == 4 and all("corrected to" in w for w in warnings), warnings
+    _few_rejected(o)
+    assert o.converged, o.row()
+
+
+def test_clocks_500_ms_apart_are_detected_warned_and_bounded(lab: Lab, tmp_path: Path) -> None:
+    """Hosts 500 ms off (a host without NTP): the coordinator's launcher warns of each as the
+    run starts, the summary again, and the correction, which goes that far
+    (common.network.clock.MAX_CORRECTION_S), still puts every vessel within a millisecond of the
+    coordinator's clock: the fleet converges."""
+    o = _case(lab, tmp_path, "clocks off by +-500 ms")
+    _clocks_as_set(o, 500.0)
+    live = (tmp_path / "run" / "v0.launcher.log").read_text()
+    for v in (1, 2, 3, 4):
+        side = "ahead of" if CLOCK_SIGNS[v] > 0 else "behind"
+        assert f"warning: vessel {v}'s clock is " in live and side in live, live
+    assert len(o.metrics["clocks"]["warnings"]) == 4, o.metrics["clocks"]
+    _few_rejected(o)
+    # bounded: never further than the paper's fleet starts (11.03 m), and converged
+    assert o.metrics["max_error_m"] < 11.1 and o.converged, o.row()
+
+
+def _few_rejected(o: Outcome) -> None:
+    """Next to no message rejected as from the future or off the schedule's clock: a receiver a
+    busy machine woke a few steps late may reject one or two; uncorrected (1 s apart, 0.5 s
+    beyond the correction) nearly every message of a skewed link is."""
+    assert o.row()["future_or_clock"] <= 0.005 * o.metrics["steps"], o.metrics["neighbours"]
+
+
+# -- router mode, under attack from inside the lab (tests/lab_attacks.py) ---------------------
+
+ROUTER_S = 20.0  # settled by 11 s; the final error is the maximum of the last 5 s
+# Realtime on a shared machine is not deterministic: quiet router runs' final errors spread over
+# 1.5-9 mm (five runs, load 2-4 from other work). A forgery that got through would move a
+# vessel metres (issue 10: 20 m; a position of 1e30 m); a run within 2 cm of its quiet twin,
+# converged, is the same result.
+SAME_RESULT_M = 0.02
+
+
+@pytest.fixture(scope="module")
+def router_quiet(tmp_path_factory: pytest.TempPathFactory) -> RouterRun:
+    """The paper's fleet in router mode across the lab's hosts, realtime, secure: every vessel
+    a client of the router on the coordinator's host, over QUIC with mutual TLS. Once for
+    the module: the attacked run's quiet twin."""
+    with lab_or_skip([host_name(v) for v in VESSELS]) as lab:
+        run = run_router(lab, tmp_path_factory.mktemp("router-quiet"), ROUTER_S, attacked=False)
+    print(f"router mode, quiet: {run.row('quiet')}")
+    return run
+
+
+def test_router_mode_across_hosts_in_realtime_converges(router_quiet: RouterRun) -> None:
+    m = router_quiet.metrics
+    assert m["converged"] and m["final_error_m"] < 0.05, router_quiet.row("")
+    for v, s in router_quiet.stats.items():
+        assert s["bad_messages"] == 0 and s["rejected"] == 0, (v, s["links"])
+
+
+def test_in_router_mode_attacks_from_inside_the_lab_change_nothing(
+    lab: Lab, tmp_path: Path, router_quiet: RouterRun
+) -> None:
+    """Every attack of tests/lab_attacks.py at once, from vessel 3's host, which holds vessel
+    3's stolen files: sessions without valid credentials; vessel 3's credentials putting on the
+    leader's and vessel 1's keys and the start key; implausible messages and a flood on vessel
+    3's own key. Each lands where the design says: no session opens; the router tells the thief
+    of no subscriber but on vessel 3's key (its access control), so nothing reaches vessels
+    0-3; vessel 4 counts every forgery by its reason and the flood's excess as `rate`. Nothing
+    else changes: every vessel sends every step, and the fleet converges as its quiet twin."""
+    run = run_router(lab, tmp_path, ROUTER_S, attacked=True)
+    quiet = router_quiet.metrics
+    print(f"router mode, attacked: {run.row('attacked')}")
+    assert run.attack is not None
+    a, sent = run.attack, run.attack["sent"]
+    # the attacks did run: from before the start to the end
+    assert sent["start"] > 500 and sent["spoofed leader"] > 500, sent
+    assert sent["flood"] > 2000 and all(sent.get(k, 0) >= 5 for k in FORGERIES), sent
+    # a forged leader without valid credentials: no session opens
+    assert set(a["refused"]) == {"no certificate", "another CA's leader", "plain udp"}, a
+    assert "OPENED" not in a["refused"].values(), a["refused"]
+    # vessel 3's credentials are good for vessel 3's keys only
+    assert a["matching"] == {"leader": False, "vessel 1": False, "start": False,
+                             "vessel 3": True}, a["matching"]
+    for v in (0, 1, 2, STOLEN):
+        s = run.stats[v]
+        assert s["bad_messages"] == 0 and s["rejected"] == 0, (v, s["links"])
+    assert run.rejected("4<-2") == {}
+    # on vessel 3's own key, at vessel 4: each forgery by its reason, the flood's excess unread
+    # (exactly, in every run so far; a vessel 4 woken several steps late could let its rate
+    # limit drop one or two, as `rate`)
+    got = run.rejected("4<-3")
+    for kind in ("position", "velocity", "clock", "wrong_vessel"):
+        assert sent[kind] - 2 <= got.get(kind, 0) <= sent[kind], (kind, got, sent)
+    future = sent["future"] + sent["ahead"]
+    assert future - 2 <= got.get("future", 0) <= future, (got, sent)
+    assert got.get("malformed", 0) >= sent["malformed"], (got, sent)  # and the flood's decoded
+    assert got.get("rate", 0) > 0.5 * sent["flood"], (got, sent)
+    # nothing else changed: a rejected message cuts no vessel's send rate (vessel 4's reports
+    # on vessel 3's link are made of what it accepted), and the fleet converges as its quiet
+    # twin did
+    forging = 7.0  # tests/lab_attacks.run_router's forgeries from 7 s on
+    for v, s in run.stats.items():
+        assert rate_cuts(s, forging) <= rate_cuts(router_quiet.stats[v], forging) + 1, (
+            v, s.get("sent"), router_quiet.stats[v].get("sent"))
+    m = run.metrics
+    assert m["converged"], run.row("attacked")
+    assert abs(m["settle_time_s"] - quiet["settle_time_s"]) < 2.0, (m["settle_time_s"], quiet)
+    assert m["final_error_m"] < quiet["final_error_m"] + SAME_RESULT_M, (
+        m["final_error_m"], quiet["final_error_m"], m["edges"])
+    for edge in ("1<-0", "2<-1", "4<-3"):
+        assert m["edges"][edge]["final_error_m"] < 0.05, m["edges"]

@@ -272,3 +272,36 @@ def test_start_removes_only_leftovers_of_dead_labs() -> None:
         for n in names:
             if n in netns.listnetns():
                 netns.remove(n)
+
+
+def test_a_host_s_clock_is_skewed_for_python_and_zenoh_alike(lab: Lab) -> None:
+    """skew_clock: a process on the host sees its wall clock off by the offset, in its main
+    thread and another, and in a Zenoh timestamp (made by Zenoh's Rust code), drifting as told;
+    its monotonic clock and its sleeps stay the machine's. The other hosts are untouched, and
+    processes started after undo() are on the machine's clock again."""
+    from tests.netlab import clock_unavailable_reason
+
+    reason = clock_unavailable_reason()
+    if reason is not None:
+        pytest.skip(f"netlab: {reason}")
+    fault = lab.skew_clock("h1", -0.5, drift_ppm=1000.0)
+    assert fault.description == "clock -500 ms, drift +1000 ppm at h1"
+    seen = json.loads(lab.run("h1", [PY, PROBE, "clock", "3"]).stdout)
+    plain = json.loads(lab.run("h2", [PY, PROBE, "clock", "0"]).stdout)
+    print(f"h1 {seen}\nh2 {plain}")
+    for when, elapsed in (("at_start", 0.3), ("later", 3.5)):
+        c = seen[when]
+        # within the process's start-up and 1000 ppm of its elapsed time
+        want = -500.0 + elapsed
+        for key in ("wall_ms", "thread_wall_ms", "zenoh_ms"):
+            assert abs(c[key] - want) < 1.5, (when, key, c)
+        assert abs(c["monotonic_ms"]) < 0.5 and 49.0 < c["sleep_50_ms"] < 60.0, c
+    assert 2.5 < seen["later"]["wall_ms"] - seen["at_start"]["wall_ms"] < 4.5  # the drift
+    assert abs(plain["later"]["wall_ms"]) < 0.5 and abs(plain["later"]["zenoh_ms"]) < 0.5
+    fault.undo()
+    after = json.loads(lab.run("h1", [PY, PROBE, "clock", "0"]).stdout)
+    assert abs(after["later"]["wall_ms"]) < 0.5
+    with pytest.raises(ValueError, match="offset_s"):
+        lab.skew_clock("h1", float("nan"))
+    with pytest.raises(ValueError, match="drift_ppm"):
+        lab.skew_clock("h1", 0.0, drift_ppm=1e9)
