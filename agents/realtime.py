@@ -30,6 +30,7 @@
 
 from __future__ import annotations
 
+import signal
 import sys
 import time
 
@@ -108,7 +109,13 @@ class Realtime:
         self.telemetry: list[bytes] = []
         self.last: StateMessage | None = None
         self.start = 0.0  # the run's start on the wall clock, once known
-        self.clock = FleetClock(s, o.fleet, o.vessel)  # the fleet's time (the launcher's clock)
+        # the fleet's time (the launcher's clock); its threads, made here, block SIGCONT as
+        # Zenoh's do (agents.process): the main thread must take it
+        unblocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGCONT})
+        try:
+            self.clock = FleetClock(s, o.fleet, o.vessel)
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, unblocked)
         shell.clock_stats = self.clock.stats
 
     # -- receiving -------------------------------------------------------------------------

@@ -93,7 +93,10 @@ def test_over_quic_no_state_waits_for_a_lost_packet(lab: Lab, tmp_path: Path) ->
     # about 30 % of the 11 s under loss never came; nothing held the rest back
     assert 0.55 * steps < link["received"] < 0.92 * steps, link
     assert o.age()["p50_ms"] < 20 and o.age()["p99_ms"] < 250, o.metrics["links"]
-    assert o.age((3, 0))["p99_ms"] < 20, o.metrics["links"]  # a clean link is untouched
+    # a clean link is untouched but for the send rate's slow start: its first 1.5 s from 8 Hz
+    # (common.link.send_rate) are the oldest of its messages
+    clean = o.age((3, 0))
+    assert clean["p50_ms"] < 20 and clean["p99_ms"] < 150, o.metrics["links"]
 
 
 def test_a_fixed_delay_agrees_with_the_in_process_delay(lab: Lab, tmp_path: Path) -> None:

@@ -214,7 +214,9 @@ def test_every_follower_may_tell_its_own_presence_and_hear_every_other_one(
     g = {x.subject: x for x in access.grants(crossing.formation, FLEET, presence=True)}
     for v in crossing.formation.followers:
         mine = g[access.subject(v)]
-        assert mine.put[3:] == (keys.presence_key(FLEET, v), keys.ask_key(FLEET, v))
+        assert {keys.presence_key(FLEET, v), keys.ask_key(FLEET, v)} <= set(mine.put)
+        assert not any("presence" in k or "asks" in k for k in mine.put
+                       if k not in (keys.presence_key(FLEET, v), keys.ask_key(FLEET, v)))
         # every follower's presence and asks, and its progress: one that says it reached an
         # instant has sent its presence of it, which is asked for again if it did not arrive
         assert {keys.presence_key(FLEET, "*"), keys.ask_key(FLEET, "*"),
@@ -230,7 +232,8 @@ def test_every_follower_may_tell_its_own_presence_and_hear_every_other_one(
     # vessel 2 takes from vessel 3 (no neighbour of its in the graph) its own keys only
     assert rules["vessel-3/in-put"]["key_exprs"] == [
         keys.state_key(FLEET, 3), keys.telemetry_key(FLEET, 3), keys.progress_key(FLEET, 3),
-        keys.presence_key(FLEET, 3), keys.ask_key(FLEET, 3)]
+        *(keys.hears_key(FLEET, 3, j) for j in crossing.formation.in_neighbours(3)),
+        keys.presence_key(FLEET, 3), keys.ask_key(FLEET, 3), keys.clock_key(FLEET, 3)]
     # every follower, the launcher and the observer; not the leader, no neighbour of 2's
     assert {s["id"] for s in acl["subjects"]} == {
         "vessel-1", "vessel-2", "vessel-3", "vessel-4", "launcher", "observer"}
