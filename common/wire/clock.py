@@ -22,7 +22,7 @@ from typing import Any, NamedTuple
 
 import msgpack
 
-from flotilla.common.wire.messages import SCHEMA_VERSION, MessageError, _float, _int, _unpack
+from flotilla.common.wire.messages import SCHEMA_VERSION, MessageError, _float, _int, versioned
 
 MAX_NONCE = 2**63 - 1
 MAX_CLOCK_VALUE_S = 1e6  # an offset, an uncertainty or a correction beyond this is garbage
@@ -67,15 +67,6 @@ def encode_reply(r: ClockReply) -> bytes:
     return msgpack.packb([SCHEMA_VERSION, r.nonce, float(r.t2), float(r.t3)])
 
 
-def _fields(data: bytes, n: int, what: str) -> Any:
-    raw: Any = _unpack(data)
-    if type(raw) is not tuple or len(raw) != n:
-        raise MessageError(f"not {what} (expected an array of {n} fields)")
-    if type(raw[0]) is not int or raw[0] != SCHEMA_VERSION:
-        raise MessageError(f"schema version {raw[0]!r}, expected {SCHEMA_VERSION}")
-    return raw
-
-
 def _nonce(v: Any) -> int:
     n = _int(v, "nonce")
     if n > MAX_NONCE:
@@ -93,7 +84,7 @@ def _bounded(v: Any, name: str, bound: float, low: float | None = None) -> float
 
 def decode_request(data: bytes) -> ClockRequest:
     """Parse and validate a vessel's clock request; any deviation raises MessageError."""
-    raw = _fields(data, 4, "a clock request")
+    raw = versioned(data, 4, "a clock request")
     rep = raw[3]
     report = None
     if rep is not None:
@@ -115,7 +106,7 @@ def decode_request(data: bytes) -> ClockRequest:
 def decode_reply(data: bytes) -> ClockReply:
     """Parse and validate the coordinator's reply; any deviation raises MessageError (whether
     it makes an exchange that could have taken place is common.network.clock's to say)."""
-    raw = _fields(data, 4, "a clock reply")
+    raw = versioned(data, 4, "a clock reply")
     reply = ClockReply(_nonce(raw[1]), _float(raw[2], "t2"), _float(raw[3], "t3"))
     if not (math.isfinite(reply.t3 - reply.t2) and reply.t3 >= reply.t2):
         raise MessageError("t3: the reply left before the request arrived")

@@ -142,6 +142,16 @@ def _unpack(data: bytes) -> Any:
         raise MessageError(f"not msgpack: {exc}") from exc
 
 
+def versioned(data: bytes, fields: int, what: str) -> Any:
+    """The payload's array of `fields` fields, of this schema version, or MessageError."""
+    raw: Any = _unpack(data)
+    if type(raw) is not tuple or len(raw) != fields:
+        raise MessageError(f"not {what} (expected an array of {fields} fields)")
+    if type(raw[0]) is not int or raw[0] != SCHEMA_VERSION:
+        raise MessageError(f"schema version {raw[0]!r}, expected {SCHEMA_VERSION}")
+    return raw
+
+
 def decode(data: bytes) -> StateMessage:
     """Parse and validate a message; any deviation from the schema raises MessageError."""
     return _message(_unpack(data))

@@ -19,7 +19,7 @@ and so must have lost, asks for them again (agents.lockstep):
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import msgpack
 
@@ -29,8 +29,8 @@ from flotilla.common.wire.messages import (
     MessageError,
     _float,
     _int,
-    _unpack,
     _vec3,
+    versioned,
 )
 
 FIELDS = 6
@@ -54,7 +54,7 @@ def encode_presence(p: Presence) -> bytes:
 
 def decode_presence(data: bytes) -> Presence:
     """Parse and validate a presence message; any deviation raises MessageError."""
-    raw = _versioned(data, FIELDS, "a presence message")
+    raw = versioned(data, FIELDS, "a presence message")
     return Presence(
         _int(raw[1], "vessel"),
         _int(raw[2], "step"),
@@ -62,16 +62,6 @@ def decode_presence(data: bytes) -> Presence:
         _vec3(raw[4], "pose"),
         _vec3(raw[5], "nu"),
     )
-
-
-def _versioned(data: bytes, fields: int, what: str) -> Any:
-    """The payload's array of `fields` fields, of this schema version, or MessageError."""
-    raw: Any = _unpack(data)
-    if type(raw) is not tuple or len(raw) != fields:
-        raise MessageError(f"not {what} (expected an array of {fields} fields)")
-    if type(raw[0]) is not int or raw[0] != SCHEMA_VERSION:
-        raise MessageError(f"schema version {raw[0]!r}, expected {SCHEMA_VERSION}")
-    return raw
 
 
 class PresenceAsk(NamedTuple):
@@ -88,7 +78,7 @@ def encode_ask(a: PresenceAsk) -> bytes:
 
 def decode_ask(data: bytes) -> PresenceAsk:
     """Parse and validate an ask; any deviation raises MessageError."""
-    raw = _versioned(data, ASK_FIELDS, "a presence ask")
+    raw = versioned(data, ASK_FIELDS, "a presence ask")
     missing = raw[3]
     if type(missing) is not tuple or len(missing) > MAX_ASKED:
         raise MessageError(f"missing: expected a list of at most {MAX_ASKED} vessels")
