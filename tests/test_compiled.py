@@ -121,6 +121,11 @@ CASES = {
                                "burst": {"p_enter": 0.05, "p_exit": 0.3}},
         fault=[{"vessel": 2, "kind": "cut", "at_s": 3.0, "duration_s": 1.5}],
     ),
+    "delay compensation seven deep: the leader's exact model and the followers'": lambda: (
+        scenario("large_fleet", 6.0, network={"delay_ms": 100.0, "jitter": "uniform",
+                                              "jitter_ms": 20.0, "loss": 0.3,
+                                              "compensate": True})
+    ),
 }
 
 

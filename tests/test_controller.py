@@ -173,8 +173,13 @@ def finite_difference_check(
         checked["eq9"] += 1
 
         # which law: the turn rate past the threshold, and the band where the laws are blended
+        # (by the lesser of that and the surge law's hold on s, |alpha| m22/m11 past it)
         turn = abs(w if gains.law_switch == "own" else qd_n[2]) - gains.singularity_eps
-        if 0.0 <= turn < gains.switch_blend:
+        m11, m22 = setup.model.m11, setup.model.m22
+        alpha = (-(m11 / m22) * w + (gains.lambdas[1] - gains.lambdas[0]) * s * c
+                 if gains.equivalent_control == "exact" else -(m11 / m22) * w)
+        hold = abs(alpha) * m22 / m11 - gains.singularity_eps
+        if turn >= 0.0 and 0.0 <= min(turn, hold) < gains.switch_blend:
             checked["blend"] += 1
             continue
         d = out0
@@ -306,9 +311,15 @@ def test_reference_switch_looks_at_the_neighbours_turn_rate(paper: Scenario) -> 
             (0.0, 0.0, 0.0),
         )
 
-    # own omega turning, reference straight: hybrid; own omega still, reference turning: sliding
+    # own omega turning, reference straight: hybrid; both turning: sliding
     assert control(paper.model, gains, 0.1, (0.8, 0.0, 0.5), [nb(0.0)], paper.dt).law == "hybrid"
-    assert control(paper.model, gains, 0.1, (0.8, 0.0, 0.05), [nb(0.5)], paper.dt).law == "sliding"
+    assert control(paper.model, gains, 0.1, (0.8, 0.0, 0.5), [nb(0.5)], paper.dt).law == "sliding"
+    # own omega still, reference turning: the surge law has no hold on s (|alpha| m22/m11 =
+    # |omega_i| < singularity_eps), and the hybrid law takes over, in either form of it
+    for form in ("exact", "paper"):
+        still = dataclasses.replace(gains, equivalent_control=form)
+        out = control(paper.model, still, 0.1, (0.8, 0.0, 0.05), [nb(0.5)], paper.dt)
+        assert out.law == "hybrid", form
     # kappa = 0 on the hybrid branch is the paper's yaw law (13) to the bit
     paper_law = control(paper.model, paper.gains, 0.1, (0.8, 0.0, 0.05), [nb(0.0)], paper.dt)
     k0 = dataclasses.replace(gains, kappa=0.0, law_switch="own")

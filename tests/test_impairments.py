@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
-from flotilla.common.formation.graph import Edge
+from flotilla.common.control.reference import LemniscatePath
+from flotilla.common.formation.graph import LEADER, Edge
 from flotilla.common.link.impairments import Burst, Jitter, LinkChannel, LinkImpairment
 from flotilla.common.link.neighbours import (
     FRESH,
+    JERK_MEMORY_S,
     LOST,
     SMALL_TURN,
     STALE,
@@ -126,16 +129,31 @@ def test_prediction_is_exact_on_a_line_at_constant_acceleration() -> None:
     assert p.pose[0] == pytest.approx(0.3 + 0.09)
     assert p.qd[0] == pytest.approx(1.0 + 2 * 0.3)
     assert p.qdd[0] == pytest.approx(2.0)
-    assert p.qddd == (0.0, 0.0, 0.0)  # the published jerk (noise, as a vessel sends it) unused
+    # a follower's published jerk (noise, as a vessel sends it) moves nothing, and fades from
+    # the law's jerk over JERK_MEMORY_S: e^{-15} of it is left at 0.3 s
+    assert p.qddd[:2] == pytest.approx((6.0 * math.exp(-0.3 / JERK_MEMORY_S), 0.0), abs=1e-15)
     assert p.t == pytest.approx(0.3)
 
 
+def test_the_leader_s_prediction_is_exact_on_a_line_at_constant_jerk() -> None:
+    # x(t) = t + t^2 + t^3: the leader's derivatives are its reference's, its jerk taken too
+    m = msg(0, 0.0)._replace(vessel=LEADER, qd=(1.0, 0.0, 0.0), qdd=(2.0, 0.0, 0.0),
+                             qddd=(6.0, 0.0, 0.0))
+    p = predict(m, 0.3)
+    assert p.pose[0] == pytest.approx(0.3 + 0.09 + 0.027, abs=1e-15)
+    assert p.qd[0] == pytest.approx(1.0 + 0.6 + 0.27, abs=1e-15)
+    assert p.qdd[0] == pytest.approx(2.0 + 1.8, abs=1e-15)
+    assert p.qddd[:2] == pytest.approx((6.0, 0.0), abs=1e-15)
+
+
+@pytest.mark.parametrize("vessel", [LEADER, 1])
 @pytest.mark.parametrize("h", [0.01, 0.1, 0.5, 2.0])
 @pytest.mark.parametrize("rate", [1.25, -0.4, 1e-5])
-def test_prediction_is_exact_on_a_circle(h: float, rate: float) -> None:
+def test_prediction_is_exact_on_a_circle(h: float, rate: float, vessel: int) -> None:
     """A vessel on a circle of radius r about (cx, cy) at turn rate w, heading along it:
     p(t) = c + r (sin(w t + phi), -cos(w t + phi)), computed here from the circle, not from the
-    model; the series branch (|w h| < 1e-3) included."""
+    model; the series branch (|w h| < SMALL_TURN) included. The leader's model and a
+    follower's (which holds its turn rate, and takes its jerk from the turn) agree here."""
     r, cx, cy, phi = 0.7, 0.2, 1.0, 0.3
     speed = r * rate
 
@@ -147,24 +165,72 @@ def test_prediction_is_exact_on_a_circle(h: float, rate: float) -> None:
         jerk = (-speed * rate**2 * math.cos(a), -speed * rate**2 * math.sin(a), 0.0)
         return pose, vel, acc, jerk
 
-    pose, vel, acc, _ = at(0.0)
-    p = predict(msg(0, 0.0)._replace(pose=pose, qd=vel, qdd=acc), h)
+    pose, vel, acc, jerk = at(0.0)
+    p = predict(msg(0, 0.0)._replace(vessel=vessel, pose=pose, qd=vel, qdd=acc, qddd=jerk), h)
     want = at(h)
     for got, exact in zip((p.pose, p.qd, p.qdd, p.qddd), want, strict=True):
         assert got == pytest.approx(exact, abs=1e-12)
 
 
-def test_the_turn_s_series_meets_its_closed_form() -> None:
+def test_the_leader_s_prediction_is_third_order_on_a_lemniscate() -> None:
+    """The leader's reference on large_fleet's lemniscate (its path, not its heading): 100 ms
+    on, the leader's model is off by what the path's fourth derivative does, a follower's
+    (which takes no jerk from a message) by what its third does."""
+    path = LemniscatePath((0.0, 0.0), 6.0, 4.0, 0.2)
+    h = 0.1
+    for t in np.linspace(0.0, 31.4, 60):
+        now, then = path.at(t), path.at(t + h)
+        course_rate = (now.v[0] * now.a[1] - now.v[1] * now.a[0]) / math.hypot(*now.v) ** 2
+        m = msg(0, t)._replace(pose=(*now.p, 0.0), qd=(*now.v, course_rate),
+                               qdd=(*now.a, 0.0), qddd=(*now.j, 0.0))
+        lead, follower = predict(m._replace(vessel=LEADER), h), predict(m, h)
+        assert math.dist(lead.pose[:2], then.p) < 1e-6
+        assert math.dist(lead.qd[:2], then.v) < 5e-5
+        assert math.dist(lead.qdd[:2], then.a) < 1e-3  # 0.74 mm/s^2 at most
+        assert math.dist(lead.qddd[:2], then.j) < 0.02
+        assert math.dist(follower.qdd[:2], then.a) < 0.02  # 15.7 mm/s^2: the turn explains
+        assert math.dist(follower.qddd[:2], then.j) < 0.2  # most of it, not all
+
+
+def test_prediction_tends_to_the_message_as_its_age_does() -> None:
+    """Every derivative, the law's jerk included, tends to the message's as h -> 0: a message
+    predicted by one step less than its age is almost the message, for the leader as for a
+    follower (whose jerk beyond the turn's fades over JERK_MEMORY_S, not at once)."""
+    m = msg(0, 0.0)._replace(pose=(0.4, -0.2, 0.3), qd=(0.8, 0.3, 0.4),
+                             qdd=(0.2, -0.5, 0.7), qddd=(1.5, 2.5, -0.9))
+    for vessel in (LEADER, 1):
+        p = predict(m._replace(vessel=vessel), 1e-10)
+        for got, sent in zip((p.pose, p.qd, p.qdd, p.qddd), (m.pose, m.qd, m.qdd, m.qddd),
+                             strict=True):
+            assert got == pytest.approx(sent, abs=1e-7), vessel
+
+
+def test_a_follower_s_yaw_rate_is_held_the_leader_s_is_not() -> None:
+    """A follower's yaw acceleration is its yaw input of one step: the heading takes it (to
+    second order in h) and it is passed on to the law, but the yaw rate, the rate its velocity
+    is turned at, is held. The leader's yaw rate moves with its yaw acceleration."""
+    m = msg(0, 0.0)._replace(pose=(0.0, 0.0, 0.3), qd=(0.8, 0.3, 0.4), qdd=(0.2, -0.5, 0.7))
+    h = 0.1
+    follower, lead = predict(m, h), predict(m._replace(vessel=LEADER), h)
+    assert follower.qd[2] == 0.4 and lead.qd[2] == pytest.approx(0.4 + h * 0.7)
+    for p in (follower, lead):
+        assert p.pose[2] == pytest.approx(0.3 + h * 0.4 + 0.5 * h * h * 0.7)
+        assert p.qdd[2] == 0.7
+
+
+@pytest.mark.parametrize("vessel", [LEADER, 1])
+def test_the_turn_s_series_meets_its_closed_form(vessel: int) -> None:
     """Either side of |w h| = SMALL_TURN the two ways of taking the turn's integrals agree, to
-    what the closed form's cancellation leaves there (about 1e-11 m at h = 0.5 s)."""
+    what the closed form's cancellation leaves there."""
     h = 0.5
-    base = msg(0, 0.0)._replace(qd=(0.8, 0.1, 0.0), qdd=(0.3, -0.2, 0.05))
+    base = msg(0, 0.0)._replace(vessel=vessel, qd=(0.8, 0.1, 0.0), qdd=(0.3, -0.2, 0.05),
+                                qddd=(0.4, 0.7, 0.0))
     w = SMALL_TURN / h
-    below = predict(base._replace(qd=(0.8, 0.1, w * (1 - 1e-9))), h)
-    above = predict(base._replace(qd=(0.8, 0.1, w * (1 + 1e-9))), h)
+    below = predict(base._replace(qd=(0.8, 0.1, w * (1 - 1e-13))), h)
+    above = predict(base._replace(qd=(0.8, 0.1, w * (1 + 1e-13))), h)
     for a, b in zip((below.pose, below.qd, below.qdd, below.qddd),
                     (above.pose, above.qd, above.qdd, above.qddd), strict=True):
-        assert a == pytest.approx(b, abs=1e-10)
+        assert a == pytest.approx(b, abs=1e-12)
 
 
 def test_counters_of_a_lossy_duplicating_link() -> None:

@@ -72,6 +72,26 @@ def test_prediction_never_hurts_the_paper_s_fleet(
     assert with_.final_error_m <= without.final_error_m
 
 
+@pytest.mark.parametrize("loss", [0.0, 0.3])
+@pytest.mark.parametrize("jitter_ms", [0.0, 20.0])
+def test_prediction_never_hurts_the_large_fleet(jitter_ms: float, loss: float) -> None:
+    """large_fleet (14 vessels, 7 deep, a lemniscate whose turn rate passes through zero) at
+    100 ms with and without 20 ms of jitter and 30 % loss (issue 21's table), its first 20 s
+    (it settles by 13 s): compensated, it converges to under 5 cm (3-4 cm measured, as over
+    the whole 40 s), where uncompensated it ends 14-25 cm off. The turning model of before,
+    its jerk in place of the leader's and its yaw rate moved on by the followers' yaw inputs,
+    ended 13-37 cm off over 40 s, worse than no compensation."""
+    data = scenario_data("large_fleet")
+    data["duration"] = 20.0
+    fleet = parse_scenario(data)
+    without, with_ = (
+        metrics(with_network(fleet, 100.0, jitter_ms, loss, compensate=on, seed=0))
+        for on in (False, True)
+    )
+    assert with_.converged and with_.final_error_m < 0.05, with_
+    assert with_.final_error_m <= without.final_error_m
+
+
 @pytest.mark.parametrize(
     ("label", "network"),
     [

@@ -57,7 +57,10 @@ class ControllerParams:
     law_switch: what picks the hybrid law. "own": the paper's |omega_i| < singularity_eps;
         "reference": the reference's turn rate |sum_j w_ij omega_j| < singularity_eps, which
         is what the formation does rather than what the vessel does while it corrects (it is
-        zero at rest and swings through zero on every correction).
+        zero at rest and swings through zero on every correction). Either way the surge law
+        also needs a hold on s: where its coefficient |alpha| m22/m11 (the vessel's own
+        |omega_i| for lambda1 = lambda2) is below singularity_eps the hybrid law applies, and
+        the blend goes by the lesser of the two.
     heading_reference: what the yaw law steers the heading to. "neighbours": the weighted
         heading of the in-neighbours, the paper's q~_3 (5); "own": the leader's heading,
         handed on, plus the crab the estimated current asks of the vessel's own model
@@ -278,7 +281,12 @@ def control(
         # s' = alpha tau1 + beta. Differentiating s' (below) by tau1 gives alpha in closed form:
         # for lambda1 = lambda2 it is -(m11/m22) w, not the paper's -w (docs/method.md, 4.6).
         alpha = -(m11 / m22) * w + (l2 - l1) * sn * c
-        if not abs(alpha) > MIN_SURGE_AUTHORITY:
+        # The surge law's hold on s as a turn rate, |alpha| m22/m11 (|w| for lambda1 =
+        # lambda2). Below singularity_eps, tau1 = (target - beta) / alpha is +-tau1_max with
+        # the sign of alpha, which flips as the vessel's own w swings through zero: the hybrid
+        # law takes over there, as the paper's own switch has it (docs/method.md, 4.10).
+        authority = abs(alpha) * (m22 / m11) - gains.singularity_eps
+        if not abs(alpha) > MIN_SURGE_AUTHORITY or authority < 0.0:
             # tau1 has no hold on s: the surge law is singular here as at w = 0.
             return _hybrid(gains, tau1_offset, tau2_offset, w, z1, z2, z3, psi, heading)
         # beta = s'(tau1 = 0) = -w' z1 - w z1' + psi' + c z2', with vx' = fx.
@@ -304,7 +312,8 @@ def control(
         tau1 = (target - beta) / alpha
     else:
         # Paper's (18)-(19): ds/dz1 = -w, ds/dz2 = c, ds/dt = -w' z1 + psi' (backward diff).
-        if not abs(w) > MIN_SURGE_AUTHORITY:
+        authority = abs(w) - gains.singularity_eps  # (19)'s hold on s, as in the exact form
+        if not abs(w) > MIN_SURGE_AUTHORITY or authority < 0.0:
             # (19) divides by the vessel's own w: singular at w = 0 as the exact form is at
             # alpha = 0, which law_switch = "reference" reaches whenever the reference turns
             # and the vessel does not (at rest, at the start)
@@ -314,6 +323,8 @@ def control(
         u1 = (target - gains.c * (-w * z1 + psi) - ds_dt) / (-w) - w * z2
         tau1 = u1 + tau1_offset
     tau1 = clip(tau1, gains.tau1_max)
+    # blended in by the lesser of the reference's turn and the surge law's hold on s
+    turn = authority if authority < turn else turn
     if turn < gains.switch_blend:
         # Past the threshold the sliding law takes over gradually: the inputs stay continuous.
         h = _hybrid(gains, tau1_offset, tau2_offset, w, z1, z2, z3, psi, heading)

@@ -7,8 +7,7 @@ Policy (docs/faults.md, "Neighbour policy"), with `quiet` the time since a neigh
 message arrived and `age` how old that message is (own simulated time minus the message's):
 - fresh (quiet <= stale_after_s): used as it is, or predicted forward by its age when
   `compensate` is on.
-- stale (stale_after_s < quiet <= lost_after_s): extrapolated forward by its age from its
-  velocity, acceleration and jerk.
+- stale (stale_after_s < quiet <= lost_after_s): predicted forward by its age (predict).
 - lost (quiet > lost_after_s, never heard, or its liveliness token is gone): left out; the
   weights of the remaining neighbours are scaled to sum to 1 again.
 - no neighbour left: the follower holds: no thrust, so it drifts to rest ("hold").
@@ -29,7 +28,7 @@ import math
 from collections.abc import Mapping, Set
 from dataclasses import dataclass, field
 
-from flotilla.common.formation.graph import Edge
+from flotilla.common.formation.graph import LEADER, Edge
 from flotilla.common.kernel import kernel
 from flotilla.common.link.impairments import LinkChannel
 from flotilla.common.link.plausibility import Bounds, check
@@ -47,56 +46,110 @@ class LinkPolicy:
 
 
 def predict(m: StateMessage, h: float) -> StateMessage:
-    """The neighbour h seconds after its message: as of its message's t + h."""
+    """The neighbour h seconds after its message: as of its message's t + h. The leader's
+    derivatives are its reference's, exact; a follower's are its motion under the inputs of its
+    step (predicted_motion)."""
     if h == 0.0:
         return m
-    q, qd, qdd, qddd = predicted_motion(m.pose, m.qd, m.qdd, h)
+    q, qd, qdd, qddd = predicted_motion(m.pose, m.qd, m.qdd, m.qddd, h, m.vessel == LEADER)
     return m._replace(t=m.t + h, pose=q, qd=qd, qdd=qdd, qddd=qddd)
 
 
-SMALL_TURN = 1e-3  # |w h| below which the turn's integrals are taken by their series
+SMALL_TURN = 0.25  # |w h| below which the turn's integrals are summed as their series
+SERIES_TERMS = 13  # of that series: the first left out is below 1e-16 of the sum there
+# How long a follower's published jerk remembers the steps of its inputs: the time constant of
+# the low-pass it is published through (ControllerParams.jerk_filter_s, the default).
+JERK_MEMORY_S = 0.02
 
 
 @kernel
-def predicted_motion(q: Vec3, qd: Vec3, qdd: Vec3, h: float) -> tuple[Vec3, Vec3, Vec3, Vec3]:
-    """q, q', q'' and q''' h seconds on, moving as a vessel does in a turn: its velocity
-    turns at its yaw rate w = q'_3 (in a steady turn the course turns with the heading), and
-    what the turn does not explain of its acceleration, a_r = q''_{1,2} - w J q'_{1,2} (J the
-    quarter turn), is held in the frame that turns with it: a constant-turn-rate and
-    constant-acceleration model (CTRA). In complex form, v(t) = e^{i w t} (v0 + a_r t):
+def turn_integrals(w: float, h: float) -> tuple[float, float, float, float, float, float]:
+    """I_n = int_0^h t^n e^{i w t} dt for n = 0, 1, 2, as (re I0, im I0, re I1, im I1, re I2,
+    im I2). Where |w h| < SMALL_TURN, the series I_n = h^{n+1} sum_k (i w h)^k / (k! (n+k+1))
+    (the closed forms cancel there); elsewhere I0 = (e^{iwh} - 1) / (i w) and
+    I_n = (h^n e^{iwh} - n I_{n-1}) / (i w)."""
+    wh = w * h
+    if abs(wh) < SMALL_TURN:
+        tr, ti = 1.0, 0.0  # (i w h)^k / k!
+        s0r = s0i = s1r = s1i = s2r = s2i = 0.0
+        for k in range(SERIES_TERMS):
+            s0r += tr / (k + 1)
+            s0i += ti / (k + 1)
+            s1r += tr / (k + 2)
+            s1i += ti / (k + 2)
+            s2r += tr / (k + 3)
+            s2i += ti / (k + 3)
+            x = wh / (k + 1)
+            tr, ti = -ti * x, tr * x
+        h2 = h * h
+        h3 = h2 * h
+        return h * s0r, h * s0i, h2 * s1r, h2 * s1i, h3 * s2r, h3 * s2i
+    c, sn = math.cos(wh), math.sin(wh)
+    i0r, i0i = sn / w, (1.0 - c) / w
+    mr, mi = h * c - i0r, h * sn - i0i  # (X + iY) / (i w) = (Y - iX) / w
+    i1r, i1i = mi / w, -mr / w
+    nr, ni = h * h * c - 2.0 * i1r, h * h * sn - 2.0 * i1i
+    return i0r, i0i, i1r, i1i, ni / w, -nr / w
 
-        p(h) = p0 + I0 v0 + I1 a_r,    I0 = int_0^h e^{i w t} dt,  I1 = int_0^h t e^{i w t} dt
-        v(h) = e^{i w h} u,            u = v0 + a_r h
-        a(h) = e^{i w h} (i w u + a_r)
-        j(h) = e^{i w h} (-w^2 u + 2 i w a_r)
 
-    Exact on a circle at constant speed (a_r = 0) and on a line at constant acceleration
-    (w = 0). The heading moves by its rate and its yaw acceleration, held. The message's own
-    jerk is not used: it is a difference of an acceleration that carries the vessel's control
-    from step to step, and extrapolated over h it multiplies that noise by h (docs/faults.md,
-    "Delay compensation"); the jerk returned is the model's."""
+@kernel
+def predicted_motion(
+    q: Vec3, qd: Vec3, qdd: Vec3, qddd: Vec3, h: float, exact: bool
+) -> tuple[Vec3, Vec3, Vec3, Vec3]:
+    """q, q', q'' and q''' h seconds on, moving as a vessel does in a turn (docs/faults.md,
+    "Delay compensation"). Its velocity turns at its yaw rate w = q'_3; what the turn does not
+    explain of its acceleration, a_r = q''_{1,2} - i w q'_{1,2} (complex form), and of its jerk,
+    j_r = q'''_{1,2} - (-w^2 q'_{1,2} + 2 i w a_r), are taken in the frame that turns with it:
+    v(t) = e^{i w t} u(t), u' = a_r + j_r t (a constant turn rate, constant acceleration model,
+    CTRA, with the jerk of its message):
+
+        p(h) = p0 + I0 v0 + I1 a_r + I2 k j_r / 2,     I_n = int_0^h t^n e^{i w t} dt
+        v(h) = e^{i w h} u,      u = v0 + a_r h + k j_r h^2 / 2
+        a(h) = e^{i w h} (i w u + a_r + k j_r h)
+        j(h) = e^{i w h} (-w^2 u + 2 i w (a_r + k j_r h) + g j_r)
+
+    `exact` (the leader, whose derivatives are its reference's, eqs. 2-3): k = g = 1, and the
+    heading and the yaw rate move with the yaw acceleration; exact on a circle, on a line at
+    constant jerk, and in every derivative as h -> 0.
+
+    A follower (k = 0, g = e^{-h / JERK_MEMORY_S}): its q'' is its acceleration under the
+    inputs of one step, its q''' a filtered backward difference of q'', its yaw acceleration
+    q''_3 its yaw input of the step. Held over h they hand its step-to-step input changes to
+    the next vessel's law multiplied, the yaw rate's by about 1 + (k2/phi + lambda3) h (3 at
+    100 ms). So its velocity turns at its yaw rate, which is held (the course of an
+    underactuated hull turns with its heading: its sway is not driven); a_r is held in the
+    turning frame; the heading moves by the yaw rate and the yaw acceleration (second order);
+    j_r moves nothing and fades from the jerk handed to the law over the time constant of the
+    jerk's filter, so that the prediction tends to the message in every derivative as
+    h -> 0. Exact for a follower on a circle at constant speed and on a line at constant
+    acceleration. q'''_3, which no law reads, is the message's.
+    """
     vx, vy, w = qd
     ax, ay, dw = qdd
-    rx, ry = ax + w * vy, ay - w * vx  # a_r = a - w J v0
+    rx, ry = ax + w * vy, ay - w * vx  # a_r = a - i w v0
+    # j_r = q''' - (-w^2 v0 + 2 i w a_r): the jerk the turn does not explain
+    sx = qddd[0] + w * w * vx + 2.0 * w * ry
+    sy = qddd[1] + w * w * vy - 2.0 * w * rx
+    i0r, i0i, i1r, i1i, i2r, i2i = turn_integrals(w, h)
+    if exact:
+        k, g, rate = 1.0, 1.0, w + h * dw
+    else:
+        k, g, rate = 0.0, math.exp(-h / JERK_MEMORY_S), w
+    hk = 0.5 * k
+    px = q[0] + i0r * vx - i0i * vy + i1r * rx - i1i * ry + hk * (i2r * sx - i2i * sy)
+    py = q[1] + i0r * vy + i0i * vx + i1r * ry + i1i * rx + hk * (i2r * sy + i2i * sx)
+    ux, uy = vx + rx * h + hk * sx * h * h, vy + ry * h + hk * sy * h * h
+    cx, cy = rx + k * sx * h, ry + k * sy * h  # u' = a_r + k j_r h
+    bx, by = -w * uy + cx, w * ux + cy  # i w u + u'
+    jx = -w * w * ux - 2.0 * w * cy + g * sx  # -w^2 u + 2 i w u' + g j_r
+    jy = -w * w * uy + 2.0 * w * cx + g * sy
     wh = w * h
     c, sn = math.cos(wh), math.sin(wh)
-    if abs(wh) < SMALL_TURN:
-        w2, h2, h3 = w * w, h * h, h * h * h
-        i0r, i0i = h - w2 * h3 / 6.0, w * h2 / 2.0 - w2 * w * h2 * h2 / 24.0
-        i1r, i1i = h2 / 2.0 - w2 * h2 * h2 / 8.0, w * h3 / 3.0 - w2 * w * h3 * h2 / 30.0
-    else:
-        i0r, i0i = sn / w, (1.0 - c) / w
-        i1r, i1i = h * sn / w + (c - 1.0) / (w * w), -h * c / w + sn / (w * w)
-    px = q[0] + i0r * vx - i0i * vy + i1r * rx - i1i * ry
-    py = q[1] + i0r * vy + i0i * vx + i1r * ry + i1i * rx
-    ux, uy = vx + rx * h, vy + ry * h
-    bx, by = -w * uy + rx, w * ux + ry  # i w u + a_r
-    jx, jy = -w * w * ux - 2.0 * w * ry, -w * w * uy + 2.0 * w * rx  # -w^2 u + 2 i w a_r
     return (
         (px, py, q[2] + h * w + 0.5 * h * h * dw),
-        (c * ux - sn * uy, sn * ux + c * uy, w + h * dw),
+        (c * ux - sn * uy, sn * ux + c * uy, rate),
         (c * bx - sn * by, sn * bx + c * by, dw),
-        (c * jx - sn * jy, sn * jx + c * jy, 0.0),
+        (c * jx - sn * jy, sn * jx + c * jy, qddd[2]),
     )
 
 

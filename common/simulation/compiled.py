@@ -228,7 +228,10 @@ def fleet_steps(
                 if status == STALE_CODE or compensate:  # as of now (neighbours.predict)
                     h = t - m_t
                     if h != 0.0:
-                        pose, qd, qdd, qddd = predicted_motion(pose, qd, qdd, h)
+                        # column 0 is the leader (plan.FleetPlan.vessels), whose derivatives
+                        # are exact
+                        pose, qd, qdd, qddd = predicted_motion(pose, qd, qdd, qddd, h,
+                                                               edge_neighbour[e] == 0)
                         m_t = m_t + h
                 crab = (0.0, 0.0, 0.0)
                 if m[LAW_AT] != LEADER_CODE:
