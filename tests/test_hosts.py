@@ -150,7 +150,10 @@ def test_a_link_thinner_than_the_state_streams_is_fitted(lab: Lab, tmp_path: Pat
         a = o.metrics["links"][link]
         # the leader's two copies fit the 64 kbit/s with room for the rest (ACKs, progress)
         assert a["rate_hz"] < 30 and 2 * a["on_air_kbit_s"] < 64, a
-        assert a["missing"] < 0.2 * a["sent"], a  # a queue kept short loses little
+        # a queue kept short loses little: 10-15 % on a quiet machine, up to 27 % seen under
+        # the suite's load; the same two streams unfitted (about 130 kbit/s each on the air at
+        # 100 Hz) would lose three quarters
+        assert a["missing"] < a["sent"] / 3, a
         assert a["p50_ms"] < 500, a  # not the seconds a full queue holds
 
 

@@ -83,3 +83,23 @@ def test_progress_resets_the_stall_clock() -> None:
         w._stall(tick(VESSELS, slowest=k), now + 50.0 * k)
     with pytest.raises(UsageError, match="at step 3"):
         w._stall(tick(VESSELS, slowest=3), now + 150.0 + STALL_TIMEOUT_S + 1.0)
+
+
+def test_the_coordinator_serves_the_fleet_until_every_host_s_vessels_are_done() -> None:
+    """The coordinator's launcher holds the router, the clock and the observer for the whole
+    fleet: its own vessels' end is not the run's while another host's vessel is still up (in
+    router mode that vessel lost its router and waited forever for a neighbour's last steps).
+    Another host's launcher ends with its own vessels."""
+    launch: Any = SimpleNamespace(local_vessels=[0], clock="lockstep", quiet=True)
+    coordinator = Watch(launch, state=Any, faults=Recorder(), vessels=VESSELS,  # type: ignore[arg-type]
+                        start_pub=Recorder())
+    others_up = Tick({1, 2}, {1, 2}, {1, 2}, 399, 0, 0)
+    assert not coordinator._ended(running_here=True, tick=others_up)
+    assert not coordinator._ended(running_here=False, tick=others_up)
+    assert not coordinator._ended(False, Tick({2}, {1, 2}, {2}, 400, 0, 0))
+    assert coordinator._ended(False, Tick(set(), {1, 2}, set(), -1, 0, 0))
+    host: Any = SimpleNamespace(local_vessels=[1], clock="lockstep", quiet=True)
+    elsewhere = Watch(host, state=Any, faults=Recorder(), vessels=VESSELS,  # type: ignore[arg-type]
+                      start_pub=None)
+    assert elsewhere._ended(False, others_up)
+    assert not elsewhere._ended(True, others_up)

@@ -1,5 +1,6 @@
 """The launcher's watch over a running fleet: one tick every POLL_S, one handler per job, until
-every vessel process of this host has ended, one has failed, or a signal stops the run.
+every vessel process of this host has ended (on the coordinator, every vessel of the fleet),
+one has failed, or a signal stops the run.
 
 Each tick, in order: play the scripted faults that are due; look at the children's exits; then,
 on the coordinator, send the start once every vessel is up, give up on vessels that do not come
@@ -77,16 +78,16 @@ class Watch:
         self.misses_seen = MissWatch(len(vessels))
 
     def run(self) -> Child | None:
-        """Wait until every vessel process of this host ends: None, or the first child that
+        """Wait until the run is over here (:meth:`_ended`): None, or the first child that
         failed (a signal also ends the wait, with None)."""
         while self.state.stop_signal is None:
             self._faults()
-            failed, running = self._exits()
+            failed, running_here = self._exits()
             if failed is not None:
                 return failed
-            if not running:
-                return None
             tick = self._tick()
+            if self._ended(running_here, tick):
+                return None
             now = time.monotonic()
             if self.start_pub is None:  # another host starts the fleet and sees its progress
                 self._host_line(tick, now)
@@ -101,6 +102,15 @@ class Watch:
                 self.next_line = now + LINE_S
             time.sleep(POLL_S)
         return None
+
+    def _ended(self, running_here: bool, tick: Tick) -> bool:
+        """Whether every vessel process of this host has ended and, on the coordinator, every
+        other host's vessel too (seen by its alive token going away): the coordinator's router,
+        clock and observer serve them until they are done. Ending with its own vessels cut
+        another host's router-mode vessels off from their router mid-run."""
+        if running_here:
+            return False
+        return self.start_pub is None or not tick.running - self.local
 
     def _faults(self) -> None:
         if self.start_at is not None:
