@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 from bisect import bisect_right
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 from flotilla.common.kernel import kernel
 from flotilla.common.plant.model import Vec3, VesselParams, VesselState
@@ -22,6 +22,10 @@ from flotilla.common.plant.model import Vec3, VesselParams, VesselState
 Vec2 = tuple[float, float]
 Vec4 = tuple[float, float, float, float]
 MIN_FORWARD_SPEED = 1e-3
+REST_SPEED = 10 * MIN_FORWARD_SPEED
+"""m/s: below it, a path that comes to rest (one whose `rests` is True, common.mission) holds
+the leader's heading (theta0' = theta0'' = theta0''' = 0). Eq. 2 is 0/0 at rest; on the straight
+approach such a path makes, its limit is theta0' = 0 (common/mission/warp.py derives it)."""
 
 
 class ReferenceError(ValueError):
@@ -186,7 +190,7 @@ class WaypointPath:
     """Per segment between knots, "leg" or "turn"."""
     _points: tuple[Vec2, ...] = field(init=False, repr=False, compare=False)
     _dirs: tuple[Vec2, ...] = field(init=False, repr=False, compare=False)
-    _cache: list[_TurnPolynomials] = field(init=False, repr=False, compare=False)
+    _cache: list[DerivativePolynomials] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         wps = tuple((float(x), float(y)) for x, y in self.waypoints)
@@ -229,7 +233,7 @@ class WaypointPath:
         p, v, a, j, s = self._polynomials().coefficients[i]
         tau = t - k[i]
         return PathDerivatives(
-            _horner(p, tau), _horner(v, tau), _horner(a, tau), _horner(j, tau), _horner(s, tau)
+            horner(p, tau), horner(v, tau), horner(a, tau), horner(j, tau), horner(s, tau)
         )
 
     def velocity_acceleration(self, t: float) -> Vec4:
@@ -244,8 +248,8 @@ class WaypointPath:
             return (u * ux, u * uy, 0.0, 0.0)
         c = self._polynomials().coefficients[i]
         tau = t - k[i]
-        vx, vy = _horner(c[1], tau)
-        ax, ay = _horner(c[2], tau)
+        vx, vy = horner(c[1], tau)
+        ax, ay = horner(c[2], tau)
         return (vx, vy, ax, ay)
 
     def _straight(self, t: float) -> PathDerivatives:
@@ -258,14 +262,14 @@ class WaypointPath:
         zero = (0.0, 0.0)
         return PathDerivatives((px + d * ux, py + d * uy), (u * ux, u * uy), zero, zero, zero)
 
-    def _polynomials(self) -> _TurnPolynomials:
+    def _polynomials(self) -> DerivativePolynomials:
         if not self._cache:
             self._cache.append(_build_polynomials(self.knots, self._points, self._dirs,
                                                   self.speed))
         return self._cache[0]
 
 
-class _TurnPolynomials(NamedTuple):
+class DerivativePolynomials(NamedTuple):
     bpolys: tuple[Any, ...]
     """BPoly of the position and of its derivatives 1..4."""
     coefficients: tuple[tuple[tuple[Vec2, ...], ...], ...]
@@ -273,7 +277,7 @@ class _TurnPolynomials(NamedTuple):
     [x, y] pairs, highest degree first (for Horner's rule)."""
 
 
-def _horner(c: tuple[Vec2, ...], tau: float) -> Vec2:
+def horner(c: tuple[Vec2, ...], tau: float) -> Vec2:
     """[x, y] of a polynomial in tau, both axes in one loop (a third faster than two)."""
     rx = ry = 0.0
     for kx, ky in c:
@@ -284,15 +288,24 @@ def _horner(c: tuple[Vec2, ...], tau: float) -> Vec2:
 
 def _build_polynomials(
     knots: tuple[float, ...], points: tuple[Vec2, ...], dirs: tuple[Vec2, ...], speed: float
-) -> _TurnPolynomials:
-    from scipy.interpolate import BPoly, PPoly
-
+) -> DerivativePolynomials:
     zero = (0.0, 0.0)
     yi = [
         [p, (speed * u[0], speed * u[1]), zero, zero, zero]
         for p, u in zip(points, dirs, strict=True)
     ]
-    position = BPoly.from_derivatives(list(knots), yi)
+    return derivative_polynomials(knots, yi)
+
+
+def derivative_polynomials(
+    knots: tuple[float, ...], conditions: list[list[Vec2]]
+) -> DerivativePolynomials:
+    """The C4 piecewise polynomial through `knots` matching, at each, the [x, y] position and
+    derivatives 1..4 in `conditions` (degree 9 per segment: 5 + 5 conditions), as BPolys and
+    as power-basis coefficients for horner()."""
+    from scipy.interpolate import BPoly, PPoly
+
+    position = BPoly.from_derivatives(list(knots), conditions)
     bpolys = (position, *(position.derivative(n) for n in range(1, 5)))
     # c[power, segment, axis], highest power first, in t - knots[segment]
     power = [PPoly.from_bernstein_basis(b).c for b in bpolys]
@@ -300,7 +313,7 @@ def _build_polynomials(
         tuple(tuple((kx, ky) for kx, ky in c[:, i, :].tolist()) for c in power)
         for i in range(len(knots) - 1)
     )
-    return _TurnPolynomials(bpolys, coefficients)
+    return DerivativePolynomials(bpolys, coefficients)
 
 
 def _plan_waypoints(
@@ -423,6 +436,15 @@ def _pt(p: Vec2) -> str:
 
 
 Path = CirclePath | LinePath | LemniscatePath | WaypointPath
+
+
+class PathLike(Protocol):
+    """What the leader's reference evaluates: a scenario's Path, or a mission re-planned by
+    commands (common.mission.Mission, which also says `rests`: it may come to rest)."""
+
+    def at(self, t: float) -> PathDerivatives: ...
+
+    def velocity_acceleration(self, t: float) -> Vec4: ...
 
 
 REFERENCE_ACTUATOR_SHARE = 0.5
@@ -599,9 +621,13 @@ class LeaderSample(NamedTuple):
     qddd: Vec3
 
 
-def leader_sample(params: VesselParams, path: Path, theta: float, t: float) -> LeaderSample:
+def leader_sample(params: VesselParams, path: PathLike, theta: float, t: float) -> LeaderSample:
     d = path.at(t)
-    w, dw, ddw, vx, vy = heading_rates(params, theta, d)
+    if _resting(path, d.v):
+        w = dw = ddw = 0.0
+        vx, vy = _body(theta, d.v)
+    else:
+        w, dw, ddw, vx, vy = heading_rates(params, theta, d)
     (x, y), (xd, yd), (xa, ya), (xj, yj), _ = d
     return LeaderSample(
         t,
@@ -623,6 +649,24 @@ def _constants(params: VesselParams) -> Vec2:
     return params.m11 / params.m22 - 1.0, params.d22 / params.m22
 
 
+def _resting(path: PathLike, v: Vec2) -> bool:
+    """Whether the heading is held at this velocity: a path that rests, below REST_SPEED."""
+    return bool(getattr(path, "rests", False)) and v[0] * v[0] + v[1] * v[1] < REST_SPEED**2
+
+
+def _body(theta: float, v: Vec2) -> Vec2:
+    """[vx, vy]: an inertial velocity in the body frame at heading theta."""
+    c, s = math.cos(theta), math.sin(theta)
+    return c * v[0] + s * v[1], -s * v[0] + c * v[1]
+
+
+def _resting_rate(k: Vec2, theta: float, va: Vec4) -> float:
+    """theta0' of a path that may rest: held (0) below REST_SPEED, else eq. 2-3."""
+    if va[0] * va[0] + va[1] * va[1] < REST_SPEED**2:
+        return 0.0
+    return _heading_rate(k, theta, va)
+
+
 def _heading_rate(k: Vec2, theta: float, va: Vec4) -> float:
     xd, yd, xa, ya = va
     c, s = math.cos(theta), math.sin(theta)
@@ -637,26 +681,27 @@ def _heading_rate(k: Vec2, theta: float, va: Vec4) -> float:
 
 
 def advance_heading(
-    params: VesselParams, path: Path, theta: float, t: float, dt: float, substeps: int = 2
+    params: VesselParams, path: PathLike, theta: float, t: float, dt: float, substeps: int = 2
 ) -> float:
     """Integrate eq. 2 for theta0 from t to t + dt with RK4 substeps."""
     k = _constants(params)
+    rate = _resting_rate if getattr(path, "rests", False) else _heading_rate
     h = dt / substeps
     d0 = path.velocity_acceleration(t)
     for n in range(substeps):
         tn = t + n * h
         dm = path.velocity_acceleration(tn + 0.5 * h)
         d1 = path.velocity_acceleration(tn + h)
-        k1 = _heading_rate(k, theta, d0)
-        k2 = _heading_rate(k, theta + 0.5 * h * k1, dm)
-        k3 = _heading_rate(k, theta + 0.5 * h * k2, dm)
-        k4 = _heading_rate(k, theta + h * k3, d1)
+        k1 = rate(k, theta, d0)
+        k2 = rate(k, theta + 0.5 * h * k1, dm)
+        k3 = rate(k, theta + 0.5 * h * k2, dm)
+        k4 = rate(k, theta + h * k3, d1)
         theta += h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
         d0 = d1
     return theta
 
 
-def initial_heading(path: Path) -> float:
+def initial_heading(path: PathLike) -> float:
     """The heading along the path's initial velocity (the default theta0(0))."""
     v = path.at(0.0).v
     return math.atan2(v[1], v[0])
