@@ -151,7 +151,7 @@ class FleetClock:
     def fleet(self, own: float) -> float:
         """The fleet's time at vessel time `own` (time.time()), the correction brought up to
         date with the latest estimate (common.network.clock.TimeBase)."""
-        return own + self.base.update(own, self._estimate)
+        return own + self.base.update(own, self._estimate, self.stepping)
 
     def now(self) -> float:
         """The fleet's time now (the correction brought up to date: the first sleep of a run

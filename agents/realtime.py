@@ -78,9 +78,11 @@ class Realtime:
             j: transport.subscribe_latest(s, keys.state_key(o.fleet, j), INBOX_PER_NEIGHBOUR)
             for j in shell.s.in_neighbours
         }
+        # the tokens tell a lost in-neighbour from a late one, and an ended receiver from a
+        # silent link (common.link.send_rate)
         self.liveliness = (
             transport.poll_liveliness(s, keys.alive_key(o.fleet, "*"))
-            if shell.s.in_neighbours else None
+            if shell.s.in_neighbours or o.out_neighbours else None
         )
         pres = shell.presence
         self.presences = {
@@ -148,8 +150,9 @@ class Realtime:
                     sh.reject(j, "clock")
                     continue
                 if sh.receive(j, m, now, (period - 1) * dt) is None:
-                    # only what the view took says what the link carries: a forged message
-                    # must not move the sender's rate (its quickest delay, its sequence)
+                    # what the link carried, late or repeated copies too; a message the view
+                    # rejects as implausible (forged, or off the clock) must not move the
+                    # sender's rate (its quickest delay, its sequence)
                     self.hearings[j].heard(seq, m.sent_wall, wall, len(payload))
                     sh.heard[j].add(m.step)
                     sh.heard_bytes[j] = sh.heard_bytes.get(j, 0) + len(payload)
@@ -173,7 +176,7 @@ class Realtime:
                 except ValueError as exc:
                     self.sh.dropped("link report", MessageError(str(exc)))
         rates = self.sh.rates
-        if round(self.rate.update(wall), 2) != (rates[-1][1] if rates else None):
+        if round(self.rate.update(wall, self.alive), 2) != (rates[-1][1] if rates else None):
             rates.append((round(now, 3), round(self.rate.rate, 2)))
 
     def _take_presences(self, step: int) -> None:

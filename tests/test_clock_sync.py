@@ -13,6 +13,7 @@ import json
 import math
 import random
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -192,6 +193,15 @@ def test_the_time_base_jumps_once_then_slews() -> None:
     assert off.update(1.0, _est(0.3)) == 0.0
 
 
+def test_a_first_estimate_after_the_first_step_is_slewed_in() -> None:
+    """A vessel that waited for an estimate in vain steps on its own clock: one that comes
+    later moves its running schedule at MAX_SLEW, not in a jump of up to MAX_CORRECTION_S."""
+    tb = TimeBase()
+    assert tb.update(10.0, None, stepping=True) == 0.0
+    assert tb.update(12.0, _est(0.3), stepping=True) == pytest.approx(2.0 * MAX_SLEW)
+    assert tb.update(13.0, _est(0.3), stepping=True) == pytest.approx(3.0 * MAX_SLEW)
+
+
 @given(st.lists(st.tuples(st.floats(0.0, 5.0), st.floats(-1e6, 1e6)), min_size=1, max_size=30))
 def test_forged_estimates_move_the_time_base_within_its_bounds(
     forged: list[tuple[float, float]]
@@ -328,6 +338,8 @@ def test_the_summary_warns_of_each_clock_beyond_it() -> None:
     {"corrected": True, "exchanges": 1, "bad_replies": 0, "offset_ms": float("inf")},
     {"corrected": True, "exchanges": 1, "bad_replies": 0, "offset_ms": "5"},
     {"corrected": True, "exchanges": 1, "bad_replies": 0, "drift_ppm": 1e12},
+    {"corrected": True, "exchanges": 1, "bad_replies": 0, "offset_ms": 3.0,
+     "uncertainty_ms": 0.1, "drift_ppm": None, "correction_ms": 0.0},
 ])
 def test_unusable_clock_figures(bad: object) -> None:
     assert not usable_clock(bad)
@@ -349,3 +361,51 @@ def test_a_realtime_fleet_on_one_host_measures_its_clocks(tmp_path: Path) -> Non
         assert c["exchanges"] >= 5 and c["bad_replies"] == 0, c
         assert abs(c["offset_ms"]) <= c["uncertainty_ms"] + 0.5, c
         assert c["correction_ms"] == 0.0 and c["uncertainty_ms"] < 5.0, c
+
+
+class _Pub:
+    def __init__(self, sent: list[tuple[str, bytes]], key: str) -> None:
+        self.sent, self.key = sent, key
+
+    def put(self, payload: bytes) -> None:
+        self.sent.append((self.key, payload))
+
+
+class _Session:
+    """What the clock server asks of a Zenoh session: publishers, and one subscription whose
+    callback the test calls as Zenoh's thread would."""
+
+    def __init__(self) -> None:
+        self.sent: list[tuple[str, bytes]] = []
+        self.on_sample: Any = None
+
+    def declare_publisher(self, key: str, **_: object) -> _Pub:
+        return _Pub(self.sent, key)
+
+    def declare_subscriber(self, key: str, callback: Any) -> None:
+        self.on_sample = callback
+
+
+def test_a_vessel_that_floods_its_clock_key_crowds_no_other_out() -> None:
+    """The server queues one request a vessel at most (an honest vessel awaits its reply before
+    it asks again): 1000 of vessel 3's, sent before the server's thread takes any, leave room
+    for vessel 1's, which is answered; a key of no vessel of the fleet is dropped."""
+    from flotilla.launch.fleet.clock_server import ClockServer
+
+    session = _Session()
+    server = ClockServer(session, "f", [0, 1, 3], 0.01)  # type: ignore[arg-type]
+    server._queue.put_nowait(None)  # stop its thread first: the queue is then read here
+    server._thread.join(1.0)
+    server._queued.clear()
+    request = encode_request(ClockRequest(7, 1.0, None))
+    for _ in range(1000):
+        server._on_request("flotilla/f/3/clock", request)
+    server._on_request("flotilla/f/1/clock", request)
+    server._on_request("flotilla/f/9/clock", request)
+    queued = []
+    while not server._queue.empty():
+        item = server._queue.get_nowait()
+        assert item is not None
+        queued.append(item[1])
+    assert queued == ["flotilla/f/3/clock", "flotilla/f/1/clock"]
+    assert server.bad == 999 + 1

@@ -88,6 +88,8 @@ def _with(byte_at: int, fmt: str, value: object) -> bytes:
         (_with(14, "<d", math.inf), "not a finite number"),
         (_with(22, "<f", math.nan), "not a finite number"),
         (_with(22 + 4 * 14, "<f", -math.inf), "not a finite number"),
+        (_with(22, "<f", math.inf)[:26] + struct.pack("<f", -math.inf)
+         + _with(22, "<f", math.inf)[30:], "not a finite number"),  # +inf and -inf at once
     ],
 )
 def test_anything_else_is_refused_by_name(data: bytes, message: str) -> None:

@@ -11,6 +11,7 @@ import pytest
 from flotilla.common.link.send_rate import (
     DECREASE,
     INCREASE_HZ,
+    QUEUE_FULL_S,
     REPORT_EVERY_S,
     SILENT_S,
     Hearing,
@@ -23,6 +24,7 @@ from flotilla.common.link.send_rate import (
     on_air_bytes,
     rate_bounds,
 )
+from flotilla.common.network.clock import MAX_SLEW
 from flotilla.common.results.link_traffic import link_traffic, longest_silence
 from flotilla.common.results.steps import StepSet
 
@@ -63,6 +65,20 @@ def test_the_queue_is_the_delay_beyond_the_quickest_whatever_the_clocks_offset()
     _hear(h, list(range(20, 30)), [offset + 0.002] * 9 + [offset + 0.2], t0=102.0)
     r = h.report(102.25)
     assert r is not None and r.queue_s < 0.001
+
+
+def test_clocks_slewed_apart_as_fast_as_clock_sync_may_are_no_queue() -> None:
+    """Both ends' clock sync slewing against each other at MAX_SLEW (a correction learnt after
+    the start) make every delay grow 10 ms a second: the quickest forgets faster, and the
+    reports never say the link is full."""
+    h = Hearing()
+    t, seq = 100.0, 0
+    for _ in range(120):  # 30 s of report periods
+        _hear(h, list(range(seq, seq + 25)),
+              [0.002 + 2 * MAX_SLEW * (t + k * DT - 100.0) for k in range(25)], t0=t)
+        seq, t = seq + 25, t + REPORT_EVERY_S
+        r = h.report(t)
+        assert r is not None and r.queue_s < QUEUE_FULL_S, (t, r)
 
 
 def test_a_report_goes_over_the_wire_and_garbage_is_refused() -> None:
@@ -156,6 +172,21 @@ def test_a_silent_receiver_is_a_full_link() -> None:
     assert rate.update(t) == pytest.approx(before * DECREASE)  # 3 never reported
 
 
+def test_a_receiver_whose_process_ended_does_not_hold_the_others_back() -> None:
+    """Receiver 3's token went away (killed, or done): its silence is no link's, and 1, which
+    reports a quiet link, gets the rate climb as if 3 had never been a receiver."""
+    alone, with_gone = SendRate(DT, (1,), 8.0, 100.0), SendRate(DT, (1, 3), 8.0, 100.0)
+    alone.update(0.0)
+    with_gone.update(0.0, alive={1})
+    t = 0.0
+    while t < 4 * SILENT_S:
+        t += REPORT_EVERY_S
+        for rate in (alone, with_gone):
+            rate.hear(1, QUIET, t)
+        assert with_gone.update(t, alive={1}) == alone.update(t)
+    assert with_gone.rate == 100.0
+
+
 def test_reports_of_a_vessel_that_is_no_receiver_change_nothing() -> None:
     rate, t = _rate(receivers=(1,)), 0.0
     _reports(rate, t, 8)
@@ -205,6 +236,14 @@ def test_a_step_set_is_a_set() -> None:
         for k in other:
             o.add(k)
         assert list(s.minus(o)) == sorted(set(steps) - other)
+        # ranges added whole, overlapping and touching, are the same set as their steps
+        spans = [(a, a + rng.randrange(-1, 8)) for a in (rng.randrange(0, 60) for _ in range(9))]
+        r = StepSet()
+        for a, b in spans:
+            r.add_range(a, b)
+        want = sorted({k for a, b in spans for k in range(a, b + 1)})
+        assert list(r) == want and len(r) == len(want)
+        assert all(b + 1 < a for (_, b), (a, _) in itertools.pairwise(r.ranges()))
 
 
 def test_a_link_s_traffic_names_what_never_arrived() -> None:
@@ -226,7 +265,13 @@ def test_a_link_s_traffic_names_what_never_arrived() -> None:
     assert got["min_rate_hz"] == 50.0
     assert got["rate_hz"] == pytest.approx(500 / 9.99, abs=0.01)
     assert got["on_air_kbit_s"] == pytest.approx(500 * on_air_bytes() * 8e-3 / 9.99, abs=0.01)
-    assert longest_silence(StepSet(), 10.0, DT) == 10.0
+    assert longest_silence(StepSet(), 1000, DT) == pytest.approx(10.01)  # nothing: the run
+    every = StepSet([[0, 998]])
+    assert longest_silence(every, 999, DT) == pytest.approx(DT)  # everything: one step
+    # a stats file's ranges beyond the run (or forged) are cut to it, at a range's cost
+    huge = link_traffic({"steps": [[0, 1 << 40]]}, {"heard_steps": [[-5, 1 << 40]]}, DT,
+                        1000 * DT)
+    assert (huge["sent"], huge["heard"], huge["missing"]) == (999, 999, 0)
 
 
 def test_a_slow_sender_is_fresh_for_its_period_and_predicted_by_its_age() -> None:

@@ -16,13 +16,14 @@ the worst of its receivers' reports:
   queue drains; at most every other report period, so that the queue the last cut left has
   time to drain before it is read again;
 - a receiver silent for SILENT_S is a link that carries nothing (cut, or so full that the
-  reports are lost): the same cut;
+  reports are lost): the same cut; a receiver whose process has ended (its alive token gone)
+  is not waited for;
 - otherwise the rate grows: by half of itself per report until the first cut (a slow start
   from min_hz, as TCP's: a sender that began at its step rate on a thin link would fill the
   link's queues with seconds of samples before the first report), and again after a
-  silence; after a queue, by INCREASE_HZ: an increase of 8 Hz a second, while a 64 kbit/s
-  link carries some 25 state messages a second in all, so that a sender probes a thin link's
-  limit over seconds rather than overrun it every report; and by a quarter of that within a
+  silence; after a queue, by INCREASE_HZ: an increase of 8 Hz a second, a fraction of what
+  a 64 kbit/s link carries (rate_bounds), so that a sender probes a thin link's limit over
+  seconds rather than overrun it every report; and by a quarter of that within a
   factor PLATEAU either side of the rate at which its link last filled (as CUBIC lingers near
   its last window).
 
@@ -44,6 +45,7 @@ from __future__ import annotations
 import math
 import statistics
 import struct
+from collections.abc import Set
 from typing import NamedTuple
 
 from flotilla.common.wire.compact import COMPACT_BYTES
@@ -61,7 +63,12 @@ MESSAGES_PER_LOST = 4
 # IPv4 (20) + UDP (8) + a QUIC short header and its AEAD tag (about 30) + Zenoh's frame, key
 # id and QoS (about 20): measured on the lab's links in docs/real-links.md
 WIRE_OVERHEAD_BYTES = 80
-BASE_RISE_S_PER_S = 1e-3  # the delay's minimum forgets this fast: clocks that drift 1000 ppm
+# The delay's minimum forgets this fast (s per s): faster than the two clocks can move apart,
+# each slewed by its clock sync at up to 5 ms a second (common.network.clock.MAX_SLEW), so that
+# a correction is not read as a growing queue. A queue that stood still for seconds would fade
+# from the reports as fast; a link's queue does not stand: each cut drains it, and the drained
+# link's delay is the minimum again.
+BASE_RISE_S_PER_S = 1e-2
 
 
 class LinkReport(NamedTuple):
@@ -204,8 +211,10 @@ class SendRate:
             self.heard_at[receiver] = now
             self.latest[receiver] = report
 
-    def update(self, now: float) -> float:
-        """The rate after a report period ending at `now` (wall clock, s)."""
+    def update(self, now: float, alive: Set[int] | None = None) -> float:
+        """The rate after a report period ending at `now` (wall clock, s). A receiver not in
+        `alive` (its token went away: its process ended) is silent for want of a process, not
+        of a link: it does not cut the rate the others get (None: every receiver is up)."""
         if math.isnan(self.started):
             self.started = now
         # nothing arrived: a sign only where several were sent (at the floor, two a period,
@@ -215,7 +224,7 @@ class SendRate:
                 if r.queue_s > QUEUE_FULL_S or (r.received == 0 and expected >= SEVERAL)]
         silent = any(
             now - (self.started if math.isnan(at) else at) > SILENT_S
-            for at in self.heard_at.values()
+            for r, at in self.heard_at.items() if alive is None or r in alive
         )
         self.latest = {}
         if full or silent:

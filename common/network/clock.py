@@ -19,9 +19,10 @@ the others waited in a queue, one way or both) and fits a line through them, off
 ``TimeBase`` is the correction a vessel applies: the smallest one the measurement allows (the
 point of [offset - uncertainty, offset + uncertainty] nearest 0, so that a link whose two ways
 differ, which no exchange can tell from an offset, moves no vessel that is not off), within
-MAX_CORRECTION_S, applied whole the first time and slewed at most MAX_SLEW after. A forged or
-delayed reply therefore moves a vessel's time base by at most MAX_CORRECTION_S in all, and by at
-most MAX_SLEW per second once the vessel has its first estimate.
+MAX_CORRECTION_S, applied whole the first time (if the vessel does not step yet) and slewed at
+most MAX_SLEW after. A forged or delayed reply therefore moves a vessel's time base by at most
+MAX_CORRECTION_S in all, and by at most MAX_SLEW per second once the vessel steps or has its
+first estimate.
 """
 
 from __future__ import annotations
@@ -168,8 +169,10 @@ class TimeBase:
     """The correction a vessel adds to its own clock to step on the coordinator's.
 
     ``correct`` False: the vessel measures its clock but steps on its own (the correction stays
-    0). The first estimate's correction is applied whole; every later one is approached at
-    MAX_SLEW at most, from the vessel time of the last update."""
+    0). The first estimate's correction is applied whole if it comes before the vessel steps;
+    every later one, and a first one that comes once the vessel steps on its own clock (it
+    waited for one in vain: agents.clock_sync), is approached at MAX_SLEW at most, from the
+    vessel time of the last update: a running schedule never jumps."""
 
     correct: bool = True
     correction: float = 0.0  # s, added to the vessel's clock
@@ -177,9 +180,14 @@ class TimeBase:
     lowest: float = math.inf  # the least and the most correction applied
     highest: float = -math.inf
 
-    def update(self, own: float, est: Estimate | None) -> float:
-        """The correction at vessel time `own` given the latest estimate (None: none yet)."""
-        if est is None or not self.correct:
+    def update(self, own: float, est: Estimate | None, stepping: bool = False) -> float:
+        """The correction at vessel time `own` given the latest estimate (None: none yet),
+        `stepping` once the vessel's schedule runs."""
+        if not self.correct:
+            return self.correction
+        if est is None:
+            if stepping and self.updated_at is None:
+                self.updated_at = own  # stepping uncorrected from here: slew from 0
             return self.correction
         target = smallest_correction(est.offset_at(own), est.uncertainty)
         if self.updated_at is None:

@@ -24,8 +24,8 @@ def link_traffic(
     "heard_bytes"). The run's last step is left out: the run ends with it, so no one waits
     for its message (a receiver may end before it arrives)."""
     last = round(duration_s / dt) - 1
-    sent_steps = StepSet([a, min(b, last - 1)] for a, b in sent.get("steps", []) if a < last)
-    heard_steps = StepSet(heard.get("heard_steps", []))
+    sent_steps = _within(sent.get("steps", []), last)
+    heard_steps = _within(heard.get("heard_steps", []), last)
     missing = sent_steps.minus(heard_steps)
     rates: Sequence[Sequence[float]] = sent.get("rates", [])
     seconds = max(last, 1) * dt
@@ -34,7 +34,7 @@ def link_traffic(
         "heard": len(heard_steps),
         "missing": len(missing),
         "missing_steps": missing.ranges()[:MISSING_RANGES_SHOWN],
-        "longest_silence_s": round(longest_silence(heard_steps, duration_s, dt), 3),
+        "longest_silence_s": round(longest_silence(heard_steps, last, dt), 3),
         "rate_hz": round(len(sent_steps) / seconds, 2),
         "min_rate_hz": min((float(r[1]) for r in rates), default=None),
         "kbit_s": round(int(heard.get("heard_bytes", 0)) * 8e-3 / seconds, 2),
@@ -42,11 +42,14 @@ def link_traffic(
     }
 
 
-def longest_silence(heard: StepSet, duration_s: float, dt: float) -> float:
-    """The longest time (s) from one heard step to the next, the run's start and end
-    included: dt where every step was heard."""
+def _within(ranges: Sequence[Sequence[int]], last: int) -> StepSet:
+    """The steps of `ranges` before the run's last, whatever a stats file says."""
+    return StepSet([max(0, a), min(b, last - 1)] for a, b in ranges if a < last)
+
+
+def longest_silence(heard: StepSet, last: int, dt: float) -> float:
+    """The longest time (s) from one heard step to the next, from the run's start to its
+    `last` step (whose message no one waits for): dt where every step before it was heard."""
     ranges = heard.ranges()
-    if not ranges:
-        return duration_s
-    edges = [-1, *(k for a, b in ranges for k in (a, b)), round(duration_s / dt) + 1]
+    edges = [-1, *(k for a, b in ranges for k in (a, b)), last]
     return max(edges[i + 1] - edges[i] for i in range(0, len(edges) - 1, 2)) * dt

@@ -1,6 +1,6 @@
 """A set of step numbers kept as ranges: which steps a vessel sent, which of them a receiver
-heard (pure). A run of 20 000 steps with a few hundred losses is a few hundred ranges, not
-20 000 numbers, in a vessel's stats."""
+heard (pure). A link that carries every step is one range however long the run; one that
+loses or skips steps is a range per run of steps between them."""
 
 from __future__ import annotations
 
@@ -17,8 +17,7 @@ class StepSet:
         self._n = 0
         for r in ranges:
             a, b = r
-            for k in range(int(a), int(b) + 1):
-                self.add(k)
+            self.add_range(int(a), int(b))
 
     def __len__(self) -> int:
         return self._n
@@ -50,6 +49,23 @@ class StepSet:
             last.insert(i + 1, step)
         self._n += 1
 
+    def add_range(self, a: int, b: int) -> None:
+        """Steps a to b inclusive (none if b < a), merged with the ranges they meet or touch:
+        a range's cost, not its length's."""
+        if b < a:
+            return
+        first, last = self._first, self._last
+        i = bisect.bisect_left(last, a - 1)  # the first range that ends where [a, b] may join
+        j = bisect.bisect_right(first, b + 1)  # ... and the ranges before j start within reach
+        removed = 0
+        if i < j:
+            a, b = min(a, first[i]), max(b, last[j - 1])
+            removed = sum(last[k] - first[k] + 1 for k in range(i, j))
+            del first[i:j], last[i:j]
+        first.insert(i, a)
+        last.insert(i, b)
+        self._n += b - a + 1 - removed
+
     def ranges(self) -> list[list[int]]:
         return [[a, b] for a, b in zip(self._first, self._last, strict=True)]
 
@@ -58,9 +74,15 @@ class StepSet:
             yield from range(a, b + 1)
 
     def minus(self, other: StepSet) -> StepSet:
-        """The steps of this set that are not in `other`."""
+        """The steps of this set that are not in `other`, range by range."""
         out = StepSet()
-        for k in self:
-            if k not in other:
-                out.add(k)
+        of, ol = other._first, other._last
+        for a, b in zip(self._first, self._last, strict=True):
+            k = a  # the first step of [a, b] not yet placed
+            i = bisect.bisect_left(ol, a)  # other's first range that ends at a or later
+            while i < len(of) and of[i] <= b:
+                out.add_range(k, of[i] - 1)
+                k = max(k, ol[i] + 1)
+                i += 1
+            out.add_range(k, b)
         return out

@@ -5,8 +5,8 @@ A follower's law reads of each in-neighbour j its pose q_j (the relative-pose se
 q_j'' and q_j''' and, in a current, j's crab with its rate and acceleration (docs/method.md,
 7.5); the receiver's checks read the step and the sender's wall clock. The full message
 (common.wire.messages: body velocity, the controller's diagnostics, the runtime's figures) is
-what the vessel logs and the observers get; its 227 bytes at 100 Hz are about 180 kbit/s per
-link, more than a telemetry radio carries for a whole fleet.
+what the vessel logs and the observers get; at a few hundred bytes and 100 Hz it is more per
+link than a telemetry radio carries for a whole fleet (docs/messages.md measures both).
 
 Layout, little-endian, COMPACT_BYTES in all:
 
@@ -69,7 +69,7 @@ def decode_compact(data: bytes, dt: float) -> Received:
         raise MessageError(f"law code {law}: there are {len(LAWS)} laws")
     if period == 0:
         raise MessageError("period 0: a sender sends at most once a step")
-    if not math.isfinite(sent + math.fsum(f)):
+    if not all(map(math.isfinite, (sent, *f))):  # a sum would raise on +inf and -inf
         raise MessageError("a value that is not a finite number")
     pose, qd = (f[0], f[1], f[2]), (f[3], f[4], f[5])
     c, s = math.cos(pose[2]), math.sin(pose[2])

@@ -32,9 +32,8 @@ from flotilla.common.wire.clock import (
     decode_request,
     encode_reply,
 )
-from flotilla.common.wire.messages import MessageError
 
-QUEUE = 256  # requests waiting for a reply; the rest are dropped (their vessels ask again)
+QUEUE = 256  # requests waiting for a reply, one a vessel at most; the rest are dropped
 WARN_AFTER = 4  # exchanges a vessel's estimate rests on before its warning is believed
 CLOSE_WAIT_S = 1.0
 
@@ -48,6 +47,8 @@ class ClockServer:
         self.warned: dict[int, str] = {}  # the warning given, per vessel (given once)
         self.bad = 0
         self._queue: queue.Queue[tuple[float, str, bytes] | None] = queue.Queue(QUEUE)
+        self._lock = threading.Lock()  # the callback's thread and the server's count and queue
+        self._queued: set[int] = set()  # vessels with a request in the queue
         self._pubs = {
             v: session.declare_publisher(
                 keys.clock_reply_key(fleet, v),
@@ -64,10 +65,25 @@ class ClockServer:
         self._sub = transport.subscribe(session, keys.clock_key(fleet, "*"), self._on_request)
 
     def _on_request(self, key: str, payload: bytes) -> None:
+        """Queue the request: at most one per vessel (an honest vessel awaits its reply before
+        it asks again: agents.clock_sync), so that one that floods its key, or a stolen key's,
+        cannot crowd the others' out of the queue."""
+        t2 = time.time()
         try:
-            self._queue.put_nowait((time.time(), key, payload))
+            v = keys.vessel_of(key)
+        except (ValueError, IndexError):
+            v = -1
+        with self._lock:
+            if v not in self.vessels or v in self._queued:
+                self.bad += 1
+                return
+            self._queued.add(v)
+        try:
+            self._queue.put_nowait((t2, key, payload))
         except queue.Full:  # its vessel asks again
-            self.bad += 1
+            with self._lock:
+                self._queued.discard(v)
+                self.bad += 1
 
     def close(self) -> None:
         """Stop the thread (at the latest when the process exits)."""
@@ -79,16 +95,16 @@ class ClockServer:
     def _serve(self) -> None:
         while (item := self._queue.get()) is not None:
             t2, key, payload = item
+            v = keys.vessel_of(key)  # one of self.vessels: _on_request checked it
+            with self._lock:
+                self._queued.discard(v)
             try:
-                v = keys.vessel_of(key)
                 request = decode_request(payload)
-            except (MessageError, ValueError, IndexError):
-                self.bad += 1
+            except ValueError:  # MessageError, or what msgpack raises
+                with self._lock:
+                    self.bad += 1
                 continue
-            pub = self._pubs.get(v)
-            if pub is None:
-                self.bad += 1
-                continue
+            pub = self._pubs[v]
             try:
                 pub.put(encode_reply(ClockReply(request.nonce, t2, time.time())))
             except zenoh.ZError:

@@ -14,6 +14,7 @@ from flotilla.common.wire.clock import ClockReport
 
 _FIGURES = ("offset_ms", "uncertainty_ms", "drift_ppm", "correction_ms", "correction_min_ms",
             "correction_max_ms", "first_reply_s")
+_MEASURED = ("uncertainty_ms", "drift_ppm", "correction_ms")
 _LARGEST = 1e9  # ms: a figure beyond this is not one a vessel wrote
 
 
@@ -25,6 +26,8 @@ def usable_clock(c: object) -> bool:
     counts = (c.get("exchanges"), c.get("bad_replies"))
     if not all(type(n) is int and 0 <= n <= 2**62 for n in counts):
         return False
+    if c.get("offset_ms") is not None and any(c.get(k) is None for k in _MEASURED):
+        return False  # a measured offset comes with what the summary prints beside it
     return all(
         x is None or (type(x) in (int, float) and math.isfinite(x) and abs(x) <= _LARGEST)
         for x in (c.get(k) for k in _FIGURES)
