@@ -453,7 +453,8 @@ class FleetLogger:
         self._misses = np.full(nv, -1, dtype=np.int64)
         self._send_hz = np.full(nv, np.nan)  # each vessel's last send rate logged
         self._pending = _Pending.empty(nv, len(edges))
-        hull = {v: sc.followers[v].hull if v in sc.followers else sc.model_vessel
+        # a virtual leader is drawn as the [model] vessel; a real one as its own type
+        hull = {v: sc.model_vessel if v == LEADER and sc.leader.vessel is None else sc.hull_of(v)
                 for v in self.vessels}
         self.hull_size = np.array([(hull[v].length_m, hull[v].beam_m) for v in self.vessels])
         self.type_names = {v: hull[v].name for v in self.vessels}

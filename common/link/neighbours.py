@@ -45,13 +45,15 @@ class LinkPolicy:
     compensate: bool = False
 
 
-def predict(m: StateMessage, h: float) -> StateMessage:
-    """The neighbour h seconds after its message: as of its message's t + h. The leader's
-    derivatives are its reference's, exact; a follower's are its motion under the inputs of its
-    step (predicted_motion)."""
+def predict(m: StateMessage, h: float, exact_leader: bool = True) -> StateMessage:
+    """The neighbour h seconds after its message: as of its message's t + h. A virtual
+    leader's derivatives are its reference's, exact; a follower's, and a real leader's
+    (exact_leader False: common.control.tracking), are its motion under the inputs of its step
+    (predicted_motion)."""
     if h == 0.0:
         return m
-    q, qd, qdd, qddd = predicted_motion(m.pose, m.qd, m.qdd, m.qddd, h, m.vessel == LEADER)
+    exact = exact_leader and m.vessel == LEADER
+    q, qd, qdd, qddd = predicted_motion(m.pose, m.qd, m.qdd, m.qddd, h, exact)
     return m._replace(t=m.t + h, pose=q, qd=qd, qdd=qdd, qddd=qddd)
 
 
@@ -187,10 +189,14 @@ class NeighbourView:
         policy: LinkPolicy | None = None,
         quantum: float = 0.0,
         bounds: Bounds | None = None,
+        exact_leader: bool = True,
     ) -> None:
         """quantum: in lockstep, dt; delays are then rounded to whole steps (0: realtime).
-        bounds: what a message may say (common.link.plausibility); None takes any parsed message."""
+        bounds: what a message may say (common.link.plausibility); None takes any parsed message.
+        exact_leader: vessel 0 is the virtual leader, whose derivatives are exact (predict);
+        False where it is a real one."""
         self.edges = edges
+        self.exact_leader = exact_leader
         self.bounds = bounds
         self.strangers = 0  # messages of a vessel that is not an in-neighbour: dropped
         self.quantum = quantum
@@ -289,7 +295,7 @@ class NeighbourView:
             m = link.newest
             assert m is not None
             ahead = st == STALE or compensate or link.gap_s > 0.0
-            inbox[j] = predict(m, now - m.t) if ahead else m
+            inbox[j] = predict(m, now - m.t, self.exact_leader) if ahead else m
         edges = self.edges
         if len(inbox) < len(edges):
             kept = [e for e in edges if e.neighbour in inbox]

@@ -5,7 +5,8 @@ All generous: they must never reject a real message, only ones no vessel of the 
 could send.
 
 - positions: within a box around the scenario's reach, the leader's path (over the run)
-  plus the largest slot distance (formation changes included) plus the farthest initial pose,
+  plus the largest slot distance (formation changes included) plus the farthest initial pose
+  (a real leader's among them),
   grown by REACH_MARGIN_M on every side;
 - linear speeds, accelerations and jerks: POSE_MARGIN times the largest of the leader path's
   (sampled) and of what the actuators can give (tau1_max / d11 for speed, tau1_max / m11 for
@@ -90,6 +91,9 @@ def bounds_of(scenario: Scenario) -> Bounds:
     slots = [math.hypot(*s) for s in sc.formation.slots.values()]
     slots += [math.hypot(*s) for c in sc.formation_changes for s in c.slots.values()]
     starts = [f.initial for f in sc.followers.values()]
+    lead = sc.leader.vessel
+    if lead is not None and lead.initial is not None:  # a real leader off its reference
+        starts.append(lead.initial)
     reach = max(slots, default=0.0) + REACH_MARGIN_M
     x0 = min([*xs, *(s.x for s in starts)]) - reach
     x1 = max([*xs, *(s.x for s in starts)]) + reach

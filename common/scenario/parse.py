@@ -55,12 +55,16 @@ from flotilla.common.scenario.bounds import (
 from flotilla.common.scenario.safety import check_starts, parse_safety
 from flotilla.common.scenario.scenario import (
     FAULT_KINDS,
+    LEADER_KINDS,
     Fault,
     FollowerConfig,
     LeaderConfig,
+    LeaderVessel,
     MetricsConfig,
     NetworkConfig,
     Scenario,
+    afloat,
+    reference_model,
 )
 from flotilla.common.scenario.sea import (
     Sea,
@@ -138,7 +142,6 @@ def parse_scenario(
                           top.raw("obstacle", []))
     fleet_disturbance = top.raw("disturbance", {})
     _parse_disturbance(Table(fleet_disturbance, "disturbance"), LEADER)
-    leader = _parse_leader(top.table("leader"))
     types = parse_vessel_types(top.raw("vessel_types", {}))
     type_gains = _parse_type_gains(controller, gains, types, dt)
     try:
@@ -148,6 +151,7 @@ def parse_scenario(
             "controller", f"tau1_max = {gains.tau1_max:g}, tau2_max = {gains.tau2_max:g} make "
             f"[model] a vessel that cannot be: {exc}"
         ) from None
+    leader = _parse_leader(top.table("leader"), types, default_type, fleet_disturbance)
     sea = Sea(
         parse_current(top.table("current", optional=True)),
         parse_wind(top.table("wind", optional=True)),
@@ -195,11 +199,7 @@ def parse_scenario(
             raise ScenarioError(f.key("neighbours"), f"repeats a vessel: {nbrs}")
         weights = f.vector("weights", len(nbrs), [1.0 / len(nbrs)] * len(nbrs))
         neighbours[vid] = dict(zip(nbrs, weights, strict=True))
-        dist = (
-            _parse_disturbance(f.table("disturbance"), vid)
-            if f.has("disturbance")
-            else _parse_disturbance(Table(fleet_disturbance, "disturbance"), vid)
-        )
+        dist = _own_disturbance(f, fleet_disturbance, vid)
         hull = follower_type(f, types, default_type)
         f.done()
         followers[vid] = FollowerConfig(vid, VesselState(*pose, *vel), dist, hull)
@@ -212,13 +212,14 @@ def parse_scenario(
     network = _parse_network(Table(raw_network, "network"), formation)
     faults = _parse_faults(raw_faults, formation)
     changes = _parse_formation_changes(raw_changes, formation)
-    check_types(followers, sea, dt)
+    vessels = afloat(leader, followers)  # a real leader is in the sea as the followers are
+    check_types(vessels, sea, dt)
     check_starts(safety, followers)
     if check_reference:
-        check_speeds(followers, sea, duration, leader.path)
+        check_speeds(vessels, sea, duration, leader.path)
         _check_waypoints(model, gains, leader)
-        _check_reference(model, leader, dt, duration)
-        for v, cfg in followers.items():
+        _check_reference(reference_model(model, leader), leader, dt, duration)
+        for v, cfg in vessels.items():
             if cfg.hull != default_type:
                 _check_type_waypoints(v, cfg.hull, leader)
     return Scenario(
@@ -343,7 +344,43 @@ def _parse_metrics(t: Table, duration: float) -> MetricsConfig:
 PATH_KINDS = ("circle", "line", "lemniscate", "waypoints")
 
 
-def _parse_leader(t: Table) -> LeaderConfig:
+def _parse_leader(
+    t: Table, types: Mapping[str, Hull], default_type: Hull, fleet_disturbance: Any
+) -> LeaderConfig:
+    """[leader]: its path, and, for kind = "vessel", the vessel that tracks it."""
+    kind = t.string("kind", "virtual", LEADER_KINDS)
+    path, theta0 = _parse_path(t)
+    vessel = None
+    if kind == "vessel":
+        vessel = _parse_leader_vessel(t, types, default_type, fleet_disturbance)
+    else:
+        for k in LEADER_VESSEL_KEYS:
+            if t.has(k):
+                raise ScenarioError(t.key(k), 'only a real leader has one: the virtual leader is '
+                                    'a reference, not a vessel (set kind = "vessel")')
+    t.done()
+    return LeaderConfig(path, theta0, vessel)
+
+
+LEADER_VESSEL_KEYS = ("type", "pose", "velocity", "disturbance")  # kind = "vessel" only
+
+
+def _parse_leader_vessel(
+    t: Table, types: Mapping[str, Hull], default_type: Hull, fleet_disturbance: Any
+) -> LeaderVessel:
+    """A real leader's type, its start and its disturbance, read as a follower's are."""
+    hull = follower_type(t, types, default_type)
+    dist = _own_disturbance(t, fleet_disturbance, LEADER)
+    initial = None
+    if t.has("pose"):
+        initial = VesselState(*t.vector("pose", 3), *t.vector("velocity", 3, [0.0, 0.0, 0.0]))
+    elif t.has("velocity"):
+        raise ScenarioError(t.key("velocity"), "set with leader.pose (without either, the "
+                            "leader starts on its reference, moving as it does)")
+    return LeaderVessel(hull, dist, initial)
+
+
+def _parse_path(t: Table) -> tuple[Path, float]:
     kind = t.string("path", choices=PATH_KINDS)
     path: Path
     if kind == "waypoints":
@@ -364,9 +401,7 @@ def _parse_leader(t: Table) -> LeaderConfig:
             t.number("half_height"),
             t.number("rate"),
         )
-    theta0 = t.number("theta0", initial_heading(path))
-    t.done()
-    return LeaderConfig(path, theta0)
+    return path, t.number("theta0", initial_heading(path))
 
 
 def _parse_waypoints(t: Table) -> WaypointPath:
@@ -392,6 +427,13 @@ def _parse_waypoints(t: Table) -> WaypointPath:
 
 
 DISTURBANCE_KINDS = ("none", "constant", "sinusoidal", "random")
+
+
+def _own_disturbance(t: Table, fleet: Any, vessel: int) -> Disturbance:
+    """A vessel's own [...disturbance] table where it has one, else the fleet's."""
+    if t.has("disturbance"):
+        return _parse_disturbance(t.table("disturbance"), vessel)
+    return _parse_disturbance(Table(fleet, "disturbance"), vessel)
 
 
 def _parse_disturbance(t: Table, vessel: int) -> Disturbance:

@@ -15,25 +15,49 @@ from flotilla.common.control.reference import (
     Path,
 )
 from flotilla.common.formation.changes import FormationChange, FormationSchedule
-from flotilla.common.formation.graph import Formation
+from flotilla.common.formation.graph import LEADER, Formation
 from flotilla.common.link.impairments import NOMINAL, Jitter, LinkChannel, LinkImpairment
 from flotilla.common.link.neighbours import LinkPolicy
 from flotilla.common.plant.current import Current
 from flotilla.common.plant.disturbance import (
     Disturbance,
 )
-from flotilla.common.plant.hull import Hull
+from flotilla.common.plant.hull import Hull, nominal
 from flotilla.common.plant.model import Vec3, VesselParams, VesselState
 from flotilla.common.plant.vessel_types import PAPER
 from flotilla.common.safety.filter import FilterParams
 from flotilla.common.safety.sensing import Obstacle, SensingConfig
 from flotilla.common.scenario.sea import PlantConfig, Sea, model_vessel
 
+LEADER_KINDS = ("virtual", "vessel")
+
+
+@dataclass(frozen=True, slots=True)
+class LeaderVessel:
+    """[leader] kind = "vessel": the leader as a vessel of type `hull`, in the scenario's sea
+    under `disturbance`, tracking the reference of eqs. 2-3 (common.control.tracking).
+    initial: its state at t = 0; None: on the reference, moving as it does."""
+
+    hull: Hull
+    disturbance: Disturbance
+    initial: VesselState | None = None
+
 
 @dataclass(frozen=True, slots=True)
 class LeaderConfig:
     path: Path
     theta0: float
+    vessel: LeaderVessel | None = None  # None: the virtual leader, the reference itself
+
+    @property
+    def kind(self) -> str:
+        return LEADER_KINDS[self.vessel is not None]
+
+
+def reference_model(model: VesselParams, leader: LeaderConfig) -> VesselParams:
+    """Scenario.reference_model, of [model] and [leader] (the parser's checks need it before
+    the Scenario is made)."""
+    return model if leader.vessel is None else nominal(leader.vessel.hull)
 
 
 @dataclass(frozen=True, slots=True)
@@ -42,6 +66,16 @@ class FollowerConfig:
     initial: VesselState
     disturbance: Disturbance
     hull: Hull = PAPER  # the vessel's type (common.scenario.sea)
+
+
+def afloat(
+    leader: LeaderConfig, followers: Mapping[int, FollowerConfig]
+) -> Mapping[int, FollowerConfig | LeaderVessel]:
+    """Every vessel with a hull in the sea, by id: the followers, and a real leader (vessel 0)
+    with them; what the sea's checks take (common.scenario.sea.check_types, check_speeds)."""
+    if leader.vessel is None:
+        return followers
+    return {LEADER: leader.vessel, **followers}
 
 
 @dataclass(frozen=True, slots=True)
@@ -138,8 +172,28 @@ class Scenario:
     type_gains: Mapping[str, ControllerParams] = field(default_factory=dict)  # [controller.TYPE]
 
     def gains_of(self, vessel: int) -> ControllerParams:
-        """The gains of follower `vessel`: its type's own, else the fleet's."""
-        return self.type_gains.get(self.followers[vessel].hull.name, self.gains)
+        """The gains of vessel `vessel` (a follower, or a real leader): its type's own, else
+        the fleet's."""
+        return self.type_gains.get(self.hull_of(vessel).name, self.gains)
+
+    def hull_of(self, vessel: int) -> Hull:
+        """The type of vessel `vessel`: a follower, or the leader where it is a vessel."""
+        lead = self.leader.vessel
+        if vessel == LEADER and lead is not None:
+            return lead.hull
+        return self.followers[vessel].hull
+
+    @property
+    def afloat(self) -> Mapping[int, FollowerConfig | LeaderVessel]:
+        """Every vessel with a hull (module function afloat)."""
+        return afloat(self.leader, self.followers)
+
+    @property
+    def reference_model(self) -> VesselParams:
+        """The eq. 1 parameters the reference's heading (eqs. 2-3) is integrated with: a real
+        leader's own type's, so that the reference is feasible for the vessel that tracks it;
+        else [model]'s."""
+        return reference_model(self.model, self.leader)
 
     @property
     def model_vessel(self) -> Hull:

@@ -12,9 +12,12 @@ from __future__ import annotations
 import gc
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
-from typing import Literal
+from dataclasses import dataclass
+from typing import Literal, Protocol
 
 from flotilla.common.control.follower import Follower
+from flotilla.common.formation.graph import LEADER
+from flotilla.common.link.plausibility import Bounds
 from flotilla.common.results.record import BLOCK_MESSAGES, RunRecord, record_blocks
 from flotilla.common.scenario.message_bounds import bounds_of
 from flotilla.common.scenario.scenario import Scenario
@@ -24,7 +27,7 @@ from flotilla.common.simulation.plan import (
     record_of_rows,
     unsupported,
 )
-from flotilla.common.simulation.vessels import LeaderStepper, make_follower
+from flotilla.common.simulation.vessels import LeaderStepper, make_follower, make_leader
 from flotilla.common.wire.messages import StateMessage
 
 Engine = Literal["compiled", "scalar"]
@@ -94,14 +97,13 @@ def _reference_from(scenario: Scenario, step: int) -> Iterator[Mapping[int, Stat
 def reference_steps(scenario: Scenario) -> Iterator[Mapping[int, StateMessage]]:
     """simulate_steps, interpreted: the Follower objects a vessel process runs, one vessel
     step at a time, with their neighbour views."""
-    leader = LeaderStepper(scenario)
     bounds = bounds_of(scenario)  # once: it samples the leader's path
+    leader = _leader(scenario, bounds)
     followers = {v: make_follower(scenario, v, bounds=bounds) for v in scenario.formation.followers}
-    theta = scenario.leader.theta0
     steps, dt = scenario.steps, scenario.dt
     for k in range(steps + 1):
         now = k * dt
-        sent = {0: leader.message(k, theta)}
+        sent = {LEADER: leader.message(k)}
         sense_each_other(followers, k)
         for v, f in followers.items():
             for j in f.in_neighbours:
@@ -110,15 +112,45 @@ def reference_steps(scenario: Scenario) -> Iterator[Mapping[int, StateMessage]]:
         yield sent
         if k == steps:
             break
-        theta = leader.next_heading(k, theta)
+        leader.advance(sent[LEADER])
         for v, f in followers.items():
             f.advance(sent[v])
+
+
+class _Leader(Protocol):
+    """Vessel 0 as reference_steps drives it: its message of a step, and on to the next."""
+
+    def message(self, step: int) -> StateMessage: ...
+
+    def advance(self, msg: StateMessage) -> None: ...
+
+
+@dataclass
+class _VirtualLeader:
+    """The virtual leader: the reference itself, stepped on its heading."""
+
+    reference: LeaderStepper
+    theta: float
+
+    def message(self, step: int) -> StateMessage:
+        return self.reference.message(step, self.theta)
+
+    def advance(self, msg: StateMessage) -> None:
+        self.theta = self.reference.next_heading(msg.step, self.theta)
+
+
+def _leader(scenario: Scenario, bounds: Bounds) -> _Leader:
+    """The scenario's leader: virtual, or a vessel tracking the reference ([leader] kind)."""
+    if scenario.leader.vessel is None:
+        return _VirtualLeader(LeaderStepper(scenario), scenario.leader.theta0)
+    return make_leader(scenario, bounds)
 
 
 def sense_each_other(followers: Mapping[int, Follower], step: int) -> None:
     """At a sensing instant, every follower senses every other (its state at `step`, before
     the step: what its presence says) and the charted obstacles (common.safety.sensing). The
-    leader is virtual: a reference, not a hull, sensed by no one."""
+    leader is sensed by no one: a virtual one is a reference, not a hull, and a real one is
+    not sensed yet either (docs/method.md, section 9)."""
     for f in followers.values():
         if f.senses_at(step):
             for j, other in followers.items():

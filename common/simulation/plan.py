@@ -44,7 +44,12 @@ from flotilla.common.wire.messages import LAWS, Diagnostics, StateMessage
 
 
 def unsupported(scenario: Scenario) -> str | None:
-    """Why the compiled engine cannot run `scenario` (the reference then does), or None."""
+    """Why the compiled engine cannot run `scenario` (the reference then does), or None.
+
+    A real leader is a vessel of its own, which its column 0 (the virtual leader's messages,
+    computed ahead) cannot be: the interpreted steps run it (docs/performance.md)."""
+    if scenario.leader.vessel is not None:
+        return "a real leader vessel"
     for v in scenario.formation.followers:
         if not isinstance(follower_setup(scenario, v).plant, Eq1Plant | HullPlant):
             return "a plant of its own kind"

@@ -24,6 +24,7 @@ from flotilla.launch.inputs.network_flags import add_network_arguments, apply_ne
 from flotilla.launch.inputs.scenario_file import load_scenario
 from flotilla.launch.inputs.sea_flags import add_sea_arguments, apply_sea_arguments
 from flotilla.launch.results.run_dir import add_force_argument, claim_vessel_log
+from flotilla.leader.vessel import VesselLeader
 from flotilla.leader.virtual import VirtualLeader
 
 
@@ -98,9 +99,11 @@ def add_parsers(sub: Any) -> None:
 
     p = sub.add_parser(
         "leader",
-        help="run the virtual leader as this process",
-        description="The virtual leader (vessel 0): publishes the feasible reference trajectory "
-        "(eqs. 2-3) with its first three derivatives over Zenoh.",
+        help="run the leader (vessel 0) as this process",
+        description="The leader (vessel 0). Virtual (the default): publishes the feasible "
+        "reference trajectory (eqs. 2-3) with its first three derivatives over Zenoh. A real "
+        "leader ([leader] kind = \"vessel\"): a vessel with its own plant that tracks that "
+        "reference and publishes its actual state.",
     )
     _common_arguments(p)
     p.set_defaults(handler=run_leader)
@@ -184,7 +187,12 @@ def run_vessel(args: argparse.Namespace) -> int:
 
 def run_leader(args: argparse.Namespace) -> int:
     scenario = apply_sea_arguments(load_scenario(args.scenario), args)
-    return _run(_options(args, scenario, LEADER), VirtualLeader.from_scenario(scenario))
+    leader: Stepper
+    if scenario.leader.vessel is None:
+        leader = VirtualLeader.from_scenario(scenario)
+    else:  # [leader] kind = "vessel"
+        leader = VesselLeader.from_scenario(scenario)
+    return _run(_options(args, scenario, LEADER), leader)
 
 
 def run_router(args: argparse.Namespace) -> int:

@@ -86,7 +86,7 @@ def check_sea(scenario: Scenario, flag: str) -> None:
     """The scenario's sea against its vessel types, as parsing checks the file's (common.
     scenario.sea.check_types, check_speeds); a problem is a usage error naming `flag`."""
     try:
-        check_types(scenario.followers, scenario.sea, scenario.dt)
-        check_speeds(scenario.followers, scenario.sea, scenario.duration, scenario.leader.path)
+        check_types(scenario.afloat, scenario.sea, scenario.dt)
+        check_speeds(scenario.afloat, scenario.sea, scenario.duration, scenario.leader.path)
     except ScenarioError as exc:
         raise UsageError(f"{flag}: {exc.problem}") from None

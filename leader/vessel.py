@@ -1,0 +1,45 @@
+"""The real leader process ([leader] kind = "vessel"): vessel 0 as a vessel, its own plant in
+the sea, tracking the feasible reference (eqs. 2-3) with the follower law
+(common.control.tracking), and publishing its actual state as vessel 0's message."""
+
+from __future__ import annotations
+
+from collections.abc import Set
+from dataclasses import dataclass
+
+from flotilla.common.control.tracking import TrackingLeader
+from flotilla.common.scenario.scenario import Scenario
+from flotilla.common.simulation.vessels import make_leader
+from flotilla.common.wire.messages import StateMessage
+
+
+@dataclass
+class VesselLeader:
+    leader: TrackingLeader
+    vessel: int = 0
+    in_neighbours: tuple[int, ...] = ()  # its reference is computed on board, not heard
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario) -> VesselLeader:
+        return cls(make_leader(scenario))
+
+    def receive(self, msg: StateMessage, now: float, gap_s: float = 0.0) -> None:
+        raise AssertionError("the leader listens to no one")
+
+    def step(self, step: int, now: float, wall: float = 0.0,
+             alive: Set[int] | None = None) -> StateMessage:
+        """Step `step` on the reference of that step, whatever `now` is on the clock: the
+        reference is a function of the step, and the leader computes it itself, never late."""
+        return self.leader.message(step, wall)
+
+    def advance(self, msg: StateMessage) -> None:
+        self.leader.advance(msg)
+
+    def resume(self, last: StateMessage, step: int) -> list[StateMessage]:
+        """After being down since `last`: the plant drifted with no thrust until `step` (a
+        follower's resume); the reference is where the run's time has taken it."""
+        return self.leader.down(last, step)
+
+    def hold_over(self, last: StateMessage, step: int) -> list[StateMessage]:
+        """Steps the process was late for: the plant moved on with last's command held."""
+        return self.leader.late(last, step)
