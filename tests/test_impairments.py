@@ -258,3 +258,19 @@ def test_what_a_cut_held_back_is_expired_not_taken_as_fresh() -> None:
     assert view.newest_step(1) == 9
     view.receive(msg(440, 4.4), 4.4 + 0.3)  # what was sent after the cut is taken
     assert view.newest_step(1) == 440 and view.status(1, 4.7) == FRESH
+
+
+def test_a_link_whose_delay_changed_for_good_is_taken_again() -> None:
+    """The sender's clock stepped 0.8 s back: every message now arrives 0.8 s older than the
+    quickest ever. For lost_after_s they are expired (a held burst looks the same at first);
+    after that the link's delay is the one it has now, and its messages are taken again."""
+    view = NeighbourView(EDGES[:1], policy=LinkPolicy(stale_after_s=0.05, lost_after_s=0.5))
+    for k in range(10):
+        view.receive(msg(k, k * 0.01), k * 0.01 + 0.002)
+    taken_from = None
+    for k in range(10, 200):
+        view.receive(msg(k, k * 0.01 - 0.8), k * 0.01 + 0.002)
+        if taken_from is None and view.newest_step(1) == k:
+            taken_from = k
+    assert taken_from is not None and 0.5 <= (taken_from - 10) * 0.01 <= 0.52, taken_from
+    assert view.newest_step(1) == 199 and view.status(1, 1.992) == FRESH

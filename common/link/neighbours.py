@@ -18,7 +18,9 @@ later than one that sends every step, and its messages are predicted forward by 
 whether `compensate` is on or not: the sender left them that old on purpose.
 A message that arrives more than lost_after_s older than the quickest of its link ever did
 (the samples a link held while it was cut, released when it is back) is dropped, "expired":
-taken as fresh it would be predicted seconds forward, or used seconds old.
+taken as fresh it would be predicted seconds forward, or used seconds old. A held burst is
+followed by fresh messages; a link whose every message is expired for lost_after_s has a new
+delay (a clock stepped on one end): its quickest is then the delay it has now.
 """
 
 from __future__ import annotations
@@ -162,6 +164,7 @@ class _Link:
     arrived: float = 0.0  # when the newest message arrived
     gap_s: float = 0.0  # how much longer than a step the sender waits between two messages
     quickest: float = math.inf  # the youngest age at arrival of any of its messages so far
+    expired_since: float = math.nan  # arrival of the first of the expired messages in a row
     queue: list[tuple[float, int, StateMessage]] = field(default_factory=list)
 
 
@@ -254,8 +257,13 @@ class NeighbourView:
         age = at - m.t
         link.quickest = min(link.quickest, age)
         if age > link.quickest + self.policy.lost_after_s + 1e-12:
-            self.counters[j].reject("expired")
-            return
+            if math.isnan(link.expired_since):
+                link.expired_since = at
+            if at - link.expired_since <= self.policy.lost_after_s:
+                self.counters[j].reject("expired")
+                return
+            link.quickest = age  # nothing younger for lost_after_s: the link's delay changed
+        link.expired_since = math.nan
         if link.newest is not None and m.step <= link.newest.step:
             if m.step < link.newest.step:
                 self.counters[j].out_of_order += 1
