@@ -3,6 +3,7 @@
 Exit codes: 0 the formation converged, 1 it did not, 2 bad input (scenario, arguments), 3 a
 vessel process failed (`run`), 4 two vessels came closer than the safety distance (where asked
 with --fail-on-violation: launch.inputs.flags.EXIT_SAFETY_VIOLATION), 130 interrupted.
+`command` has its own: 0 accepted, 1 refused, 2 bad input, 3 no answer.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ COMMANDS = {
     "leader": "flotilla.launch.fleet.process_cmds",
     "router": "flotilla.launch.fleet.process_cmds",
     "keys": "flotilla.launch.security.keys_cmd",
+    "command": "flotilla.launch.fleet.command_cmd",
     "observe": "flotilla.launch.fleet.observe_cmd",
     "view": "flotilla.launch.viewing.view_cmd",
     "plot": "flotilla.launch.viewing.view_cmd",

@@ -238,7 +238,8 @@ def test_every_follower_may_tell_its_own_presence_and_hear_every_other_one(
     assert {s["id"] for s in acl["subjects"]} == {
         "vessel-1", "vessel-2", "vessel-3", "vessel-4", "launcher", "observer"}
     leader = access.linked(crossing.formation, fleet_grants, "leader", presence=True)
-    assert {x.subject for x in leader} == {"vessel-1", "vessel-3", "launcher", "observer"}
+    assert {x.subject for x in leader} == {"vessel-1", "vessel-3", "launcher", "observer",
+                                           "operator"}  # the operator dials the leader
 
 
 def test_with_presence_every_two_followers_are_linked_once(crossing: Scenario) -> None:

@@ -44,16 +44,17 @@ def test_a_vessel_publishes_only_its_own_keys_and_hears_only_its_in_neighbours(
 ) -> None:
     g = _by_subject(paper)
     assert set(g) == {"leader", "vessel-1", "vessel-2", "vessel-3", "vessel-4", "launcher",
-                      "observer"}
+                      "observer", "operator"}  # the operator: tests/test_operator_channel.py
     v4 = g["vessel-4"]  # in-neighbours 2 and 3, no out-neighbour
     assert v4.put == ("flotilla/f/4/state", "flotilla/f/4/telemetry", "flotilla/f/4/progress",
                       "flotilla/f/4/hears/2", "flotilla/f/4/hears/3", "flotilla/f/4/clock")
     assert v4.token == ("flotilla/f/4/alive",)
     assert v4.subscribe == ("flotilla/f/2/state", "flotilla/f/3/state", "flotilla/f/start",
-                            "flotilla/f/4/clock_reply")
+                            "flotilla/f/4/clock_reply", "flotilla/f/mission/accepted")
     v2 = g["vessel-2"]  # hears 1, heard by 4: it reads 4's progress (lockstep flow control)
     assert v2.subscribe == ("flotilla/f/1/state", "flotilla/f/4/hears/2", "flotilla/f/4/progress",
-                            "flotilla/f/start", "flotilla/f/2/clock_reply")
+                            "flotilla/f/start", "flotilla/f/2/clock_reply",
+                            "flotilla/f/mission/accepted")
     # only the launcher puts the start time; the observer puts nothing at all
     assert [s for s, x in g.items() if keys.start_key(FLEET) in x.put] == ["launcher"]
     assert g["observer"].put == () and g["observer"].token == ("flotilla/f/observer",)
@@ -466,8 +467,8 @@ def test_a_fleet_started_by_hand_with_flotilla_keys(tmp_path: Path) -> None:
     r = flotilla("keys", str(path), "--out", str(secrets), "--fleet", "byhand", "--no-observer")
     assert r.returncode == 0, r.stderr
     assert sorted(p.name for p in secrets.glob("*.json5")) == [
-        "launcher.json5", "leader.json5", "vessel-1.json5"
-    ]
+        "launcher.json5", "leader.json5", "operator.json5", "vessel-1.json5"
+    ]  # the operator's: every fleet has one (docs/operations.md)
     lp, fp = transport.free_tcp_ports(2)
     common = [str(path), "--out", str(tmp_path), "--fleet", "byhand"]
 

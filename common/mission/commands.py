@@ -250,13 +250,19 @@ class Record:
     """The multiple of the default turn radius its plan took (plan.Accepted)."""
 
 
-def format_record(record: Record) -> str:
-    """One line of commands.jsonl (no newline)."""
+def record_data(record: Record) -> dict[str, Any]:
+    """A record as plain data, which record_of() reads back (a commands.jsonl line's object,
+    and what the leader announces: common.mission.wire)."""
     data: dict[str, Any] = {"step": record.step, "at_s": record.at_s,
                             "command": encode(record.command)}
     if record.radius_scale != 1.0:
         data["radius_scale"] = record.radius_scale
-    return json.dumps(data, separators=(",", ":"))
+    return data
+
+
+def format_record(record: Record) -> str:
+    """One line of commands.jsonl (no newline)."""
+    return json.dumps(record_data(record), separators=(",", ":"))
 
 
 def format_records(records: tuple[Record, ...]) -> str:

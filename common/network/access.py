@@ -21,7 +21,13 @@ Every process of a secure run is identified by the common name of its TLS certif
   (i/clock_reply), which the launcher alone may put (common.network.clock);
 * a router (``--zenoh router``) relays what the others may send and receive;
 * with the ROS 2 view (``ros2``), the observer also puts the view's topics and a ROS 2 bridge
-  (subject ``ros2``, e.g. zenoh-bridge-ros2dds) may subscribe to them, and to nothing else.
+  (subject ``ros2``, e.g. zenoh-bridge-ros2dds) may subscribe to them, and to nothing else;
+* the operator (subject ``operator``, in every fleet) alone may query the command key, the
+  leader alone answers it (its queryable) and the mission state key, and alone puts the
+  accepted commands; every follower and the observer subscribe to those, and every follower
+  may query the state (a follower that comes back). No one else may command: a command query
+  from any other certificate is dropped on arrival by the leader (and by the router), so it
+  never reaches the leader's queryable, and the querier hears nothing.
 
 The result is the ``access_control`` section of a Zenoh config, default deny, enforced by the
 process that *receives* a message (ingress) and by the one that sends it (egress): a peer holding
@@ -41,6 +47,7 @@ from flotilla.common.wire import keys
 
 LAUNCHER = "launcher"
 OBSERVER = "observer"
+OPERATOR = "operator"
 ROUTER = "router"
 ROS2 = "ros2"
 
@@ -59,6 +66,8 @@ class Grant:
     token: tuple[str, ...] = ()
     subscribe: tuple[str, ...] = ()
     watch: tuple[str, ...] = ()  # liveliness subscriptions (and their history queries)
+    query: tuple[str, ...] = ()  # what it may ask (Zenoh get), and hear the replies of
+    queryable: tuple[str, ...] = ()  # what it may answer (declare a queryable on, reply on)
 
 
 def grants(
@@ -74,9 +83,11 @@ def grants(
     ``ros2``: the observer publishes the ROS 2 view); with ``presence``, the vessels sense
     each other."""
     every_alive = keys.alive_key(fleet, "*")
+    accepted, state = keys.accepted_key(fleet), keys.mission_state_key(fleet)
     out = []
     for v in formation.order:
         senses = presence and v != LEADER
+        leads = v == LEADER
         progress = (
             (keys.progress_key(fleet, "*"),) if senses
             else tuple(keys.progress_key(fleet, j) for j in formation.out_neighbours(v))
@@ -91,6 +102,7 @@ def grants(
                     *(keys.hears_key(fleet, v, j) for j in formation.in_neighbours(v)),
                     *((keys.presence_key(fleet, v), keys.ask_key(fleet, v)) if senses else ()),
                     keys.clock_key(fleet, v),
+                    *((accepted,) if leads else ()),
                 ),
                 token=(keys.alive_key(fleet, v),),
                 subscribe=(
@@ -101,8 +113,11 @@ def grants(
                       else ()),
                     keys.start_key(fleet),
                     keys.clock_reply_key(fleet, v),
+                    *(() if leads else (accepted,)),
                 ),
                 watch=(every_alive,),
+                query=() if leads else (state,),
+                queryable=(keys.command_key(fleet), state) if leads else (),
             )
         )
     out.append(
@@ -121,10 +136,11 @@ def grants(
                 OBSERVER,
                 put=view,
                 token=(keys.observer_key(fleet),),
-                subscribe=(keys.telemetry_key(fleet, "*"),),
+                subscribe=(keys.telemetry_key(fleet, "*"), accepted),
                 watch=(every_alive,),
             )
         )
+    out.append(Grant(OPERATOR, query=(keys.command_key(fleet),)))
     if ros2:
         out.append(Grant(ROS2, subscribe=view))
     if router:
@@ -138,6 +154,8 @@ def grants(
                 token=_union(g.token for g in out),
                 subscribe=_union(g.subscribe for g in out),
                 watch=_union(g.watch for g in out),
+                query=_union(g.query for g in out),
+                queryable=_union(g.queryable for g in out),
             )
         )
     return out
@@ -147,7 +165,8 @@ def linked(
     formation: Formation, fleet_grants: list[Grant], who: str, presence: bool = False
 ) -> list[Grant]:
     """The grants of the processes that ``who`` links to: for a vessel, its in- and
-    out-neighbours and the launcher, observer and router; for those three, everyone. With
+    out-neighbours and the launcher, observer and router (and the leader, the operator); for
+    those, everyone. With
     ``presence`` (the vessels sense each other) a follower also links to every other follower.
 
     A vessel's access control names only them, so any other certificate of the fleet (vessel 3's
@@ -161,7 +180,10 @@ def linked(
     near = {subject(j) for j in (*formation.in_neighbours(v), *formation.out_neighbours(v))}
     if presence and v != LEADER:
         near |= {subject(j) for j in formation.followers}
-    return [g for g in fleet_grants if g.subject in near or g.subject not in vessels]
+    if v == LEADER:
+        near.add(OPERATOR)  # the operator dials the leader (or the router), never a follower
+    return [g for g in fleet_grants if g.subject in near
+            or (g.subject not in vessels and g.subject != OPERATOR)]
 
 
 def _union(groups: Iterable[tuple[str, ...]]) -> tuple[str, ...]:
@@ -173,6 +195,8 @@ _SENDS = ("put",)  # S sends data
 _TOKENS = ("liveliness_token",)
 _ASKS = ("declare_subscriber",)  # S asks to be sent data
 _WATCHES = ("declare_liveliness_subscriber", "liveliness_query")
+_QUERIES = ("query",)  # S asks a question
+_ANSWERS = ("declare_queryable", "reply")  # S offers answers, and gives them
 
 
 def _rule(
@@ -218,6 +242,7 @@ def access_control(
     # fleet that can match something S publishes.
     every_sub = tuple(e for g in fleet_grants for e in g.subscribe)
     every_watch = tuple(e for g in fleet_grants for e in g.watch)
+    every_query = tuple(e for g in fleet_grants for e in g.query)
     for g in fleet_grants if linked_grants is None else linked_grants:
         s = g.subject
         candidates = [
@@ -229,6 +254,13 @@ def access_control(
             (f"{s}/out-token", _TOKENS, "egress", g.watch),
             (f"{s}/out-sub", _ASKS, "egress", _asked(every_sub, g.put)),
             (f"{s}/out-watch", _WATCHES, "egress", _asked(every_watch, g.token)),
+            # a query goes in from S, and its replies (and where to ask: the queryables)
+            # go out to S, only on what S may ask; S's queryables and replies come in, and
+            # the fleet's queries go out to S, only on what S may answer
+            (f"{s}/in-query", _QUERIES, "ingress", g.query),
+            (f"{s}/in-answer", _ANSWERS, "ingress", g.queryable),
+            (f"{s}/out-answer", _ANSWERS, "egress", g.query),
+            (f"{s}/out-query", _QUERIES, "egress", _asked(every_query, g.queryable)),
         ]
         mine = [_rule(*c) for c in candidates if c[3]]  # Zenoh rejects an empty key_exprs
         rules += mine

@@ -15,6 +15,20 @@ flotilla/<fleet>/<id>/clock_reply  the launcher's replies to them
 flotilla/<fleet>/start           realtime: the wall-clock start time, from the launcher
 flotilla/<fleet>/ros2/<topic>    the observer's ROS 2 view (common/ros2/view.py): a ROS topic
                                  name as zenoh-bridge-ros2dds maps it, under this prefix
+flotilla/<fleet>/mission/command   the operator's commands (common/mission/wire.py): a Zenoh
+                                 query to the leader's queryable, the reply its answer
+flotilla/<fleet>/mission/accepted  each accepted command with its effective step, put by the
+                                 leader (reliable) for every follower
+flotilla/<fleet>/mission/state   the leader's queryable: the accepted commands so far
+                                 (common/mission/state.py), for a follower that comes back
+
+A command is a query, not a put, because each command needs its own answer and the answer must
+come from the one process that decided it: a query's replies go back to the querier alone, on
+the link it came by, and a querier with no queryable to reach (no leader, or one that access
+control hides) hears nothing, which is what it must hear. The accepted key is a put: one
+sample for every follower, the same for all. "mission" is never a vessel id (ids are
+integers): vessel_of() is never given a mission key, and no mission key is ever put on a key a
+vessel wildcard (`*/state`) subscribes to (the state key is only queried).
 """
 
 from __future__ import annotations
@@ -89,3 +103,15 @@ def ros2_prefix(fleet: str) -> str:
 def ros2_key(fleet: str, topic: str) -> str:
     """The key of a ROS 2 topic (`/vessel_3/odom`) in the fleet's view."""
     return ros2_prefix(fleet) + topic
+
+
+def command_key(fleet: str) -> str:
+    return f"{PREFIX}/{fleet}/mission/command"
+
+
+def accepted_key(fleet: str) -> str:
+    return f"{PREFIX}/{fleet}/mission/accepted"
+
+
+def mission_state_key(fleet: str) -> str:
+    return f"{PREFIX}/{fleet}/mission/state"

@@ -134,18 +134,20 @@ def decode_batch(data: bytes) -> list[StateMessage]:
     return [_message(m) for m in raw]
 
 
-def _unpack(data: bytes) -> Any:
-    # arrays as tuples: a message's vectors are then already what StateMessage holds
+def _unpack(data: bytes, lists: bool = False) -> Any:
+    # arrays as tuples: a message's vectors are then already what StateMessage holds; as lists
+    # for plain data read as JSON's (common.mission.wire: a command is read as a file's is)
     try:
-        return msgpack.unpackb(data, raw=False, strict_map_key=True, use_list=False)
+        return msgpack.unpackb(data, raw=False, strict_map_key=True, use_list=lists)
     except Exception as exc:  # msgpack raises several unrelated types for garbage
         raise MessageError(f"not msgpack: {exc}") from exc
 
 
-def versioned(data: bytes, fields: int, what: str) -> Any:
-    """The payload's array of `fields` fields, of this schema version, or MessageError."""
-    raw: Any = _unpack(data)
-    if type(raw) is not tuple or len(raw) != fields:
+def versioned(data: bytes, fields: int, what: str, lists: bool = False) -> Any:
+    """The payload's array of `fields` fields, of this schema version, or MessageError; with
+    `lists`, its arrays are lists (else tuples)."""
+    raw: Any = _unpack(data, lists)
+    if type(raw) is not (list if lists else tuple) or len(raw) != fields:
         raise MessageError(f"not {what} (expected an array of {fields} fields)")
     if type(raw[0]) is not int or raw[0] != SCHEMA_VERSION:
         raise MessageError(f"schema version {raw[0]!r}, expected {SCHEMA_VERSION}")

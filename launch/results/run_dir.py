@@ -37,6 +37,8 @@ RUN_FILES = (
     "observer.json",
     "processes.json",
     RUN_MCAP,  # made from the results by `export`: stale beside new ones
+    "commands.jsonl",  # the operator's accepted commands (leader.operator_channel)
+    "operator.json",  # where `flotilla command` finds the run (launch.operator)
 )
 # and recording.rrd if it makes one; an export of the results it replaces would be stale
 MERGE_FILES = (METRICS_JSON, TRAJECTORY_CSV, *FIGURES, RUN_MCAP)

@@ -27,6 +27,7 @@ from flotilla.common.network.placement import Placement
 from flotilla.common.wire import keys
 
 CA_FILE = "ca.pem"
+OPERATOR_DIR = "operator"  # with a fleet file: DIR/operator, the operator's own directory
 VALID_DAYS = 30  # a run's credentials; a multi-host fleet re-runs `flotilla keys` to renew
 
 
@@ -183,9 +184,14 @@ def write_fleet(
     bridge's (zenoh-bridge-ros2dds ``-c``): its Zenoh ``namespace`` is the view's prefix, so
     that the bridge's ROS topic /vessel_3/odom is the view's key (across hosts, its files are
     in the coordinator's directory). ``presence``: the vessels sense each other (the
-    scenario's safety filter is on, common.network.access).
+    scenario's safety filter is on, common.network.access). Every fleet has an ``operator``
+    (the only subject that may command it, `flotilla command`); with a ``placement`` its
+    files are in ``directory/operator``.
     Returns the credentials by subject.
     """
+    if placement is not None and OPERATOR_DIR in placement.hosts:
+        raise CredentialsError(f"hosts.{OPERATOR_DIR}: the name of the operator's directory "
+                               "in the credentials: call the host something else")
     directory.mkdir(mode=0o700, parents=False, exist_ok=False)
     os.chmod(directory, 0o700)  # whatever the umask
     fleet_grants = access.grants(formation, fleet, observed, router, ros2, presence)
@@ -204,6 +210,11 @@ def write_fleet(
             homes |= dict.fromkeys(placement.subjects_on(host), (here, there))
         if ros2:
             homes[access.ROS2] = homes[access.LAUNCHER]  # the coordinator's
+        # the operator's machine is usually none of the fleet's hosts (a laptop ashore): its
+        # files go in a directory of their own, to be given to the operator alone
+        here = directory / OPERATOR_DIR
+        here.mkdir(mode=0o700)
+        homes[access.OPERATOR] = (here, (files_at or here).absolute())
     for here in {h for h, _ in homes.values()}:
         (here / CA_FILE).write_bytes(_cert_pem(ca.cert))
     out = {}

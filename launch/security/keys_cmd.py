@@ -18,7 +18,12 @@ from flotilla.common.wire import keys
 from flotilla.launch.errors import UsageError
 from flotilla.launch.inputs.hosts_file import load_placement
 from flotilla.launch.inputs.scenario_file import load_scenario
-from flotilla.launch.security.credentials import CA_FILE, write_fleet
+from flotilla.launch.security.credentials import (
+    CA_FILE,
+    OPERATOR_DIR,
+    CredentialsError,
+    write_fleet,
+)
 
 
 def add_parser(sub: Any) -> None:
@@ -109,10 +114,13 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--out {args.out}: exists (credentials are never written over)")
     if not args.out.parent.is_dir():
         raise UsageError(f"--out {args.out}: no directory {args.out.parent}")
-    creds = write_fleet(
-        args.out, scenario.formation, fleet, observed, router, hosts, args.install_dir,
-        placement, ros2=args.ros2, presence=presence,
-    )
+    try:
+        creds = write_fleet(
+            args.out, scenario.formation, fleet, observed, router, hosts, args.install_dir,
+            placement, ros2=args.ros2, presence=presence,
+        )
+    except CredentialsError as exc:
+        raise UsageError(f"--hosts {args.hosts}: {exc}") from None
     if placement is not None:
         _print_hosts(args, placement, fleet)
         return 0
@@ -126,6 +134,8 @@ def run(args: argparse.Namespace) -> int:
         f"{where}/vessel-1.json5 --listen tls/<its address>:<port> "
         "--connect tls/<each in-neighbour's address>:<port>"
     )
+    print("operator.json5 is the operator's: the one certificate that may command the fleet "
+          "(flotilla command; docs/operations.md)")
     return 0
 
 
@@ -142,3 +152,6 @@ def _print_hosts(args: argparse.Namespace, placement: Placement, fleet: str) -> 
             f"    then on {name}: flotilla run {args.scenario} --hosts {args.hosts} "
             f"--host {name} --keys {there} --fleet {fleet} --clock realtime"
         )
+    print(f"  {args.out / OPERATOR_DIR}/: the operator's credentials, the one certificate that "
+          f"may command the fleet: flotilla command {args.hosts} --scenario {args.scenario} "
+          f"--keys {args.out / OPERATOR_DIR} speed V (docs/operations.md)")
