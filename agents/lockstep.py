@@ -351,11 +351,12 @@ class Lockstep:
         """Whether the consumers took the last step and, with presence, every other follower
         still up has sensed the last instant."""
         o, pres = self.sh.o, self.presence
-        if not all(self.progress.get(c, -2) >= o.steps for c in o.out_neighbours):
+        last_step = self.sh.last_step
+        if not all(self.progress.get(c, -2) >= last_step for c in o.out_neighbours):
             return False
         if pres is None:
             return True
-        last = pres.last_instant(o.steps)
+        last = pres.last_instant(last_step)
         return all(self.progress.get(c, -2) >= last or c in self.gone for c in pres.heard)
 
     def _linger(self) -> None:
@@ -376,7 +377,7 @@ class Lockstep:
                 self._resend()
                 next_resend = now + RESEND_AFTER_S
             if self.presence is not None and now >= next_report:
-                self.sh.progress_pub.put(encode_progress(Progress(o.steps)))
+                self.sh.progress_pub.put(encode_progress(Progress(self.sh.last_step)))
                 next_report = now + READY_REPEAT_S
             self._watch_liveliness()
             self._drain(0.02)
@@ -388,6 +389,8 @@ class Lockstep:
         sh.wait_start()
         pres = self.presence
         for k in range(o.steps + 1):
+            if k > sh.last_step:  # an abort ended the run (agents.shell.StepHook)
+                break
             if pres is not None:
                 self._keep_presence(k, pres.before_step(k))
             if not self._ready(k):
@@ -407,10 +410,11 @@ class Lockstep:
             self.unsent.append(data)
             if len(self.unsent) >= BATCH_MAX:
                 self._flush()
-            if k % PROGRESS_EVERY == 0 or k == o.steps:
-                sh.report(k)
-            if k < o.steps:
+            if k < sh.last_step:
                 sh.s.advance(msg)
+                sh.between(k)
+            if k % PROGRESS_EVERY == 0 or k == sh.last_step:
+                sh.report(k)
         self._flush()
         self._linger()
 

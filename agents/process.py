@@ -12,6 +12,7 @@ from flotilla.agents import transport
 from flotilla.agents.lockstep import run_lockstep
 from flotilla.agents.realtime import run_realtime
 from flotilla.agents.shell import (
+    HookFactory,
     ProcessOptions,
     Shell,
     Stepper,
@@ -21,8 +22,9 @@ from flotilla.agents.shell import (
 )
 
 
-def run_process(opts: ProcessOptions, stepper: Stepper) -> int:
-    """Open the session, run the clock's loop, close. Returns the process exit code."""
+def run_process(opts: ProcessOptions, stepper: Stepper, hook: HookFactory | None = None) -> int:
+    """Open the session, run the clock's loop, close. Returns the process exit code. `hook`
+    makes what the vessel does between its steps on the session (agents.shell.StepHook)."""
     stop = Stop()
     # The SIGCONT that ends a SIGSTOP tells a stopped vessel from a slow one (agents/realtime.py)
     # only if its handler has run by the time the main loop asks, so it must be the main
@@ -34,6 +36,8 @@ def run_process(opts: ProcessOptions, stepper: Stepper) -> int:
     try:
         with transport.session_scope(opts.zenoh) as session:
             shell = Shell(opts, stepper, session, stop)
+            if hook is not None:
+                shell.hook = hook(session)
             # What start-up made (modules, the scenario, Zenoh's objects) lives for the whole
             # run: frozen, the collector's passes stop walking all of it every few steps. A
             # step makes no reference cycles; what it allocates is freed by reference counting
@@ -43,6 +47,8 @@ def run_process(opts: ProcessOptions, stepper: Stepper) -> int:
             try:
                 (run_lockstep if opts.clock == "lockstep" else run_realtime)(shell)
             finally:
+                if shell.hook is not None:
+                    shell.hook.close()
                 shell.close()
     except Stopped as exc:
         print(f"vessel {opts.vessel}: stopped: {exc}", file=sys.stderr)

@@ -295,7 +295,7 @@ class Realtime:
         # when the previous step began, on this host's clock (Stop.continued_at's): a SIGCONT
         # since, a stop since
         previous = time.time()
-        while k <= o.steps:
+        while k <= sh.last_step:
             due = base + k * o.dt
             pause = due - self.clock.now()
             if pause > 0:
@@ -310,7 +310,7 @@ class Realtime:
                 stopped = continued is not None and continued > previous
                 down = stopped and behind * o.dt > o.down_after_s
                 k = self._carry(k + behind, down)
-                if k > o.steps:
+                if k > sh.last_step:
                     break
                 due = base + k * o.dt
             previous = own
@@ -324,10 +324,11 @@ class Realtime:
             msg = StateMessage(*msg[:10], RuntimeInfo(sh.deadline_misses, self._ages(wall),
                                                       self.rate.rate))
             self._publish(msg)
-            if k % self.progress_every == 0 or k == o.steps:
-                sh.report(k)
-            if k < o.steps:
+            if k < sh.last_step:
                 sh.s.advance(msg)
+                sh.between(k)  # may end the run sooner (an abort)
+            if k % self.progress_every == 0 or k == sh.last_step:
+                sh.report(k)
             overrun = self.clock.now() - (due + o.dt)
             if overrun > 0:
                 sh.deadline_misses += 1

@@ -90,6 +90,23 @@ class Stepper(Protocol):
         ...
 
 
+class StepHook(Protocol):
+    """What a vessel process does between two steps besides stepping, on its own Zenoh session:
+    the leader's operator channel (leader.mission_control), a follower's share of the mission
+    (agents.mission_follow). Called in the step loop's thread, so whatever it changes in the
+    stepper changes at a step boundary."""
+
+    def between(self, step: int) -> int | None:
+        """After step `step`, before the next: the run's last step where it is to end sooner
+        than the scenario's (an accepted abort), else None."""
+        ...
+
+    def close(self) -> None: ...
+
+
+HookFactory = Callable[[zenoh.Session], StepHook]
+
+
 @dataclass(frozen=True)
 class ProcessOptions:
     vessel: int
@@ -233,6 +250,15 @@ class Shell:
             transport.subscribe_latest(session, keys.start_key(opts.fleet), 1) if waits else None
         )
         self.token = transport.declare_token(session, keys.alive_key(opts.fleet, opts.vessel))
+        self.hook: StepHook | None = None
+        self.last_step = opts.steps  # sooner where an abort ends the run (StepHook)
+
+    def between(self, step: int) -> None:
+        """The hook's turn after step `step` (agents.realtime, agents.lockstep)."""
+        if self.hook is not None:
+            end = self.hook.between(step)
+            if end is not None:
+                self.last_step = min(self.last_step, max(end, step))
 
     def wait_start(self, ready: Callable[[], bool] | None = None) -> float:
         """The run's start on the wall clock: --start-at, or the launcher's start message, which

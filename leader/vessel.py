@@ -5,9 +5,11 @@ the sea, tracking the feasible reference (eqs. 2-3) with the follower law
 from __future__ import annotations
 
 from collections.abc import Set
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
+from flotilla.common.control.reference import PathLike
 from flotilla.common.control.tracking import TrackingLeader
+from flotilla.common.link.plausibility import Bounds
 from flotilla.common.scenario.scenario import Scenario
 from flotilla.common.simulation.vessels import make_leader
 from flotilla.common.wire.messages import StateMessage
@@ -22,6 +24,17 @@ class VesselLeader:
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> VesselLeader:
         return cls(make_leader(scenario))
+
+    @property
+    def heading(self) -> float:
+        """The reference's heading at the next step (not the vessel's own)."""
+        return self.leader.theta
+
+    def follow(self, path: PathLike, bounds: Bounds) -> None:
+        """From the next step on, the reference is `path`'s, and the vessel's own view checks
+        the reference's samples against `bounds` (they move with the path)."""
+        self.leader.reference = replace(self.leader.reference, path=path)  # type: ignore[type-var]
+        self.leader.follower.view.bounds = bounds
 
     def receive(self, msg: StateMessage, now: float, gap_s: float = 0.0) -> None:
         raise AssertionError("the leader listens to no one")

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 from collections.abc import Set
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
+from flotilla.common.control.reference import PathLike
+from flotilla.common.link.plausibility import Bounds
 from flotilla.common.scenario.scenario import Scenario
 from flotilla.common.simulation.vessels import LeaderStepper
 from flotilla.common.wire.messages import StateMessage
@@ -20,6 +22,15 @@ class VirtualLeader:
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> VirtualLeader:
         return cls(LeaderStepper(scenario), scenario.leader.theta0)
+
+    @property
+    def heading(self) -> float:
+        """The reference's heading at the next step."""
+        return self.theta
+
+    def follow(self, path: PathLike, bounds: Bounds) -> None:
+        """From the next step on, the reference is `path`'s (the bounds are a real leader's)."""
+        self.reference = replace(self.reference, path=path)
 
     def receive(self, msg: StateMessage, now: float, gap_s: float = 0.0) -> None:
         raise AssertionError("the leader listens to no one")

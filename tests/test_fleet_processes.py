@@ -61,14 +61,17 @@ def test_lockstep_paper_equals_the_reference(
     doc = json.loads((tmp_path / "metrics.json").read_text())
     assert doc["mode"] == "lockstep" and doc["converged"] and doc["complete"]
 
-    # the Zenoh links are the communication graph, and a follower hears its in-neighbours only
+    # the Zenoh links are the communication graph and every follower's to the leader (the
+    # operator's accepted commands), and a follower hears its in-neighbours' state only
     for v in paper.formation.followers:
         stats = read_stats(tmp_path, v)
         assert stats is not None
         heard = {int(k) for k in stats["received_from"]}
         assert heard == set(paper.formation.in_neighbours(v)), v
-        linked = len(paper.formation.in_neighbours(v)) + len(paper.formation.out_neighbours(v))
-        assert stats["zenoh_peers"] == linked + 1, v  # + the launcher's (no observer in lockstep)
+        # + the launcher's (no observer in lockstep); a vessel waits for its link to the
+        # leader no more than for the launcher's, and may have looked before it came up
+        graph = {*paper.formation.in_neighbours(v), *paper.formation.out_neighbours(v)}
+        assert len(graph) + 1 <= stats["zenoh_peers"] <= len(graph | {0}) + 1, v
 
 
 def test_lockstep_large_fleet_equals_the_reference(tmp_path: Path) -> None:

@@ -47,6 +47,7 @@ def test_across_hosts_every_link_is_quic_with_the_state_in_its_datagrams(
         assert p.endpoint("leader", tls) == "quic/10.0.0.1:17010?mixed_rel=1"
     assert set(peer_links(p, paper.formation, 4, tls=True)) == {
         "quic/10.0.0.2:17012?mixed_rel=1", "quic/10.0.0.2:17013?mixed_rel=1",
+        "quic/10.0.0.1:17010?mixed_rel=1",  # the leader: mission/accepted
         "quic/10.0.0.1:17001?mixed_rel=1", "quic/10.0.0.1:17000?mixed_rel=1",
     }
 
@@ -57,7 +58,8 @@ def test_a_vessel_dials_its_in_neighbours_the_observer_and_the_launcher(
     p = parse_placement(TWO_HOSTS | {"link": "tcp"}, paper.formation)
     links = peer_links(p, paper.formation, 4, tls=True)
     expected = [p.endpoint(access.subject(j), True) for j in paper.formation.in_neighbours(4)]
-    assert links == [*expected, "tls/10.0.0.1:17001", "tls/10.0.0.1:17000"]
+    leader = p.endpoint(access.subject(0), True)  # every follower hears mission/accepted
+    assert links == [*expected, leader, "tls/10.0.0.1:17001", "tls/10.0.0.1:17000"]
     no_observer = parse_placement(TWO_HOSTS | {"observer": False, "link": "tcp"},
                                   paper.formation)
     assert "tls/10.0.0.1:17001" not in peer_links(no_observer, paper.formation, 4, True)

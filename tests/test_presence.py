@@ -299,10 +299,10 @@ def test_lockstep_senses_as_simulate_does(tmp_path: Path, name: str, duration: f
         # every other follower heard, each instant at least once
         assert {int(j) for j in pres["received"]} == set(f.followers) - {v}
         assert min(pres["received"].values()) >= instants
-        # linked to every other follower, its graph neighbours and the launcher (by its first
-        # step, when it looks: it had every one's presence by then)
-        leader_linked = LEADER in (*f.in_neighbours(v), *f.out_neighbours(v))
-        assert stats["zenoh_peers"] == len(f.followers) - 1 + leader_linked + 1
+        # linked to every other follower, the leader (every follower is: the operator's
+        # accepted commands) and the launcher (by its first step, when it looks: it had
+        # every one's presence by then)
+        assert stats["zenoh_peers"] == len(f.followers) - 1 + 1 + 1
 
 
 @pytest.mark.slow
@@ -315,8 +315,13 @@ def test_no_presence_traffic_with_the_filter_off(tmp_path: Path) -> None:
     for v in sc.formation.order:
         stats = read_stats(out, v)
         assert stats is not None and stats["presence"] is None
-        graph = len(sc.formation.in_neighbours(v)) + len(sc.formation.out_neighbours(v))
-        assert stats["zenoh_peers"] == graph + 1  # the graph's links, and the launcher's
+        # the graph's links and the launcher's, and those of the leader with every follower
+        # (the operator's accepted commands): a vessel waits for none of those before it
+        # steps, and a short run may have looked at its peers (every tenth progress report)
+        # before the last came up
+        graph = {*sc.formation.in_neighbours(v), *sc.formation.out_neighbours(v)}
+        near = graph | (set(sc.formation.followers) if v == LEADER else {LEADER})
+        assert len(graph) + 1 <= stats["zenoh_peers"] <= len(near) + 1, v
 
 
 @pytest.mark.slow

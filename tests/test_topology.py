@@ -59,6 +59,8 @@ def test_peer_mode_on_one_host_follows_the_graph(paper: Scenario) -> None:
         assert s.mode == "peer"
         assert s.listen == (f"tcp/127.0.0.1:{port[v]}",)
         neighbours = [f"tcp/127.0.0.1:{port[j]}" for j in paper.formation.in_neighbours(v)]
+        if v != 0 and 0 not in paper.formation.in_neighbours(v):  # to hear mission/accepted
+            neighbours.append(f"tcp/127.0.0.1:{port[0]}")
         assert s.connect == (*neighbours, observer, launcher)
     # the paper's graph: 1 and 3 follow the leader, 2 follows 1, 4 follows 2 and 3
     assert topo.vessels[4].connect[:2] == ("tcp/127.0.0.1:20005", "tcp/127.0.0.1:20006")
@@ -83,7 +85,8 @@ def test_two_hosts_each_vessel_on_its_host_the_launcher_on_the_coordinator(
     assert bravo.vessels[2] == ZenohSession(
         "peer",
         ("tls/10.0.0.2:17012",),
-        ("tls/10.0.0.1:17011", "tls/10.0.0.1:17001", "tls/10.0.0.1:17000"),
+        ("tls/10.0.0.1:17011", "tls/10.0.0.1:17010", "tls/10.0.0.1:17001",
+         "tls/10.0.0.1:17000"),
     )
     assert bravo.vessels[4].connect[:2] == ("tls/10.0.0.2:17012", "tls/10.0.0.2:17013")
     assert bravo.launcher.listen == ("tls/10.0.0.1:17000",)
@@ -181,9 +184,9 @@ def test_the_paper_fleets_argv_on_one_host_is_unchanged(paper: Scenario, tmp_pat
     links = {
         0: [],
         1: ["--connect", f"{ep}20003"],
-        2: ["--connect", f"{ep}20004"],
-        3: ["--connect", f"{ep}20003"],
-        4: ["--connect", f"{ep}20005", "--connect", f"{ep}20006"],
+        2: ["--connect", f"{ep}20004", "--connect", f"{ep}20003"],  # and the leader (issue 22:
+        3: ["--connect", f"{ep}20003"],  # every follower hears the accepted commands)
+        4: ["--connect", f"{ep}20005", "--connect", f"{ep}20006", "--connect", f"{ep}20003"],
     }
     for v in range(5):
         zenoh = [
@@ -224,13 +227,16 @@ def test_the_paper_fleets_argv_in_peer_mode_across_hosts_is_unchanged(
     placement = parse_placement(TWO_HOSTS, paper.formation)
     bravo = launcher_argv(config(tmp_path, placement, "bravo", "lockstep"))
     last = ["--connect", "tls/10.0.0.1:17001", "--connect", "tls/10.0.0.1:17000"]
+    leader = ["--connect", "tls/10.0.0.1:17010"]  # mission/accepted (issue 22)
     lease = ["--lease-ms", "4000"]
     assert bravo["vessels"][4] == before(4, "lockstep", [
         "--listen", "tls/10.0.0.2:17014",
-        "--connect", "tls/10.0.0.2:17012", "--connect", "tls/10.0.0.2:17013", *last, *lease,
+        "--connect", "tls/10.0.0.2:17012", "--connect", "tls/10.0.0.2:17013", *leader, *last,
+        *lease,
     ])
     assert bravo["vessels"][2] == before(2, "lockstep", [
-        "--listen", "tls/10.0.0.2:17012", "--connect", "tls/10.0.0.1:17011", *last, *lease,
+        "--listen", "tls/10.0.0.2:17012", "--connect", "tls/10.0.0.1:17011", *leader, *last,
+        *lease,
     ])
 
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from bisect import insort
 from collections.abc import Mapping, Set
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from typing import NamedTuple
 
@@ -291,6 +291,11 @@ class Follower:
     @cached_property
     def in_neighbours(self) -> tuple[int, ...]:
         return tuple(e.neighbour for e in self.setup.edges)
+
+    def reschedule(self, schedule: FormationSchedule | None) -> None:
+        """From the next step on, the slots of `schedule` (an operator's formation change,
+        agents.mission_follow); None: the edges' offsets."""
+        self.setup = replace(self.setup, schedule=schedule)
 
     def receive(self, msg: StateMessage, now: float, gap_s: float = 0.0) -> str | None:
         """Why the view rejected `msg` (common.link.plausibility), or None; its sender waits

@@ -26,8 +26,14 @@ class MissionState:
 def rebuild(fleet: Fleet, path: Path, state: MissionState) -> Mission:
     """The mission the accepted commands made of the scenario's `path`. A formation change is
     re-applied at its own effective step, with no lead (it was accepted with it)."""
-    mission = start(fleet, path)
-    for n, r in enumerate(state.records):
+    return extend(start(fleet, path), state.records)
+
+
+def extend(mission: Mission, records: tuple[Record, ...], first: int = 0) -> Mission:
+    """`mission` with the accepted `records` after it, replayed as they were accepted (their
+    steps and radius scales, no feasibility walk); CommandError naming records[first + n] if
+    one does not replay (the records are not this mission's)."""
+    for n, r in enumerate(records, first):
         out = apply(mission, r.command, r.step, replay=r.radius_scale)
         if not isinstance(out, Accepted) or out.step != r.step:
             problem = out.reason if not isinstance(out, Accepted) else f"takes effect at {out.step}"

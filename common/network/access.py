@@ -165,8 +165,9 @@ def linked(
     formation: Formation, fleet_grants: list[Grant], who: str, presence: bool = False
 ) -> list[Grant]:
     """The grants of the processes that ``who`` links to: for a vessel, its in- and
-    out-neighbours and the launcher, observer and router (and the leader, the operator); for
-    those, everyone. With
+    out-neighbours and the launcher, observer and router (and the leader, the operator);
+    the leader and every follower link to each other (the operator's accepted commands and
+    the mission state, common.network.topology); for those, everyone. With
     ``presence`` (the vessels sense each other) a follower also links to every other follower.
 
     A vessel's access control names only them, so any other certificate of the fleet (vessel 3's
@@ -182,6 +183,9 @@ def linked(
         near |= {subject(j) for j in formation.followers}
     if v == LEADER:
         near.add(OPERATOR)  # the operator dials the leader (or the router), never a follower
+        near |= {subject(j) for j in formation.followers}  # they hear mission/accepted
+    else:
+        near.add(subject(LEADER))  # it dials the leader for mission/accepted (topology)
     return [g for g in fleet_grants if g.subject in near
             or (g.subject not in vessels and g.subject != OPERATOR)]
 

@@ -242,13 +242,17 @@ def peer_links(
     """The endpoints vessel ``vessel`` dials in peer mode: its in-neighbours (whose state its
     law reads); with ``presence`` (the vessels sense each other: every follower hears every
     other's presence) a follower also dials every follower before it in the formation's order
-    that is not one of them, so that each pair of followers is linked once; then the observer
-    and the launcher (a Zenoh peer does not relay, so each must be linked to every vessel
-    directly)."""
+    that is not one of them, so that each pair of followers is linked once; a follower that
+    is not the leader's out-neighbour dials the leader too (it must hear the operator's
+    accepted commands, mission/accepted, and may ask for the mission state); then the
+    observer and the launcher (a Zenoh peer does not relay, so each must be linked to every
+    vessel directly)."""
     dialled = list(formation.in_neighbours(vessel))
     if presence and vessel != LEADER:
         before = formation.followers[: formation.followers.index(vessel)]
         dialled += [u for u in before if u not in dialled]
+    if vessel != LEADER and LEADER not in dialled:
+        dialled.append(LEADER)
     out = [placement.endpoint(subject(j), tls) for j in dialled]
     if placement.observer:
         out.append(placement.endpoint(OBSERVER, tls))

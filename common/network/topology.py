@@ -4,7 +4,8 @@ From a placement (every process's endpoint, ``placement.py``) and the Zenoh mode
 
 * peer: every vessel listens on its own endpoint and dials its in-neighbours (the graph's
   links; where the vessels sense each other, a follower also every follower before it in the
-  formation's order, for a link between every two of them), the observer and the launcher;
+  formation's order, for a link between every two of them), the leader (every follower: the
+  operator's accepted commands), the observer and the launcher;
   the launcher and the observer listen on theirs (the observer also dials the launcher). A
   Zenoh peer does not relay, so each of these links is direct, and a vessel opens them as it
   opens its session, before its first step.

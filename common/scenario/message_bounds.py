@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from functools import lru_cache
 
-from flotilla.common.control.reference import Path, WaypointPath
+from flotilla.common.control.reference import PathLike, WaypointPath
 from flotilla.common.link.plausibility import Bounds
 from flotilla.common.scenario.scenario import Scenario
 
@@ -51,12 +51,14 @@ def _limit(value: float, denominator: float) -> float:
     return value / denominator if math.isfinite(value) else 0.0
 
 
-def _path_reach(path: Path, duration: float) -> tuple[list[float], list[float], float, float]:
+def _path_reach(path: PathLike, duration: float) -> tuple[list[float], list[float], float, float]:
     """Points the leader's path reaches over the run (enough to bound its extent), and its
     largest speed and acceleration. A waypoint path is bounded from its geometry, not sampled:
     evaluating it builds its polynomials, which imports scipy (0.75 s at every follower's
     start); its turns reach at most 1.6 times its speed and a curvature of 2.2 / R
-    (common.control.reference.WaypointPath), and after its last waypoint it goes straight on."""
+    (common.control.reference.WaypointPath), and after its last waypoint it goes straight on.
+    Any other path is sampled, a commanded run's Mission among them: its bounds follow the
+    path as its commands re-planned it."""
     if isinstance(path, WaypointPath):
         r = path.radius if math.isfinite(path.radius) and path.radius > 0.0 else 0.0
         grow = r + path.speed * max(0.0, duration - path.end_time)
@@ -64,14 +66,16 @@ def _path_reach(path: Path, duration: float) -> tuple[list[float], list[float], 
         ys = [y + d for _, y in path.waypoints for d in (-grow, grow)]
         speed = 2.0 * path.speed
         return xs, ys, speed, (2.2 * speed * speed / r if r > 0.0 else 0.0)  # no turn: none
-    try:
-        return _sampled_reach(path, duration)
+    try:  # a Mission with formation changes (their slots are dicts) is no key
+        return _sampled_reach(path, duration)  # type: ignore[arg-type]
     except TypeError:  # a path that cannot be a key: sampled every time
         return _sampled_reach.__wrapped__(path, duration)
 
 
 @lru_cache(maxsize=16)
-def _sampled_reach(path: Path, duration: float) -> tuple[list[float], list[float], float, float]:
+def _sampled_reach(
+    path: PathLike, duration: float
+) -> tuple[list[float], list[float], float, float]:
     """_path_reach of a path sampled at PATH_SAMPLES points: kept for the paths last asked
     about, as every draw of a Monte Carlo asks about the same one."""
     xs, ys, v_path, a_path = [], [], 0.0, 0.0

@@ -11,9 +11,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 
 from flotilla.common.control.controller import ControllerParams
-from flotilla.common.control.reference import (
-    Path,
-)
+from flotilla.common.control.reference import PathLike
 from flotilla.common.formation.changes import FormationChange, FormationSchedule
 from flotilla.common.formation.graph import LEADER, Formation
 from flotilla.common.link.impairments import NOMINAL, Jitter, LinkChannel, LinkImpairment
@@ -45,7 +43,10 @@ class LeaderVessel:
 
 @dataclass(frozen=True, slots=True)
 class LeaderConfig:
-    path: Path
+    """path: the scenario file's Path, or, in a commanded run, the Mission its commands made
+    of it (common.mission.replay.commanded): every engine samples it alike."""
+
+    path: PathLike
     theta0: float
     vessel: LeaderVessel | None = None  # None: the virtual leader, the reference itself
 
@@ -182,6 +183,18 @@ class Scenario:
         if vessel == LEADER and lead is not None:
             return lead.hull
         return self.followers[vessel].hull
+
+    def limits_of(self, vessel: int) -> tuple[VesselParams, float, float]:
+        """Vessel `vessel`'s controller model (its type's nominal eq. 1) and its actuator
+        limits tau1_max, tau2_max (per unit of m11, m33): the [model] vessel's are its gains'
+        ([controller], or its type's own table), another type's its thrust and yaw moment over
+        its inertia."""
+        hull = self.hull_of(vessel)
+        model = nominal(hull)
+        if hull == self.model_vessel:
+            g = self.gains_of(vessel)
+            return model, g.tau1_max, g.tau2_max
+        return model, hull.surge_force_max_n / model.m11, hull.yaw_moment_max_nm / model.m33
 
     @property
     def afloat(self) -> Mapping[int, FollowerConfig | LeaderVessel]:

@@ -15,7 +15,7 @@ from collections.abc import Mapping
 from dataclasses import MISSING, dataclass, field, fields, replace
 from typing import Any, Literal, Protocol
 
-from flotilla.common.control.reference import Path
+from flotilla.common.control.reference import PathLike
 from flotilla.common.plant.current import NO_CURRENT, Current, CurrentVariation
 from flotilla.common.plant.disturbance import Disturbance
 from flotilla.common.plant.hull import Hull, as_eq1, from_params, top_speed
@@ -206,7 +206,7 @@ def check_types(followers: Mapping[int, FollowerLike], sea: Sea, dt: float) -> N
 
 
 def check_speeds(
-    followers: Mapping[int, FollowerLike], sea: Sea, duration: float, path: Path
+    followers: Mapping[int, FollowerLike], sea: Sea, duration: float, path: PathLike
 ) -> None:
     """The leader's speed against each follower's type: the slowest must keep up with the
     leader against the current (the least agile type decides)."""
@@ -221,7 +221,7 @@ def check_speeds(
                                 "at full thrust (slow the leader down)")
 
 
-def peak_path_speed(path: Path, duration: float, samples: int = 2001) -> float:
+def peak_path_speed(path: PathLike, duration: float, samples: int = 2001) -> float:
     """The leader's largest speed over ground along its path in [0, duration]."""
     best = 0.0
     for k in range(samples):

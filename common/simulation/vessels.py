@@ -9,7 +9,7 @@ from dataclasses import dataclass, replace
 
 from flotilla.common.control.follower import NO_FILTER, Follower, FollowerSetup, start_memory
 from flotilla.common.control.leader import leader_message
-from flotilla.common.control.reference import advance_heading, leader_sample
+from flotilla.common.control.reference import PathLike, advance_heading, leader_sample
 from flotilla.common.control.tracking import REFERENCE_EDGE, TrackingLeader
 from flotilla.common.formation.changes import FormationSchedule
 from flotilla.common.formation.graph import LEADER, Edge
@@ -17,7 +17,6 @@ from flotilla.common.link.neighbours import NeighbourView
 from flotilla.common.link.plausibility import Bounds
 from flotilla.common.plant.disturbance import Disturbance
 from flotilla.common.plant.environment import Environment
-from flotilla.common.plant.hull import nominal
 from flotilla.common.plant.model import VesselState
 from flotilla.common.plant.plant import plant_for
 from flotilla.common.safety.filter import FilterParams
@@ -56,11 +55,8 @@ def _vessel_setup(
     """Vessel `vessel`'s controller and plant (its type, scenario.hull_of), over `edges`."""
     hull = scenario.hull_of(vessel)
     sea = scenario.sea
-    model = nominal(hull)
-    gains = scenario.gains_of(vessel)
-    if hull != scenario.model_vessel:  # [controller]'s limits are the [model] vessel's
-        gains = replace(gains, tau1_max=hull.surge_force_max_n / model.m11,
-                        tau2_max=hull.yaw_moment_max_nm / model.m33)
+    model, tau1_max, tau2_max = scenario.limits_of(vessel)
+    gains = replace(scenario.gains_of(vessel), tau1_max=tau1_max, tau2_max=tau2_max)
     wind = None if sea.wind is None else sea.wind.for_vessel(vessel)
     environment = Environment(sea.current, wind, disturbance)
     return FollowerSetup(
@@ -79,19 +75,28 @@ def _vessel_setup(
 
 @dataclass(frozen=True, slots=True)
 class LeaderStepper:
-    """The virtual leader: its reference sample at step k and its heading for step k + 1."""
+    """The virtual leader: its reference sample at step k and its heading for step k + 1, on
+    `path` (None: the scenario's leader path; a live leader's Mission under the operator's
+    commands, leader.mission_control, is swapped in with dataclasses.replace)."""
 
     scenario: Scenario
+    path: PathLike | None = None
+
+    @property
+    def reference_path(self) -> PathLike:
+        return self.scenario.leader.path if self.path is None else self.path
 
     def message(self, step: int, theta: float, wall: float = 0.0) -> StateMessage:
         sc = self.scenario
         return leader_message(
-            leader_sample(sc.reference_model, sc.leader.path, theta, step * sc.dt), step, wall
+            leader_sample(sc.reference_model, self.reference_path, theta, step * sc.dt), step,
+            wall,
         )
 
     def next_heading(self, step: int, theta: float) -> float:
         sc = self.scenario
-        return advance_heading(sc.reference_model, sc.leader.path, theta, step * sc.dt, sc.dt)
+        return advance_heading(sc.reference_model, self.reference_path, theta, step * sc.dt,
+                               sc.dt)
 
 
 def make_follower(

@@ -15,6 +15,7 @@ from flotilla.common.scenario.scenario import Scenario
 from flotilla.common.wire import keys
 from flotilla.launch.errors import UsageError
 from flotilla.launch.fleet import ros2_live
+from flotilla.launch.inputs.commands_file import Commands, apply_commands_argument, write_records
 from flotilla.launch.inputs.hosts_file import check_host, load_placement
 from flotilla.launch.inputs.network_flags import (
     apply_network_arguments,
@@ -52,6 +53,10 @@ class LaunchConfig:
     network_argv: tuple[str, ...]  # the network flags, handed on to every vessel
     sea_argv: tuple[str, ...] = ()  # the sea flags, likewise
     fail_on_violation: bool = False  # exit 4 where two vessels came too close
+    # --commands: what was replayed (the scenario is the commanded one), and the flag every
+    # process is handed, naming the records written in DIR (a script decided once, here)
+    commands: Commands | None = None
+    commands_argv: tuple[str, ...] = ()
 
     @property
     def coordinator(self) -> bool:
@@ -92,6 +97,8 @@ def launch_config(args: argparse.Namespace) -> LaunchConfig:
         # the fleet file's budget, handed on to the vessels as the flag would be
         args.max_kbit_s = placement.max_kbit_s
         scenario = with_budget(scenario, args.max_kbit_s, f"{args.hosts}: max_kbit_s")
+    # read (and a script decided) before the run directory is claimed: FILE may be DIR's own
+    scenario, commands = apply_commands_argument(scenario, args, "run")
     fleet = args.fleet or (placement.fleet if placement else None)
     # one host: a fleet name of its own, so that two runs on one machine never mix; across
     # hosts, every host must say the same name
@@ -120,6 +127,8 @@ def launch_config(args: argparse.Namespace) -> LaunchConfig:
     claim(out, RUN_FILES, args.force, vessels=True, source=resolve(args.scenario))
     (out / "vessels").mkdir(exist_ok=True)
     keep_with_run(args.scenario, out)
+    commands_argv = () if commands is None else (
+        "--commands", str(write_records(out, commands).resolve()))
     zenoh_mode = placement.zenoh if placement else (args.zenoh or "peer")
     viewer_kind = "none" if args.connect_viewer else (args.viewer or default_viewer())
     recording = not args.no_recording
@@ -148,6 +157,8 @@ def launch_config(args: argparse.Namespace) -> LaunchConfig:
         schedule=args.schedule,
         network_argv=tuple(network_argv(args)),
         sea_argv=tuple(sea_argv(args)),
+        commands=commands,
+        commands_argv=commands_argv,
     )
 
 

@@ -10,6 +10,7 @@ from typing import Any
 from flotilla.agents import transport
 from flotilla.launch.errors import UsageError
 from flotilla.launch.fleet import ros2_live
+from flotilla.launch.inputs.commands_file import add_commands_argument, apply_commands_argument
 from flotilla.launch.inputs.flags import MAX_PID, add_lease_argument, count, out_dir
 from flotilla.launch.inputs.scenario_file import load_scenario
 from flotilla.launch.inputs.sea_flags import add_sea_arguments, apply_sea_arguments
@@ -38,11 +39,13 @@ def add_parser(sub: Any) -> None:
     transport.add_zenoh_arguments(p)
     add_lease_argument(p)
     add_sea_arguments(p)  # the recording shows the run's sea
+    add_commands_argument(p)  # and its commanded slots and path
     p.set_defaults(handler=run)
 
 
 def run(args: argparse.Namespace) -> int:
     scenario = apply_sea_arguments(load_scenario(args.scenario, check_reference=False), args)
+    scenario, _ = apply_commands_argument(scenario, args, "observe")
     # here, not at module level: every `flotilla` process imports this module, and vessel
     # processes must not pay for rerun (about 0.8 s and 90 MB)
     from flotilla.observer.process import ObserverOptions, observe

@@ -61,6 +61,7 @@ def vessel_argv(launch: LaunchConfig, vessel: int, zenoh: list[str]) -> list[str
         *zenoh,
         *launch.network_argv,
         *launch.sea_argv,
+        *launch.commands_argv,
     ]
 
 
@@ -73,6 +74,7 @@ def observer_argv(launch: LaunchConfig, zenoh: list[str], viewer_url: str | None
         *([] if viewer_url is None else ["--connect-viewer", viewer_url]),
         *(["--ros2"] if launch.ros2 else []),
         *launch.sea_argv,
+        *launch.commands_argv,
     ]
 
 

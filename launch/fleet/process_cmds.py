@@ -9,9 +9,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from flotilla.agents import transport
+from flotilla.agents import mission_follow, transport
 from flotilla.agents.process import run_process
-from flotilla.agents.shell import ProcessOptions, Stepper
+from flotilla.agents.shell import HookFactory, ProcessOptions, Stepper
 from flotilla.common.formation.graph import LEADER
 from flotilla.common.network.schedule import SCHEDULES, phase
 from flotilla.common.scenario.bounds import MAX_VESSEL_ID
@@ -19,11 +19,13 @@ from flotilla.common.scenario.scenario import Scenario
 from flotilla.common.simulation.vessels import make_follower
 from flotilla.common.wire import keys
 from flotilla.launch.errors import UsageError
+from flotilla.launch.inputs.commands_file import add_commands_argument, apply_commands_argument
 from flotilla.launch.inputs.flags import MAX_PID, add_lease_argument, count, out_dir, start_time
 from flotilla.launch.inputs.network_flags import add_network_arguments, apply_network_arguments
 from flotilla.launch.inputs.scenario_file import load_scenario
 from flotilla.launch.inputs.sea_flags import add_sea_arguments, apply_sea_arguments
 from flotilla.launch.results.run_dir import add_force_argument, claim_vessel_log
+from flotilla.leader import mission_control
 from flotilla.leader.vessel import VesselLeader
 from flotilla.leader.virtual import VirtualLeader
 
@@ -72,6 +74,7 @@ def _common_arguments(p: argparse.ArgumentParser) -> None:
     add_lease_argument(p)
     add_network_arguments(p, processes=True)
     add_sea_arguments(p)
+    add_commands_argument(p)
 
 
 def add_schedule_argument(p: argparse.ArgumentParser) -> None:
@@ -163,10 +166,10 @@ def _warn_if_insecure(opts: transport.ZenohOptions, command: str) -> None:
         print(f"flotilla {command}: {warning}", file=sys.stderr, flush=True)
 
 
-def _run(opts: ProcessOptions, stepper: Stepper) -> int:
+def _run(opts: ProcessOptions, stepper: Stepper, hook: HookFactory | None = None) -> int:
     _warn_if_insecure(opts.zenoh, "leader" if opts.vessel == LEADER else "vessel")
     try:
-        return run_process(opts, stepper)
+        return run_process(opts, stepper, hook)
     except transport.TransportError as exc:
         raise UsageError(str(exc)) from None
 
@@ -174,6 +177,7 @@ def _run(opts: ProcessOptions, stepper: Stepper) -> int:
 def run_vessel(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario, check_reference=False)  # the leader's business
     scenario = apply_sea_arguments(apply_network_arguments(scenario, args), args)
+    scenario, commands = apply_commands_argument(scenario, args, "vessel")  # its slots
     if args.id == LEADER:
         raise UsageError("--id 0 is the leader: run `flotilla leader` for it")
     if args.id not in scenario.followers:
@@ -182,17 +186,24 @@ def run_vessel(args: argparse.Namespace) -> int:
             f"(followers: {', '.join(map(str, sorted(scenario.followers)))})"
         )
     follower = make_follower(scenario, args.id, lockstep=args.clock == "lockstep")
-    return _run(_options(args, scenario, args.id), follower)
+    opts = _options(args, scenario, args.id)
+    known = () if commands is None else commands.records  # and the operator's: live
+    return _run(opts, follower, mission_follow.hosted(opts.fleet, scenario, follower, known))
 
 
 def run_leader(args: argparse.Namespace) -> int:
     scenario = apply_sea_arguments(load_scenario(args.scenario), args)
+    scenario, commands = apply_commands_argument(scenario, args, "leader")  # re-planned
     leader: Stepper
     if scenario.leader.vessel is None:
         leader = VirtualLeader.from_scenario(scenario)
     else:  # [leader] kind = "vessel"
         leader = VesselLeader.from_scenario(scenario)
-    return _run(_options(args, scenario, LEADER), leader)
+    opts = _options(args, scenario, LEADER)
+    known = () if commands is None else commands.records  # the operator's follow: live
+    insecure = bool(transport.insecure_warning(opts.zenoh))
+    return _run(opts, leader, mission_control.hosted(opts.fleet, scenario, leader, opts.out,
+                                                     known, args.resume, insecure))
 
 
 def run_router(args: argparse.Namespace) -> int:

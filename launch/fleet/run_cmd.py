@@ -36,6 +36,7 @@ from flotilla.launch.fleet.clock_server import ClockServer
 from flotilla.launch.fleet.faults import FaultScript
 from flotilla.launch.fleet.fleet_state import Child, FleetState
 from flotilla.launch.fleet.launch_config import LaunchConfig, launch_config
+from flotilla.launch.fleet.live_commands import run_commands
 from flotilla.launch.fleet.observer_start import finish_observer, start_observer
 from flotilla.launch.fleet.process_argv import (
     config_file,
@@ -46,9 +47,11 @@ from flotilla.launch.fleet.process_argv import (
 )
 from flotilla.launch.fleet.process_cmds import add_schedule_argument
 from flotilla.launch.fleet.watch import UP_TIMEOUT_S, Watch
+from flotilla.launch.inputs.commands_file import add_commands_argument, commands_document
 from flotilla.launch.inputs.flags import add_fail_on_violation_argument, verdict_exit
 from flotilla.launch.inputs.network_flags import add_network_arguments
 from flotilla.launch.inputs.sea_flags import add_sea_arguments
+from flotilla.launch.operator import Connection, leader_endpoint, write_connection
 from flotilla.launch.results.files import violated
 from flotilla.launch.results.merge import merge_run, report
 from flotilla.launch.results.run_dir import add_force_argument
@@ -150,6 +153,7 @@ def add_parser(sub: Any) -> None:
     add_schedule_argument(p)
     add_network_arguments(p, processes=True)
     add_sea_arguments(p)
+    add_commands_argument(p)
     ros2_live.add_argument(p)
     p.set_defaults(handler=run)
 
@@ -232,6 +236,13 @@ def _run(
         v: zenoh_argv(s, config_file(credentials, access.subject(v)), lease_ms)
         for v, s in topo.vessels.items()
     }
+    if launch.coordinator and launch.keys is None:
+        # for `flotilla command DIR`: whom the operator dials, with the run's operator keys
+        # (across hosts the operator's are elsewhere: `flotilla keys --hosts`'s DIR/operator)
+        routed = launch.zenoh_mode == "router"
+        write_connection(launch.out, Connection(
+            launch.fleet, (leader_endpoint(launch.placement, routed, launch.secure),),
+            config_file(credentials, access.OPERATOR)))
     if topo.router is not None:
         router = None
         if launch.coordinator:
@@ -340,10 +351,14 @@ def _write_results(
     extra: dict[str, Any] = {"zenoh": launch.zenoh_mode, "secure": launch.secure}
     if launch.scenario.faults:
         extra["faults"] = fault_log
+    # and the operator's, accepted live: the slots they moved, an abort's end
+    scenario, commands = run_commands(launch.scenario, launch.out, launch.commands)
+    if commands is not None:
+        extra["commands"] = commands_document(commands, scenario.dt)
     # lockstep outruns any observer: its recording is written whole from the vessels' logs
     from_logs = launch.recording and launch.clock == "lockstep"
     doc = merge_run(
-        launch.scenario,
+        scenario,
         launch.out,
         launch.clock,
         extra,
@@ -367,7 +382,8 @@ def _host_done(launch: LaunchConfig, missing: list[int], partial: bool) -> int:
         f"host {launch.host}: vessels {here} done; their logs are in {launch.out / 'vessels'}. "
         f"Gather every host's DIR/vessels/ into one DIR (vessels {', '.join(map(str, missing))} "
         f"ran elsewhere), then: flotilla merge {launch.scenario_path} DIR"
-        + "".join(f" {a}" for a in (*launch.network_argv, *launch.sea_argv)),
+        + "".join(f" {a}" for a in (*launch.network_argv, *launch.sea_argv,
+                                      *launch.commands_argv)),
         file=sys.stderr,
     )
     return 3 if partial else 0

@@ -12,14 +12,16 @@ from flotilla.common.scenario.scenario import Scenario
 from flotilla.common.scenario.table import ScenarioError
 
 SCENARIO_DIR = Path(__file__).parents[1] / "scenarios"  # launch/scenarios
+COMMANDS_DIR = SCENARIO_DIR / "commands"  # scripted missions for them (`--commands NAME`)
 
 
-def resolve(name_or_path: str) -> Path:
-    """A path, or the name of a bundled scenario (`paper` -> launch/scenarios/paper.toml)."""
+def resolve(name_or_path: str, directory: Path = SCENARIO_DIR) -> Path:
+    """A path, or the name of a bundled file of `directory` (`paper` ->
+    launch/scenarios/paper.toml)."""
     p = Path(name_or_path)
     if p.exists() or p.suffix:
         return p
-    return SCENARIO_DIR / f"{name_or_path}.toml"
+    return directory / f"{name_or_path}.toml"
 
 
 class TomlFileError(ValueError):

@@ -420,7 +420,22 @@ def summary_table(doc: Mapping[str, Any]) -> str:
         lines += approach_lines(doc["closest_approach"])
     if "safety_filter" in doc:
         lines.append(filter_line(doc["safety_filter"]))
+    if "commands" in doc:
+        lines += command_lines(doc["commands"])
     return "\n".join(lines)
+
+
+def command_lines(c: Mapping[str, Any]) -> list[str]:
+    """The commands a run replayed (metrics.json's `commands`, launch.inputs.commands_file):
+    a line saying how many, then one per accepted command (its effective step and time) and
+    one per refused one (when, and why)."""
+    accepted, refused = c["accepted"], c["refused"]
+    lines = [f"commands ({'scripted' if c['scripted'] else 'recorded'}, {c['source']}): "
+             f"{len(accepted)} accepted" + (f", {len(refused)} refused" if refused else "")]
+    lines += [f"  step {a['step']:>7}  t = {a['t_s']:8.2f} s  {a['what']}" for a in accepted]
+    lines += [f"  refused       t = {r['at_s']:8.2f} s  {r['what']}: {r['reason']}"
+              for r in refused]
+    return lines
 
 
 TOO_CLOSE = "TOO CLOSE"

@@ -27,6 +27,11 @@ from flotilla.common.results.record import (
 from flotilla.common.scenario.scenario import Scenario
 from flotilla.common.wire.messages import StateMessage
 from flotilla.launch.errors import UsageError
+from flotilla.launch.inputs.commands_file import (
+    add_commands_argument,
+    apply_commands_argument,
+    commands_document,
+)
 from flotilla.launch.inputs.flags import (
     EXIT_SAFETY_VIOLATION,
     add_fail_on_violation_argument,
@@ -76,6 +81,7 @@ def add_parser(sub: Any) -> None:
     add_fail_on_violation_argument(p)
     add_network_arguments(p)
     add_sea_arguments(p)
+    add_commands_argument(p)
     p.set_defaults(handler=run)
 
 
@@ -326,6 +332,7 @@ def _traffic_cells(a: dict[str, Any]) -> str:
 def run(args: argparse.Namespace) -> int:
     scenario = apply_network_arguments(load_scenario(args.scenario, check_reference=False), args)
     scenario = apply_sea_arguments(scenario, args)
+    scenario, commands = apply_commands_argument(scenario, args, "merge")  # what the run replayed
     if not (args.run_dir / "vessels").is_dir():
         raise UsageError(f"{args.run_dir}: no vessels/ directory of vessel logs")
     # a recording too, unless an observer made one of the run as it went
@@ -335,7 +342,8 @@ def run(args: argparse.Namespace) -> int:
         args.run_dir, (*MERGE_FILES, *(() if observed else (RECORDING,))), args.force, elsewhere=""
     )
     keep_with_run(args.scenario, args.run_dir)
-    doc = merge_run(scenario, args.run_dir, None, {}, recording=not observed)
+    extra = {} if commands is None else {"commands": commands_document(commands, scenario.dt)}
+    doc = merge_run(scenario, args.run_dir, None, extra, recording=not observed)
     if doc is None:
         raise UsageError(f"{args.run_dir}: no vessel logs of scenario {scenario.name!r}")
     report(doc, args.run_dir, args.plot)

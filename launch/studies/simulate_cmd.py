@@ -26,6 +26,12 @@ from flotilla.common.scenario.table import ScenarioError
 from flotilla.common.simulation.batch import Batch
 from flotilla.common.simulation.fleet import Engine, simulate_records
 from flotilla.launch.errors import UsageError
+from flotilla.launch.inputs.commands_file import (
+    add_commands_argument,
+    apply_commands_argument,
+    commands_document,
+    write_records,
+)
 from flotilla.launch.inputs.flags import (
     EXIT_SAFETY_VIOLATION,
     add_fail_on_violation_argument,
@@ -83,6 +89,7 @@ def add_parser(sub: Any) -> None:
     add_force_argument(p)
     add_network_arguments(p)
     add_sea_arguments(p)
+    add_commands_argument(p)
     mc = p.add_argument_group("Monte Carlo")
     mc.add_argument(
         "--monte-carlo",
@@ -159,6 +166,8 @@ def output_dir(args: argparse.Namespace, scenario: Scenario, names: tuple[str, .
 def run(args: argparse.Namespace) -> int:
     scenario = apply_network_arguments(load_scenario(args.scenario), args)
     scenario = apply_sea_arguments(scenario, args)
+    # read (and a script decided) before the run directory is claimed: FILE may be DIR's own
+    scenario, commands = apply_commands_argument(scenario, args, "simulate")
     if args.monte_carlo < 0:
         raise UsageError(f"--monte-carlo {args.monte_carlo}: must be a positive count")
     if args.jobs < 1:
@@ -172,7 +181,11 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"{flag} says what Monte Carlo draws: give --monte-carlo N too")
     out = output_dir(args, scenario, RUN_FILES)
     keep_with_run(args.scenario, out)
-    doc = simulate_to(scenario, out, engine=args.engine).doc
+    extra: dict[str, Any] = {}
+    if commands is not None:  # the run keeps the records it replayed, as a live run does
+        write_records(out, commands)
+        extra["commands"] = commands_document(commands, scenario.dt)
+    doc = simulate_to(scenario, out, engine=args.engine, extra=extra).doc
     report(doc, out, args.plot)
     return verdict_exit(doc["converged"], violated(doc), args.fail_on_violation)
 
@@ -223,11 +236,13 @@ class Simulated:
 
 
 def simulate_to(
-    scenario: Scenario, out: Path, recording: bool = True, engine: Engine = "compiled"
+    scenario: Scenario, out: Path, recording: bool = True, engine: Engine = "compiled",
+    extra: dict[str, Any] | None = None,
 ) -> Simulated:
     """Simulate, writing trajectory.csv, recording.rrd and metrics.json as the steps come: a
     block of steps at a time, so that what is kept is the fleet's track alone. Each is written
-    under a temporary name and renamed when whole, metrics.json last: killed, it leaves none."""
+    under a temporary name and renamed when whole, metrics.json last: killed, it leaves none.
+    `extra`: more of metrics.json (e.g. the commands replayed)."""
     times = Timings()
     tracks = []
     filtered = intervention_tracker(scenario)
@@ -247,7 +262,8 @@ def simulate_to(
     approach = run_approach(scenario, track)
     times.proximity = time.perf_counter() - t1
     doc = metrics_document(
-        scenario, "reference", metrics, times.stepping, {"complete": True}, approach,
+        scenario, "reference", metrics, times.stepping, {"complete": True, **(extra or {})},
+        approach,
         filtered.result(),
     )
     write_metrics(out / "metrics.json", doc)
