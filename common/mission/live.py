@@ -30,7 +30,7 @@ from flotilla.common.control.reference import advance_heading
 from flotilla.common.link.plausibility import Bounds
 from flotilla.common.mission.commands import Abort, Command, Formation, Record
 from flotilla.common.mission.plan import Fleet, Mission, Refused, apply, start
-from flotilla.common.mission.replay import abort_step, fleet_of
+from flotilla.common.mission.replay import fleet_of, with_mission
 from flotilla.common.mission.state import extend
 
 __all__ = ["decide", "effective_step", "extend", "formation_lead_s", "initial_mission", "running",
@@ -86,12 +86,7 @@ def running(scenario: Scenario, mission: Mission, records: tuple[Record, ...]) -
     """`scenario` as the live mission has made it: the leader's path is `mission`, the
     formation changes its schedule's, and where `records` hold an abort the run ends at its
     step (as common.mission.replay.commanded makes of a run's records)."""
-    out = replace(scenario, leader=replace(scenario.leader, path=mission),
-                  formation_changes=mission.formation_schedule().changes)
-    end = abort_step(records)
-    if end is not None and end < scenario.steps:
-        out = replace(out, duration=end * scenario.dt)
-    return out
+    return with_mission(scenario, mission, records)
 
 
 def top_speed(fleet: Fleet) -> float:

@@ -104,7 +104,12 @@ def commanded(scenario: Scenario, records: tuple[Record, ...]) -> Scenario:
     records, the scenario itself."""
     if not records:
         return scenario
-    mission = mission_of(scenario, records)
+    return with_mission(scenario, mission_of(scenario, records), records)
+
+
+def with_mission(scenario: Scenario, mission: Mission, records: tuple[Record, ...]) -> Scenario:
+    """`scenario` under `mission`: the leader's path is the mission, the formation changes its
+    schedule's, and where `records` hold an abort the run ends at its step."""
     out = replace(scenario, leader=replace(scenario.leader, path=mission),
                   formation_changes=mission.formation_schedule().changes)
     end = abort_step(records)
