@@ -234,11 +234,13 @@ def test_every_follower_may_tell_its_own_presence_and_hear_every_other_one(
         keys.state_key(FLEET, 3), keys.telemetry_key(FLEET, 3), keys.progress_key(FLEET, 3),
         *(keys.hears_key(FLEET, 3, j) for j in crossing.formation.in_neighbours(3)),
         keys.presence_key(FLEET, 3), keys.ask_key(FLEET, 3), keys.clock_key(FLEET, 3)]
-    # every follower, the launcher and the observer; not the leader, no neighbour of 2's
+    # every follower, the launcher, the observer, and the leader, no neighbour of 2's but the
+    # one whose mission announcements every follower hears (agents.mission_follow)
     assert {s["id"] for s in acl["subjects"]} == {
-        "vessel-1", "vessel-2", "vessel-3", "vessel-4", "launcher", "observer"}
+        "vessel-1", "vessel-2", "vessel-3", "vessel-4", "launcher", "observer", "leader"}
     leader = access.linked(crossing.formation, fleet_grants, "leader", presence=True)
-    assert {x.subject for x in leader} == {"vessel-1", "vessel-3", "launcher", "observer",
+    assert {x.subject for x in leader} == {"vessel-1", "vessel-2", "vessel-3", "vessel-4",
+                                           "launcher", "observer",
                                            "operator"}  # the operator dials the leader
 
 
@@ -248,6 +250,8 @@ def test_with_presence_every_two_followers_are_linked_once(crossing: Scenario) -
     port = {v: 20003 + i for i, v in enumerate(f.order)}
     graph = {frozenset((e.follower, e.neighbour)) for e in f.edges}
     followers = {frozenset((u, v)) for u in f.followers for v in f.followers if u != v}
+    # every follower is linked to the leader too, for its mission announcements
+    graph |= {frozenset((LEADER, v)) for v in f.followers}
     for presence in (False, True):
         topo = topology(placement, f, "peer", False, f.order, presence=presence)
         dials = [(v, u) for v, s in topo.vessels.items() for u in f.order
