@@ -2,7 +2,9 @@
 
 It records DIR/recording.rrd and, given a viewer's gRPC address, streams to it live. Vessels
 never import rerun; the observer only listens to their `telemetry` keys (congestion control
-DROP, no flow control), so a slow or absent viewer never slows a vessel down.
+DROP, no flow control), so a slow or absent viewer never slows a vessel down. It listens to
+the leader's announcements of accepted commands too (mission/accepted), and shows each on the
+timeline with the leader's new plan (observer.mission_view).
 
 Each telemetry payload is a batch of messages, of any size. Zenoh's callback only queues the
 payload; every TAKE_EVERY_S the main loop reads what has arrived into columns
@@ -22,6 +24,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,9 +32,14 @@ import numpy as np
 
 from flotilla.agents import atomic_file, transport
 from flotilla.agents.usage import peak_rss_mb
+from flotilla.common.mission.commands import Record
+from flotilla.common.mission.replay import Refusal
+from flotilla.common.mission.wire import decode_announcement
 from flotilla.common.results.record import RunRecord
 from flotilla.common.scenario.scenario import Scenario
 from flotilla.common.wire import keys
+from flotilla.common.wire.messages import MessageError
+from flotilla.observer.mission_view import MissionView, show_mission
 from flotilla.observer.rerun_log import FleetLogger, close_recording, open_recording
 from flotilla.observer.ros2_bridge import Ros2Bridge
 from flotilla.observer.telemetry_columns import TelemetryColumns
@@ -46,9 +54,12 @@ RECORDING = "recording.rrd"
 class Ingest:
     """Telemetry payloads in, the logger fed: everything of the observer but Zenoh."""
 
-    def __init__(self, scenario: Scenario, logger: FleetLogger) -> None:
+    def __init__(self, scenario: Scenario, logger: FleetLogger,
+                 mission: MissionView | None = None) -> None:
         self.scenario = scenario
         self.logger = logger
+        self.mission = mission
+        self.bad_announcements = 0
         fm = scenario.formation
         links = [(e.follower, e.neighbour) for e in fm.edges]
         self.decoder = TelemetryColumns(links)
@@ -63,6 +74,18 @@ class Ingest:
     def payload(self, data: bytes) -> None:
         """Take a payload; its messages are read with the others at the next log()."""
         self.decoder.add(data)
+
+    def announcement(self, data: bytes) -> None:
+        """Show an accepted command the leader announced; one that breaks the schema is left
+        out, counted."""
+        if self.mission is None:
+            return
+        try:
+            a = decode_announcement(data)
+        except MessageError:
+            self.bad_announcements += 1
+            return
+        self.mission.announced(a.index, a.record)
 
     def log(self) -> RunRecord:
         """Log what has arrived since the last call; return it."""
@@ -84,6 +107,7 @@ class Ingest:
             "logged": {str(v): n for v, n in sorted(self.logger.logged_by_vessel().items())},
             "bad_messages": self.bad,
             "other_vessels_messages": self.records.ignored,
+            "bad_announcements": self.bad_announcements,
             "viewer": viewer,
         }
 
@@ -97,6 +121,9 @@ class ObserverOptions:
     viewer_url: str | None = None
     exit_with_parent: int | None = None
     ros2: bool = False  # publish the ROS 2 view (observer/ros2_bridge.py)
+    # the commands the scenario was commanded with (--commands), and a script's refused ones
+    commands: tuple[Record, ...] = ()
+    refusals: tuple[Refusal, ...] = ()
 
 
 def observe(o: ObserverOptions) -> int:
@@ -117,13 +144,19 @@ def observe(o: ObserverOptions) -> int:
 
     # no footer: Rerun would hold its index of every chunk for as long as the run (rerun_log)
     logger = open_recording(o.scenario, o.out / RECORDING, o.viewer_url, footer=False)
-    ingest = Ingest(o.scenario, logger)
+    mission = show_mission(logger, o.commands, o.refusals)
+    ingest = Ingest(o.scenario, logger, mission)
     inbox: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+    announced: queue.SimpleQueue[bytes] = queue.SimpleQueue()
     bridge: Ros2Bridge | None = None
     try:
         with transport.session_scope(o.zenoh) as session:
             transport.subscribe(
                 session, keys.telemetry_key(o.fleet, "*"), lambda _k, payload: inbox.put(payload)
+            )
+            # a few a minute, reliable: taken with the telemetry, in the main loop
+            transport.subscribe(
+                session, keys.accepted_key(o.fleet), lambda _k, payload: announced.put(payload)
             )
             if o.ros2:
                 bridge = Ros2Bridge(session, o.scenario, o.fleet)
@@ -138,7 +171,8 @@ def observe(o: ObserverOptions) -> int:
             next_log = time.monotonic() + TAKE_EVERY_S
             while not stop.wait(max(0.0, next_log - time.monotonic())):
                 next_log = time.monotonic() + TAKE_EVERY_S
-                _drain(inbox, ingest)
+                _drain(inbox, ingest.payload)
+                _drain(announced, ingest.announcement)
                 block = ingest.log()
                 if bridge is not None and len(block):
                     bridge.publish(block)
@@ -146,7 +180,8 @@ def observe(o: ObserverOptions) -> int:
                     break
             token.undeclare()
             # stopped: what has already arrived is still recorded
-            _drain(inbox, ingest)
+            _drain(inbox, ingest.payload)
+            _drain(announced, ingest.announcement)
     finally:
         ingest.log()
         viewer_took_all = close_recording(logger)
@@ -172,11 +207,11 @@ def observe(o: ObserverOptions) -> int:
     return 0
 
 
-def _drain(inbox: queue.SimpleQueue[bytes], ingest: Ingest) -> None:
-    """Decode every payload queued."""
+def _drain(inbox: queue.SimpleQueue[bytes], take: Callable[[bytes], None]) -> None:
+    """Hand every payload queued to `take`."""
     while True:
         try:
             payload = inbox.get_nowait()
         except queue.Empty:
             return
-        ingest.payload(payload)
+        take(payload)

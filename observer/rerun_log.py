@@ -37,6 +37,9 @@ Entities (2D, metres, the inertial frame):
     map/too_close          a red segment joining the closest pair at each step it is closer
                            than the safety distance, cleared at the first step it is not
     map/obstacles          the charted obstacles: filled circles, labelled (static)
+  in a commanded run (observer.mission_view):
+    mission/commands       each operator's command at its step, as the summary lists it
+    map/plan               the leader's planned path ahead, at the start and at each command
   where the safety filter is on (common.safety.filter), from its diagnostics and the poses:
     map/sensing            each follower's sensing range, a circle about it, every step at
                            which every vessel is known
@@ -185,6 +188,8 @@ def blueprint(scenario: Scenario) -> rrb.Blueprint:
         series("/links", "link age (ms)", [f"+ /links/{p}/age_ms" for p in links]),
         series("/links", "link on air (kbit/s)", [f"+ /links/{p}/kbit_s" for p in links]),
         series("/vessels", "send rate (Hz)", [f"+ /vessels/{v}/send_hz" for v in fm.vessels]),
+        # the operator's commands (observer.mission_view), empty in a run without any
+        rrb.TextLogView(origin="/mission", name="commands"),
     )
     # a trail's rows are its segments: the map shows them all up to the cursor
     trails = rrb.VisibleTimeRanges([_up_to_cursor("sim_time"), _up_to_cursor("step")])
@@ -541,7 +546,7 @@ class FleetLogger:
         ends = [0, sc.steps]
         rr.send_columns(
             "proximity/safety_distance",
-            indexes=_time_columns(np.array(ends), sc.dt),
+            indexes=time_columns(np.array(ends), sc.dt),
             columns=rr.Scalars.columns(scalars=[safety, safety]),
             recording=rec,
         )
@@ -876,7 +881,7 @@ class FleetLogger:
             for stream in self.streams:
                 rr.send_columns(
                     TOO_CLOSE_PATH,
-                    indexes=_time_columns(cleared, self.scenario.dt),
+                    indexes=time_columns(cleared, self.scenario.dt),
                     columns=rr.Clear.columns(is_recursive=[False] * len(cleared)),
                     recording=stream.rec,
                 )
@@ -978,7 +983,7 @@ _INDEX = [
 ]
 
 
-def _time_columns(steps: np.ndarray, dt: float) -> list[rr.TimeColumn]:
+def time_columns(steps: np.ndarray, dt: float) -> list[rr.TimeColumn]:
     """The two timelines of rows at `steps`, for rr.send_columns."""
     nanos = np.round(steps * dt * 1e9).astype(np.int64)
     return [
@@ -1024,7 +1029,7 @@ def _send_segments(rec: rr.RecordingStream, path: str, rows: _Segments, dt: floa
     steps = np.concatenate(rows.step)
     rr.send_columns(
         path,
-        indexes=_time_columns(steps, dt),
+        indexes=time_columns(steps, dt),
         columns=rr.LineStrips2D.columns(strips=np.concatenate(rows.segments)).partition(
             np.concatenate(rows.count).tolist()
         ),

@@ -45,7 +45,7 @@ def add_parser(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     scenario = apply_sea_arguments(load_scenario(args.scenario, check_reference=False), args)
-    scenario, _ = apply_commands_argument(scenario, args, "observe")
+    scenario, commands = apply_commands_argument(scenario, args, "observe")
     # here, not at module level: every `flotilla` process imports this module, and vessel
     # processes must not pay for rerun (about 0.8 s and 90 MB)
     from flotilla.observer.process import ObserverOptions, observe
@@ -64,6 +64,8 @@ def run(args: argparse.Namespace) -> int:
                 args.connect_viewer,
                 args.exit_with_parent,
                 args.ros2,
+                commands=() if commands is None else commands.records,
+                refusals=() if commands is None else commands.refusals,
             )
         )
     except transport.TransportError as exc:

@@ -365,6 +365,7 @@ def _write_results(
         started,
         recording=from_logs,
         partial=partial,
+        commands=commands,
     )
     if doc is None:
         return 3

@@ -9,7 +9,7 @@ import math
 import time
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -42,6 +42,9 @@ from flotilla.common.scenario.scenario import Scenario
 from flotilla.common.simulation.fleet import simulate_records
 from flotilla.common.wire.messages import LAWS, StateMessage
 from flotilla.launch.results.sea_summary import sea_document, sea_line
+
+if TYPE_CHECKING:
+    from flotilla.launch.inputs.commands_file import Commands
 
 # a row: the message's time, vessel, pose and velocity, its controller's diagnostics (the
 # safety filter's among them) and its law; the leader's diagnostics and law are empty
@@ -108,17 +111,22 @@ class RunFilesWriter:
     """trajectory.csv and, with a recording, recording.rrd, written a block of steps at a time
     as a run's records come (simulate as it steps, the launcher's merge as it reads the logs):
     the text and the Rerun columns of one block are all that is made at once. It keeps the
-    time each file took (csv_s, recording_s)."""
+    time each file took (csv_s, recording_s). `commands`: those the scenario was commanded
+    with, shown in the recording (observer.mission_view)."""
 
-    def __init__(self, out: Path, scenario: Scenario, recording: bool) -> None:
+    def __init__(self, out: Path, scenario: Scenario, recording: bool,
+                 commands: Commands | None = None) -> None:
         from flotilla.launch.results.run_dir import RECORDING_RRD, TRAJECTORY_CSV
 
         self.csv_s = self.recording_s = 0.0
         self.logger = None
         if recording:
+            from flotilla.observer.mission_view import show_mission
             from flotilla.observer.rerun_log import open_recording
 
             self.logger = open_recording(scenario, out / RECORDING_RRD)
+            if commands is not None:
+                show_mission(self.logger, commands.records, commands.refusals)
         self.csv = TrajectoryWriter(out / TRAJECTORY_CSV)
 
     def write(self, block: RunRecord) -> None:

@@ -28,6 +28,7 @@ from flotilla.common.scenario.scenario import Scenario
 from flotilla.common.wire.messages import StateMessage
 from flotilla.launch.errors import UsageError
 from flotilla.launch.inputs.commands_file import (
+    Commands,
     add_commands_argument,
     apply_commands_argument,
     commands_document,
@@ -93,11 +94,13 @@ def merge_run(
     started: float | None = None,
     recording: bool = False,
     partial: bool = False,
+    commands: Commands | None = None,
 ) -> dict[str, Any] | None:
     """Write trajectory.csv and metrics.json (and with `recording`, recording.rrd) from the
     vessels' logs; None if there are none. A vessel's rows that cannot be of this run are left
     out, counted per vessel and reason on stderr and in metrics.json's `bad_rows`. `partial`:
-    the run was stopped, so it is not converged whatever its errors."""
+    the run was stopped, so it is not converged whatever its errors; `commands`: those the
+    scenario was commanded with, shown in the recording."""
     logs = gather_logs(scenario, out)
     bad_rows = {str(v): {"total": sum(c.values()), **c} for v, c in logs.bad.items() if c}
     for name, c in bad_rows.items():
@@ -110,7 +113,7 @@ def merge_run(
     clock = clock or next((s["clock"] for s in stats.values()), "lockstep")
     # the metrics last: a run killed while merging has no metrics.json (trajectory.csv and
     # recording.rrd are renamed into place whole, agents.atomic_file)
-    write_record(out, scenario, record, recording)
+    write_record(out, scenario, record, recording, commands)
     counts = dict(zip(record.vessels, record.present.sum(axis=0).tolist(), strict=True))
     complete = all(n == scenario.steps + 1 for n in counts.values())
     firsts = [s["first_step_wall"] for s in stats.values() if s.get("first_step_wall")]
@@ -255,10 +258,11 @@ def gather_logs(scenario: Scenario, out: Path, block: int = READ_BLOCK) -> Gathe
     return logs
 
 
-def write_record(out: Path, scenario: Scenario, record: RunRecord, recording: bool) -> None:
-    """trajectory.csv, and with `recording` recording.rrd, from the record a block of steps at
-    a time, as `simulate` writes them."""
-    with RunFilesWriter(out, scenario, recording) as files:
+def write_record(out: Path, scenario: Scenario, record: RunRecord, recording: bool,
+                 commands: Commands | None = None) -> None:
+    """trajectory.csv, and with `recording` recording.rrd (its `commands` shown), from the
+    record a block of steps at a time, as `simulate` writes them."""
+    with RunFilesWriter(out, scenario, recording, commands) as files:
         for block in step_blocks(record):
             files.write(block)
 
@@ -343,7 +347,8 @@ def run(args: argparse.Namespace) -> int:
     )
     keep_with_run(args.scenario, args.run_dir)
     extra = {} if commands is None else {"commands": commands_document(commands, scenario.dt)}
-    doc = merge_run(scenario, args.run_dir, None, extra, recording=not observed)
+    doc = merge_run(scenario, args.run_dir, None, extra, recording=not observed,
+                    commands=commands)
     if doc is None:
         raise UsageError(f"{args.run_dir}: no vessel logs of scenario {scenario.name!r}")
     report(doc, args.run_dir, args.plot)

@@ -27,6 +27,7 @@ from flotilla.common.simulation.batch import Batch
 from flotilla.common.simulation.fleet import Engine, simulate_records
 from flotilla.launch.errors import UsageError
 from flotilla.launch.inputs.commands_file import (
+    Commands,
     add_commands_argument,
     apply_commands_argument,
     commands_document,
@@ -185,7 +186,7 @@ def run(args: argparse.Namespace) -> int:
     if commands is not None:  # the run keeps the records it replayed, as a live run does
         write_records(out, commands)
         extra["commands"] = commands_document(commands, scenario.dt)
-    doc = simulate_to(scenario, out, engine=args.engine, extra=extra).doc
+    doc = simulate_to(scenario, out, engine=args.engine, extra=extra, commands=commands).doc
     report(doc, out, args.plot)
     return verdict_exit(doc["converged"], violated(doc), args.fail_on_violation)
 
@@ -237,17 +238,18 @@ class Simulated:
 
 def simulate_to(
     scenario: Scenario, out: Path, recording: bool = True, engine: Engine = "compiled",
-    extra: dict[str, Any] | None = None,
+    extra: dict[str, Any] | None = None, commands: Commands | None = None,
 ) -> Simulated:
     """Simulate, writing trajectory.csv, recording.rrd and metrics.json as the steps come: a
     block of steps at a time, so that what is kept is the fleet's track alone. Each is written
     under a temporary name and renamed when whole, metrics.json last: killed, it leaves none.
-    `extra`: more of metrics.json (e.g. the commands replayed)."""
+    `extra`: more of metrics.json (e.g. the commands replayed); `commands`: those the scenario
+    was commanded with, for the recording."""
     times = Timings()
     tracks = []
     filtered = intervention_tracker(scenario)
     filtering = 0.0  # the interventions' share of the metrics, taken as the blocks come
-    with RunFilesWriter(out, scenario, recording) as files:
+    with RunFilesWriter(out, scenario, recording, commands) as files:
         for block in _timed(simulate_records(scenario, engine), times, "stepping"):
             tracks.append(block.track)
             t0 = time.perf_counter()
