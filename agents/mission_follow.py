@@ -2,10 +2,15 @@
 between two steps, so that the whole fleet runs one formation.
 
 What it sees: the announcements on flotilla/<fleet>/mission/accepted (the leader's reliable
-puts, kept in a ring polled once a step), and the leader's mission/state queryable, asked once
-at the start (a follower restarted after a formation change comes back in the new formation)
-and again whenever an announcement's index says one was missed. The reply arrives in a Zenoh
-thread, which only leaves it for the step loop: nothing waits for it.
+puts, kept in a ring polled once a step), and the leader's mission/state queryable, asked at
+the start (a follower restarted after a formation change comes back in the new formation),
+again every ASK_EVERY steps until the leader has answered once, and whenever an
+announcement's index says one was missed. The first ask may find no leader to answer it: at a
+fleet's start it always does (the leader declares its queryable after its first plan, up to a
+second later), and a restarted follower's may go out before its link to the leader carries
+the queryable; asked once only, that follower would run the old formation to the end. The
+reply arrives in a Zenoh thread, which only leaves it for the step loop: nothing waits for
+it.
 
 What it changes, at a step boundary, in its Follower: the formation schedule
 (Follower.reschedule: the scenario's changes and the accepted formation changes, replayed as
@@ -45,6 +50,7 @@ from flotilla.common.wire import keys
 from flotilla.common.wire.messages import MessageError
 
 ANNOUNCEMENTS = 64  # ring of announcements between two steps: a few a minute arrive
+ASK_EVERY = 10  # steps between two asks for the mission state until the leader answers one
 
 
 class MissionFollow:
@@ -64,6 +70,7 @@ class MissionFollow:
         self._sub = transport.subscribe_latest(session, keys.accepted_key(fleet), ANNOUNCEMENTS)
         self._answer: MissionState | None = None
         self._asking = False
+        self._answered = False  # whether the leader has answered a state query yet
         self._ask()
 
     def _ask(self) -> None:
@@ -77,6 +84,7 @@ class MissionFollow:
                 return
             try:
                 self._answer = decode_state(reply.ok.payload.to_bytes().decode())
+                self._answered = True
             except (CommandError, UnicodeDecodeError) as exc:
                 self._dropped("mission state", exc)
 
@@ -92,6 +100,8 @@ class MissionFollow:
             print(f"vessel {self.follower.vessel}: dropped a bad {kind}: {exc}", file=sys.stderr)
 
     def between(self, step: int) -> int | None:
+        if not self._answered and step % ASK_EVERY == 0:
+            self._ask()
         have = self.known + len(self.records)
         new: list[Record] = []
         for payload in transport.take_payloads(self._sub):

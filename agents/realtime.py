@@ -222,7 +222,7 @@ class Realtime:
         thrust (down) or with the last command held (late); carry on at `step`."""
         sh, last = self.sh, self.last
         assert last is not None
-        step = min(step, sh.o.steps + 1)
+        step = min(step, sh.last_step + 1)  # none past the run's end, or an abort's step
         rows = sh.s.resume(last, step) if down else sh.s.hold_over(last, step)
         for m in rows:
             self._record(m)

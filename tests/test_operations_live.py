@@ -1,17 +1,29 @@
-"""An operator commands a running realtime fleet (issue 22, docs/operations.md): one `flotilla
-run` of the paper's fleet on a straight line, started on its slots, that a test thread sends
-a refused speed, a refused slot, a speed, a hold, a resume and a formation change, and one
-command from a vessel's certificate; every answer checked as it comes, and after the run the
-record (commands.jsonl) and the formation's convergence after each command, measured against
-the slots as the run's own commands moved them."""
+"""An operator commands a running fleet (issue 22, docs/operations.md).
+
+- One realtime `flotilla run` of the paper's fleet on a straight line, started on its slots,
+  that a test thread sends a refused speed, a refused slot, a speed, a hold, a resume and a
+  formation change, and one command from a vessel's certificate; every answer checked as it
+  comes, and after the run the record (commands.jsonl) and the formation's convergence after
+  each command, measured against the slots as the run's own commands moved them.
+- An abort mid-run: accepted, every process ends at its step, the results end there, and
+  nothing after it changes anything.
+- A follower killed and restarted (the scenario's fault script) after a formation change
+  comes back in the new formation.
+- A lockstep fleet under a scripted mission (`run --commands`) and live commands: the run's
+  commands.jsonl replayed by `flotilla simulate --commands` equals it to 1e-9.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
+import os
+import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -19,14 +31,23 @@ from typing import Any
 import numpy as np
 import pytest
 
-from flotilla.common.mission.commands import Formation, Hold, Resume, Speed, parse_records
+from flotilla.agents.vessel_log import read_log
+from flotilla.common.mission.commands import (
+    Abort,
+    Formation,
+    Hold,
+    Resume,
+    Speed,
+    parse_records,
+)
 from flotilla.common.mission.replay import commanded
 from flotilla.common.mission.wire import Answer
 from flotilla.common.results.metrics import edge_series
 from flotilla.common.scenario.parse import parse_scenario
+from flotilla.common.simulation.fleet import simulate
 from flotilla.launch.operator import NoAnswer, Operator, run_connection
 from flotilla.launch.results.files import read_trajectory
-from tests.cli_helpers import ROOT, to_toml
+from tests.cli_helpers import ROOT, flotilla, to_toml
 from tests.conftest import scenario_data
 
 pytestmark = [pytest.mark.slow, pytest.mark.serial]
@@ -48,12 +69,12 @@ def on_slots() -> dict[str, Any]:
     return data
 
 
-def wait_for_steps(run: Path, launcher: subprocess.Popen[str]) -> float:
+def wait_for_steps(run: Path, launcher: subprocess.Popen[str], vessels: int = 5) -> float:
     """When the fleet started stepping (every vessel's log begun), on this clock."""
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         assert launcher.poll() is None, launcher.communicate()
-        logs = [run / "vessels" / f"{v}.msgs" for v in range(5)]
+        logs = [run / "vessels" / f"{v}.msgs" for v in range(vessels)]
         if (run / "operator.json").exists() and all(
                 p.exists() and p.stat().st_size > 0 for p in logs):
             return time.monotonic()
@@ -61,16 +82,65 @@ def wait_for_steps(run: Path, launcher: subprocess.Popen[str]) -> float:
     raise AssertionError("the fleet did not start stepping")
 
 
+@contextlib.contextmanager
+def launched(run: Path, *args: str) -> Iterator[subprocess.Popen[str]]:
+    """`flotilla ARGS` (a run into `run`), its launcher in a process group of its own; at the
+    end, whatever of it is left is ended: the launcher by its group (a SIGTERM first, which
+    has it stop its vessels), then any process the run listed (DIR/processes.json: each in a
+    session of its own) that outlived it, by its group."""
+    launcher = subprocess.Popen(
+        [sys.executable, "-m", "flotilla.launch", *args], cwd=ROOT, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        yield launcher
+    finally:
+        if launcher.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(launcher.pid, signal.SIGTERM)
+            try:
+                launcher.communicate(timeout=15)
+            except subprocess.TimeoutExpired:
+                os.killpg(launcher.pid, signal.SIGKILL)
+                launcher.communicate()
+        for pid in left_running(run):
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(pid, signal.SIGKILL)
+
+
+def left_running(run: Path) -> list[int]:
+    """The processes the run listed in DIR/processes.json (the launcher's children, the
+    vessels restarted after a kill among them) that are still running: each one's pid is its
+    process group's (the launcher starts each in a session of its own)."""
+    try:
+        doc = json.loads((run / "processes.json").read_text())
+    except FileNotFoundError:
+        return []
+    left = []
+    for name, pid in doc.items():
+        if name == "launcher":
+            continue
+        try:
+            stat = Path(f"/proc/{pid}/stat").read_text()
+        except OSError:
+            continue
+        # pid (comm) state ppid pgrp ...: a zombie ("Z") has ended; its group is its own
+        state, _, pgrp = stat.rsplit(")", 1)[1].split()[:3]
+        if state != "Z" and int(pgrp) == pid:
+            left.append(pid)
+    return left
+
+
+def run_argv(scenario_file: Path, run: Path, clock: str = "realtime") -> tuple[str, ...]:
+    return ("run", str(scenario_file), "--clock", clock, "--out", str(run), "--quiet",
+            "--viewer", "none")
+
+
 def test_an_operator_commands_a_running_realtime_fleet(tmp_path: Path) -> None:
     scenario_file = tmp_path / "operations_live.toml"
     scenario_file.write_text(to_toml(on_slots()))
     run = tmp_path / "run"
-    launcher = subprocess.Popen(
-        [sys.executable, "-m", "flotilla.launch", "run", str(scenario_file), "--clock",
-         "realtime", "--out", str(run), "--quiet", "--viewer", "none"],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     answers: list[tuple[str, Answer]] = []
-    try:
+    with launched(run, *run_argv(scenario_file, run)) as launcher:
         began = wait_for_steps(run, launcher)
 
         def at(t: float) -> None:  # t s into the run, roughly (start-up is a few steps)
@@ -93,10 +163,6 @@ def test_an_operator_commands_a_running_realtime_fleet(tmp_path: Path) -> None:
             with Operator(vessel, timeout_s=2.0) as impostor, pytest.raises(NoAnswer):
                 impostor.send(Hold())
         out, err = launcher.communicate(timeout=DURATION_S + 60)
-    finally:
-        if launcher.poll() is None:
-            launcher.kill()
-            launcher.communicate()
     assert launcher.returncode == 0, out + err
     assert "dropped" not in err, err  # no message rejected as implausible, live or not
 
@@ -127,3 +193,208 @@ def test_an_operator_commands_a_running_realtime_fleet(tmp_path: Path) -> None:
     print("peak and settled error after each command (m):", figures)
     for name, _, settled in figures:
         assert settled < SETTLED_M, (name, figures)
+
+
+def wait_for_step(run: Path, launcher: subprocess.Popen[str], vessel: int,
+                  step: int | None) -> None:
+    """Until `vessel`'s log holds `step` (a lockstep vessel writes it every FLUSH_EVERY)."""
+    assert step is not None
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        assert launcher.poll() is None, launcher.communicate()
+        log = read_log(run, vessel)
+        if log and log[-1].step >= step:
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"vessel {vessel} did not reach step {step}")
+
+
+def last_steps(run: Path, dt: float) -> dict[int, int]:
+    """Each vessel's last step in trajectory.csv."""
+    last: dict[int, int] = {}
+    for m in read_trajectory(run / "trajectory.csv", dt):
+        last[m.vessel] = max(last.get(m.vessel, -1), m.step)
+    return last
+
+
+# --- abort -------------------------------------------------------------------------------------
+
+ABORT_RUN_S = 20.0
+ABORT_AT_S = 3.0
+
+
+def test_an_abort_ends_a_realtime_run_at_its_step_with_its_results(tmp_path: Path) -> None:
+    """An abort mid-run: accepted with its step (a lead ahead); a command after it, while the
+    leader still steps towards it, is refused (nothing can change an aborted mission); every
+    process ends at the abort's step, the results are those of the run up to it (complete
+    there), and once the run has ended no leader answers at all: an operator already
+    connected gets no answer, and `flotilla command DIR` says the run has ended (exit 2: its
+    credentials went with it)."""
+    data = on_slots() | {"duration": ABORT_RUN_S}
+    scenario_file = tmp_path / "abort.toml"
+    scenario_file.write_text(to_toml(data))
+    run = tmp_path / "run"
+    with launched(run, *run_argv(scenario_file, run)) as launcher:
+        began = wait_for_steps(run, launcher)
+        with Operator(run, name="test") as op:
+            time.sleep(max(0.0, began + ABORT_AT_S - time.monotonic()))
+            abort = op.send(Abort())
+            assert abort.accepted and abort.step is not None, abort
+            after = op.send(Hold())
+            assert not after.accepted and "aborted" in (after.reason or ""), after
+            out, err = launcher.communicate(timeout=ABORT_RUN_S + 60)
+            op.timeout_s = 2.0
+            with pytest.raises(NoAnswer):  # the leader is gone, and its queryable with it
+                op.send(Hold())
+        assert left_running(run) == []
+    assert launcher.returncode == 0, out + err
+    assert "stopped" not in err and "dropped" not in err, err  # every vessel ended its loop
+
+    dt = 0.01
+    end = abort.step
+    assert abort.at_s == pytest.approx(end * dt)
+    assert ABORT_AT_S < end * dt < ABORT_RUN_S  # a lead ahead of the command, before the end
+    record, = parse_records((run / "commands.jsonl").read_text())
+    assert isinstance(record.command, Abort) and (record.step, record.at_s) == (end, abort.at_s)
+    # every vessel stepped up to the abort's step and no further
+    assert last_steps(run, dt) == {v: end for v in range(5)}
+    doc = json.loads((run / "metrics.json").read_text())
+    assert doc["complete"] and doc["rows_per_vessel"] == {str(v): end + 1 for v in range(5)}
+    assert [a["step"] for a in doc["commands"]["accepted"]] == [end]
+    assert doc["commands"]["accepted"][0]["command"] == {"kind": "abort"}
+
+    r = flotilla("command", str(run), "hold", timeout=60)
+    assert r.returncode == 2 and "the run has ended" in r.stderr, r.stderr
+
+
+# --- a follower restarted after a formation change ---------------------------------------------
+
+RESTART_RUN_S = 25.0
+CHANGE_SENT_S = 1.0  # the change takes effect a second later, over CHANGE_S
+CHANGE_S = 2.0
+KILLED = 3  # follows the leader; follower 4 follows it (and 2)
+KILL_AT_S = 6.0  # simulated time: the change is over by then
+DOWN_S = 1.5
+
+
+def test_a_follower_restarted_after_a_formation_change_comes_back_in_it(
+        tmp_path: Path) -> None:
+    """A formation change, then follower 3 killed and restarted (the scenario's fault script):
+    the restarted process, which never heard the announcement, asks the leader's mission
+    state and comes back to its new slot (the old one is 0.7 m away), and its out-neighbour
+    with it: every edge's error against the commanded slots is under 1 cm at the end."""
+    data = on_slots() | {"duration": RESTART_RUN_S}
+    data["fault"] = [{"vessel": KILLED, "kind": "kill", "at_s": KILL_AT_S,
+                      "duration_s": DOWN_S}]
+    scenario_file = tmp_path / "restart.toml"
+    scenario_file.write_text(to_toml(data))
+    run = tmp_path / "run"
+    with launched(run, *run_argv(scenario_file, run)) as launcher:
+        began = wait_for_steps(run, launcher)
+        with Operator(run, name="test") as op:
+            time.sleep(max(0.0, began + CHANGE_SENT_S - time.monotonic()))
+            change = op.send(Formation(WIDER, CHANGE_S))
+            assert change.accepted and change.at_s is not None, change
+        out, err = launcher.communicate(timeout=RESTART_RUN_S + 60)
+        assert left_running(run) == []
+    assert launcher.returncode == 0, out + err
+    assert "dropped" not in err, err
+
+    dt = 0.01
+    doc = json.loads((run / "metrics.json").read_text())
+    done = {f["what"]: f["t"] for f in doc["faults"] if f["vessel"] == KILLED}
+    assert set(done) == {"kill", "restart"}, doc["faults"]
+    # the change was over before the kill: the restarted process can only know of it by asking
+    assert change.at_s + CHANGE_S < done["kill"], (change, done)
+    assert doc["neighbours"][str(KILLED)]["down_steps"] > 0
+    assert doc["complete"]
+
+    records = parse_records((run / "commands.jsonl").read_text())
+    assert [type(r.command) for r in records] == [Formation]
+    base = parse_scenario(data)
+    rows = read_trajectory(run / "trajectory.csv", dt)
+    new = {s.name: s for s in edge_series(base.formation, rows,
+                                          commanded(base, records).schedule)}
+    old = {s.name: s for s in edge_series(base.formation, rows)}
+    name = next(n for n in new if n.startswith(f"{KILLED}<-"))
+    t = new[name].t
+    back = t > done["restart"]
+    last = t > RESTART_RUN_S - 1.0
+    figures = {n: (float(s.position[back].max()), float(s.position[last].max()),
+                   float(old[n].position[last].max())) for n, s in new.items()}
+    print("after the restart: peak, last second's against the new slots, against the old:",
+          figures)
+    for n, (_, settled, _) in figures.items():
+        assert settled < SETTLED_M, (n, figures)
+    # and not by chance: the old slot of the restarted follower is far from where it is
+    assert figures[name][2] > 0.5, figures
+
+
+# --- a lockstep fleet, under a script and live commands ------------------------------------------
+
+LOCKSTEP_RUN_S = 600.0  # lockstep outruns the wall clock: long enough to be commanded, and the
+# abort ends it (at some 10-60 s of simulated time)
+SCRIPTED = [{"at_s": 0.5, "kind": "speed", "speed": 0.7}]
+
+
+def test_live_commands_to_a_lockstep_fleet_replay_equal_to_it(tmp_path: Path) -> None:
+    """`flotilla run --commands SCRIPT --clock lockstep`, then sent a speed, a formation change
+    and an abort as soon as it steps: each accepted at a step of its own; the record holds the
+    script's command and then the live ones; before the live speed's step the leader is where
+    the script alone had it, after it not; the run ends at the abort's step; and `flotilla
+    simulate SCENARIO --commands DIR/commands.jsonl` equals the run to 1e-9."""
+    from tests.test_fleet_processes import assert_equal_to_reference
+
+    data = on_slots() | {"duration": LOCKSTEP_RUN_S, "safety": {"filter": False}}
+    scenario_file = tmp_path / "lockstep.toml"
+    scenario_file.write_text(to_toml(data))
+    script = tmp_path / "script.toml"
+    script.write_text(to_toml({"command": SCRIPTED}))
+    run = tmp_path / "run"
+    with launched(run, *run_argv(scenario_file, run, "lockstep"), "--commands",
+                  str(script)) as launcher:
+        wait_for_steps(run, launcher)
+        with Operator(run, name="test") as op:
+            answers = [op.send(c) for c in (Speed(0.5), Formation(WIDER, 2.0))]
+            assert all(a.accepted for a in answers), answers
+            # the abort once the leader is past the change's step: the change moves the
+            # followers for the abort's lead at least
+            wait_for_step(run, launcher, 0, answers[-1].step)
+            answers.append(op.send(Abort()))
+        out, err = launcher.communicate(timeout=300)
+        assert left_running(run) == []
+    assert all(a.accepted for a in answers), answers
+    doc = json.loads((run / "metrics.json").read_text())
+    # cut by the abort in the middle of the change: not converged, and the exit says so
+    assert launcher.returncode == (0 if doc["converged"] else 1), out + err
+
+    dt = 0.01
+    records = parse_records((run / "commands.jsonl").read_text())
+    assert [type(r.command) for r in records] == [Speed, Speed, Formation, Abort]
+    assert records[0].step == 50  # the script's, decided before the start
+    for r, a in zip(records[1:], answers, strict=True):
+        assert (r.step, r.at_s) == (a.step, a.at_s)
+    speed, change, abort = answers
+    assert speed.step is not None and change.step is not None and abort.step is not None
+    assert 50 < speed.step <= change.step
+    assert change.step + 100 <= abort.step < round(LOCKSTEP_RUN_S / dt)
+    assert last_steps(run, dt) == {v: abort.step for v in range(5)}
+    assert doc["complete"] and len(doc["commands"]["accepted"]) == 4
+
+    # the live speed took effect at its step: up to it the leader is the script's alone
+    base = parse_scenario(data)
+    scripted = replace(commanded(base, records[:1]), duration=abort.step * dt)
+    alone = {m.step: m.pose for m in simulate(scripted) if m.vessel == 0}
+    leader = {m.step: m.pose for m in read_trajectory(run / "trajectory.csv", dt)
+              if m.vessel == 0}
+    before = max(abs(leader[k][0] - alone[k][0]) for k in range(speed.step + 1))
+    assert before <= 1e-9, before
+    assert abs(leader[abort.step][0] - alone[abort.step][0]) > 0.01
+
+    # the run's own record replays it
+    again = tmp_path / "again"
+    replay = flotilla("simulate", str(scenario_file), "--commands",
+                      str(run / "commands.jsonl"), "--out", str(again), timeout=300)
+    # the same verdict, and no command refused or left out
+    assert replay.returncode == launcher.returncode and replay.stderr == "", replay.stderr
+    assert_equal_to_reference(run, read_trajectory(again / "trajectory.csv", dt), dt)
