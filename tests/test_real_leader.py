@@ -5,6 +5,7 @@ its plant is a vessel's; the scenario key is validated; the processes equal simu
 from __future__ import annotations
 
 import copy
+import json
 import math
 from pathlib import Path
 from typing import Any
@@ -16,6 +17,7 @@ from flotilla.common.control.tracking import REFERENCE
 from flotilla.common.formation.graph import LEADER
 from flotilla.common.plant.model import VesselState
 from flotilla.common.plant.plant import HullPlant
+from flotilla.common.results.leader_tracking import leader_tracking
 from flotilla.common.scenario.parse import parse_scenario
 from flotilla.common.scenario.scenario import Scenario
 from flotilla.common.scenario.table import ScenarioError
@@ -29,7 +31,7 @@ from flotilla.common.simulation.vessels import (
     make_leader,
 )
 from flotilla.common.wire.messages import StateMessage
-from flotilla.launch.results.files import run_metrics
+from flotilla.launch.results.files import run_leader_tracking, run_metrics
 from flotilla.leader.vessel import VesselLeader
 from tests.cli_helpers import flotilla, to_toml
 from tests.conftest import scenario_data
@@ -98,6 +100,24 @@ def test_in_a_current_the_leader_tracks_its_reference_crabbing(
     off = np.array(crab)
     assert np.abs(off[:, 0]).max() > 0.05  # a heading of its own...
     assert np.abs(off[:, 0] - off[:, 1]).max() < 0.02  # ...which is the crab it publishes
+
+
+def test_the_results_measure_the_leaders_tracking_as_walked_here(
+    current: tuple[Scenario, list[StateMessage]],
+) -> None:
+    """common.results.leader_tracking, what metrics.json's `leader_tracking` holds, is the
+    error tracking_errors measures. Measured over the 30 s: 973 mm at the start, under the
+    0.1 m tolerance from 4.49 s, 5.03 mm over the last 5 s."""
+    sc, rows = current
+    t, err = tracking_errors(sc, rows)
+    got = leader_tracking(sc, rows)
+    assert got is not None
+    assert np.array_equal(got.series.t, t) and np.abs(got.series.position - err).max() < 1e-12
+    m = got.metrics
+    assert m == run_leader_tracking(sc, rows)
+    assert m.final_error_m == pytest.approx(err[t >= t[-1] - 5.0 - 1e-9].max(), rel=1e-12)
+    assert m.final_error_m < 0.006 and m.max_error_m == pytest.approx(err.max(), rel=1e-12)
+    assert m.settle_time_s is not None and 4.0 < m.settle_time_s < 5.0
 
 
 def test_in_a_current_the_followers_converge_on_the_real_leader(
@@ -237,5 +257,13 @@ def test_lockstep_processes_with_a_real_leader_equal_the_reference(tmp_path: Pat
     assert r.returncode in (0, 1), r.stderr  # 1: not converged in 3 s
     rows = simulate(sc)
     assert_equal_to_reference(out, rows, sc.dt)
+    # the merged run's results measure the leader's tracking as simulate's do
+    doc = json.loads((out / "metrics.json").read_text())
+    want = run_leader_tracking(sc, rows)
+    assert want is not None and doc["leader_tracking"] == {
+        "settle_time_s": want.settle_time_s,  # None: not settled in 3 s
+        "final_error_m": pytest.approx(want.final_error_m, rel=1e-12),
+        "max_error_m": pytest.approx(want.max_error_m, rel=1e-12),
+    }
     lead = [m for m in rows if m.vessel == LEADER]
     assert all(m.diagnostics is not None for m in lead)  # a vessel's message, not a reference's

@@ -21,7 +21,8 @@ from flotilla.common.results.interventions import (
     contact_name,
     seen_by,
 )
-from flotilla.common.results.metrics import FleetMetrics, as_track, fleet_metrics
+from flotilla.common.results.leader_tracking import TRACKING_EDGE, leader_tracking
+from flotilla.common.results.metrics import EdgeMetrics, FleetMetrics, as_track, fleet_metrics
 from flotilla.common.results.proximity import ClosestApproach, closest_approach
 from flotilla.common.results.record import (
     BLOCK_MESSAGES,
@@ -269,6 +270,15 @@ def run_metrics(
     )
 
 
+def run_leader_tracking(
+    scenario: Scenario, rows: Track | RunRecord | Iterable[StateMessage]
+) -> EdgeMetrics | None:
+    """A real leader's tracking of its reference (common.results.leader_tracking), as
+    metrics.json's `leader_tracking` keeps it; None for a virtual leader."""
+    tracking = leader_tracking(scenario, rows)
+    return None if tracking is None else tracking.metrics
+
+
 # metrics.json holds every pair's closest approach for fleets of up to ALL_PAIRS_VESSELS
 # vessels (1,225 pairs), otherwise the CLOSEST_PAIRS closest; the terminal shows SHOWN_PAIRS
 ALL_PAIRS_VESSELS = 50
@@ -280,8 +290,8 @@ def run_approach(
     scenario: Scenario, rows: Track | RunRecord | Iterable[StateMessage]
 ) -> ClosestApproach:
     """The closest approach of the run's pairs of hulls (common.results.proximity; the virtual
-    leader is none), as metrics.json keeps it."""
-    track = as_track(scenario.formation, rows).hulls()
+    leader is none, a real one is), as metrics.json keeps it."""
+    track = as_track(scenario.formation, rows).hulls(scenario.leader.vessel is not None)
     keep = None if len(track.vessels) <= ALL_PAIRS_VESSELS else CLOSEST_PAIRS
     s = scenario.safety
     return closest_approach(track, s.hull_radius_m, s.safety_distance_m, keep)
@@ -349,7 +359,12 @@ def metrics_document(
     extra: Mapping[str, Any] | None = None,
     approach: ClosestApproach | None = None,
     interventions: Interventions | None = None,
+    *,
+    leader: EdgeMetrics | None,
 ) -> dict[str, Any]:
+    """metrics.json of a run: `m` its formation metrics; `leader` a real leader's tracking of
+    its reference (run_leader_tracking), None for a virtual leader, whose `leader_tracking` is
+    then null: every run mode passes it, so that no real leader's run goes without it."""
     doc: dict[str, Any] = {
         "scenario": scenario.name,
         "mode": mode,
@@ -364,13 +379,9 @@ def metrics_document(
         "wall_time_s": wall_time_s,
         "real_time_factor": scenario.duration / wall_time_s if wall_time_s > 0 else None,
         "edges": {
-            name: {
-                "settle_time_s": e.settle_time_s,
-                "final_error_m": _finite(e.final_error_m),
-                "max_error_m": _finite(e.max_error_m),
-            }
-            for name, e in m.edges.items()
+            name: _errors_document(e) for name, e in m.edges.items()
         },
+        "leader_tracking": None if leader is None else _errors_document(leader),
         **sea_document(scenario),
     }
     if approach is not None:
@@ -379,6 +390,15 @@ def metrics_document(
         doc["safety_filter"] = interventions_document(scenario, interventions)
     doc.update(extra or {})
     return doc
+
+
+def _errors_document(e: EdgeMetrics) -> dict[str, Any]:
+    """An edge's (or the leader's tracking) settle time, final and maximum error."""
+    return {
+        "settle_time_s": e.settle_time_s,
+        "final_error_m": _finite(e.final_error_m),
+        "max_error_m": _finite(e.max_error_m),
+    }
 
 
 def _finite(x: float) -> float | None:
@@ -413,17 +433,12 @@ def summary_table(doc: Mapping[str, Any]) -> str:
         *filter(None, [sea_line(doc)]),
         f"{'edge':>8}  {'settle':>10}  {'final':>11}  {'max':>9}",
     ]
-    for name, e in doc["edges"].items():
-        lines.append(
-            f"{name:>8}  {_fmt(e['settle_time_s'], 's', digits=2):>10}  "
-            f"{_fmt(e['final_error_m'], 'mm', 1000.0):>11}  {_fmt(e['max_error_m'], 'm'):>9}"
-        )
+    lines += [_errors_row(name, e) for name, e in doc["edges"].items()]
     verdict = "converged" if doc["converged"] else "NOT converged"
-    lines.append(
-        f"{'fleet':>8}  {_fmt(doc['settle_time_s'], 's', digits=2):>10}  "
-        f"{_fmt(doc['final_error_m'], 'mm', 1000.0):>11}  {_fmt(doc['max_error_m'], 'm'):>9}"
-        f"  {verdict} (tolerance {doc['tolerance_m']} m)"
-    )
+    lines.append(_errors_row("fleet", doc) + f"  {verdict} (tolerance {doc['tolerance_m']} m)")
+    if doc.get("leader_tracking"):
+        lines.append(_errors_row("leader", doc["leader_tracking"])
+                     + f"  vessel 0 on its reference, {TRACKING_EDGE} (not in the fleet's row)")
     if "closest_approach" in doc:
         lines += approach_lines(doc["closest_approach"])
     if "safety_filter" in doc:
@@ -431,6 +446,14 @@ def summary_table(doc: Mapping[str, Any]) -> str:
     if "commands" in doc:
         lines += command_lines(doc["commands"])
     return "\n".join(lines)
+
+
+def _errors_row(name: str, e: Mapping[str, Any]) -> str:
+    """A row of the summary's table: the settle time, final and maximum error of `e`."""
+    return (
+        f"{name:>8}  {_fmt(e['settle_time_s'], 's', digits=2):>10}  "
+        f"{_fmt(e['final_error_m'], 'mm', 1000.0):>11}  {_fmt(e['max_error_m'], 'm'):>9}"
+    )
 
 
 def command_lines(c: Mapping[str, Any]) -> list[str]:

@@ -48,6 +48,7 @@ from flotilla.launch.results.files import (
     intervention_tracker,
     metrics_document,
     run_approach,
+    run_leader_tracking,
     run_metrics,
     step_blocks,
     summary_table,
@@ -158,6 +159,7 @@ def merge_run(
         doc_extra,
         run_approach(scenario, record),
         filtered.result(),
+        leader=run_leader_tracking(scenario, record),
     )
     if partial or not complete:
         doc["converged"] = False

@@ -54,6 +54,7 @@ from flotilla.launch.results.files import (
     intervention_tracker,
     metrics_document,
     run_approach,
+    run_leader_tracking,
     run_metrics,
     violated,
     write_metrics,
@@ -267,6 +268,7 @@ def simulate_to(
         scenario, "reference", metrics, times.stepping, {"complete": True, **(extra or {})},
         approach,
         filtered.result(),
+        leader=run_leader_tracking(scenario, track),
     )
     write_metrics(out / "metrics.json", doc)
     times.metrics = time.perf_counter() - t0
