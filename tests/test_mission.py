@@ -6,8 +6,10 @@ from __future__ import annotations
 
 import copy
 import math
+import pathlib
 import pickle
 
+import numpy as np
 import pytest
 
 from flotilla.common.control.reference import (
@@ -30,8 +32,11 @@ from flotilla.common.mission.commands import (
     Resume,
     Speed,
     Waypoints,
+    format_records,
+    parse_records,
 )
 from flotilla.common.mission.plan import (
+    HOLD_SCALES,
     Accepted,
     Fleet,
     Mission,
@@ -41,8 +46,21 @@ from flotilla.common.mission.plan import (
     reference_input,
     start,
 )
+from flotilla.common.mission.replay import (
+    commanded,
+    fleet_of,
+    mission_of,
+    scenario_path,
+    script_records,
+)
 from flotilla.common.mission.state import MissionState, decode_state, encode_state, rebuild
 from flotilla.common.plant.model import PAPER_PARAMS
+from flotilla.common.results.metrics import edge_series
+from flotilla.common.scenario.parse import parse_scenario
+from flotilla.common.scenario.scenario import Scenario
+from flotilla.launch.results.files import read_record
+from tests.cli_helpers import flotilla, to_toml
+from tests.conftest import scenario_data
 
 DT = 0.1
 FLEET = Fleet(DT, (VesselLimits(PAPER_PARAMS, 5.0, 2.0),), ((1, (-3.0, 3.0)), (2, (-3.0, -3.0))))
@@ -278,3 +296,129 @@ def test_the_reference_input_of_a_steady_line_is_its_drag() -> None:
     tau1, tau2 = reference_input(PAPER_PARAMS, start(FLEET, LINE), 0.0, 3.0)
     assert tau1 == pytest.approx(PAPER_PARAMS.d11 / PAPER_PARAMS.m11 * 1.0)
     assert tau2 == pytest.approx(0.0, abs=1e-12)
+
+
+# --- the paper's circle: a fleet already past the share ---------------------------------------
+
+PAPER_CIRCLES = ["paper", "real_leader_current"]
+"""A circle of R = 0.7 m at 1.25 rad/s: it asks |tau2| = 1.0008 of a share of 1 (tau2_max = 2)."""
+
+
+def walked_to(sc: Scenario, m: Mission, step: int) -> float:
+    """The reference's heading at `step`, walked from theta0 under m (as script_records)."""
+    theta = sc.leader.theta0
+    for k in range(step):
+        theta = advance_heading(sc.reference_model, m, theta, k * sc.dt, sc.dt)
+    return theta
+
+
+@pytest.mark.parametrize("name", PAPER_CIRCLES)
+def test_an_abort_on_the_paper_circle_is_accepted_and_refused_only_after_an_abort(
+    name: str
+) -> None:
+    sc = parse_scenario(scenario_data(name))
+    fleet, path = fleet_of(sc), scenario_path(sc)
+    before = start(fleet, path)
+    theta = walked_to(sc, before, 1000)
+    t_e = 1000 * sc.dt
+    assert abs(reference_input(sc.reference_model, before, theta, t_e)[1]) > 0.5 * 2.0
+    out = apply(before, Abort(), 1000, heading=theta)
+    assert isinstance(out, Accepted) and out.step == 1000 and out.mission.mode == "abort"
+    again = apply(out.mission, Abort(), 1100, heading=theta)
+    assert isinstance(again, Refused) and "aborted" in again.reason
+    # scripted: after a hold an abort is accepted too; after an abort nothing is
+    records, refusals = script_records(sc, ((10.0, Hold()), (12.0, Abort()), (13.0, Abort()),
+                                            (14.0, Resume())))
+    assert [type(r.command) for r in records] == [Hold, Abort]
+    assert [r.index for r in refusals] == [2, 3]
+    assert all("the mission was aborted" in r.reason for r in refusals)
+    assert commanded(sc, records).steps == 1200
+    # its record rebuilds the same mission
+    rebuilt = rebuild(fleet, path, decode_state(encode_state(MissionState(
+        (Record(out.step, t_e, Abort(), out.radius_scale),)))))
+    for k in range(0, 3000, 7):
+        assert rebuilt.at(k * 0.01) == out.mission.at(k * 0.01)
+
+
+@pytest.mark.parametrize("name", PAPER_CIRCLES)
+def test_a_hold_on_the_paper_circle_asks_no_more_than_at_its_start_and_comes_to_rest(
+    name: str
+) -> None:
+    """Accepted on its first longer straightening; the input the plan asks, walked
+    independently along it, never exceeds the share or what the circle asked at t_e."""
+    sc = parse_scenario(scenario_data(name))
+    records, refusals = script_records(sc, ((10.0, Hold()),))
+    assert refusals == () and records[0].radius_scale == HOLD_SCALES[1]
+    before = start(fleet_of(sc), scenario_path(sc))
+    held = mission_of(sc, records)
+    t_e, dt = 10.0, sc.dt
+    theta = walked_to(sc, before, 1000)
+    for v in held.fleet.vessels:
+        p = v.params
+        at_te = reference_input(p, before, theta, t_e)
+        assert abs(at_te[1]) > 0.5 * v.tau2_max  # the case: the fleet is past the share
+        bound = (max(0.5 * v.tau1_max, abs(at_te[0])), max(0.5 * v.tau2_max, abs(at_te[1])))
+        most = [0.0, 0.0]
+        th = theta
+        end = held.segments[-1].warp.settled + 10.0
+        for k in range(round((end - t_e) / dt) + 1):
+            t = t_e + k * dt
+            tau = reference_input(p, held, th, t)
+            most = [max(most[0], abs(tau[0])), max(most[1], abs(tau[1]))]
+            th = advance_heading(p, held, th, t, dt)
+        assert most[0] <= bound[0] * (1 + 1e-9) and most[1] <= bound[1] * (1 + 1e-9), (most, bound)
+    settled = held.segments[-1].warp.settled
+    rest = held.at(settled + 1.0)
+    assert rest.v == rest.a == rest.j == rest.s == (0.0, 0.0)
+    late = held.at(settled - 0.5)
+    assert abs(late.v[0] * late.a[1] - late.v[1] * late.a[0]) < 1e-12  # stopped on a straight
+
+
+def test_the_plan_of_a_hold_rebuilds_bit_identically_from_its_record() -> None:
+    sc = parse_scenario(scenario_data("paper"))
+    fleet, path = fleet_of(sc), scenario_path(sc)
+    before = start(fleet, path)
+    out = apply(before, Hold(), 1000, heading=walked_to(sc, before, 1000))
+    assert isinstance(out, Accepted) and out.radius_scale == HOLD_SCALES[1]
+    record = Record(out.step, out.step * sc.dt, Hold(), out.radius_scale)
+    assert parse_records(format_records((record,))) == (record,)
+    again = rebuild(fleet, path, decode_state(encode_state(MissionState((record,)))))
+    unpickled = pickle.loads(pickle.dumps(out.mission))
+    for k in range(0, 3000, 3):
+        t = k * 0.01
+        assert again.at(t) == out.mission.at(t) == unpickled.at(t)
+        assert again.velocity_acceleration(t) == out.mission.velocity_acceleration(t)
+
+
+def test_simulate_paper_with_a_hold_keeps_its_formation(tmp_path: pathlib.Path) -> None:
+    """`flotilla simulate paper --commands` of a hold at 10 s, while the fleet is still
+    settling (0.22 m at 10 s). Measured: no edge error after it is above its value at 10 s;
+    during the straightening and the stop (11-15 s) at most 0.196 m; at rest (from 18 s) 19.7
+    mm, the paper's law (kappa = 0) taking out no lateral offset where omega = 0."""
+    script = tmp_path / "hold.toml"
+    script.write_text(to_toml({"command": [{"at_s": 10.0, "kind": "hold"}]}))
+    out = tmp_path / "run"
+    r = flotilla("simulate", "paper", "--commands", str(script), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    assert "1 accepted" in r.stdout and r.stderr == "", r.stderr
+    records = parse_records((out / "commands.jsonl").read_text())
+    assert records == (Record(1000, 10.0, Hold(), HOLD_SCALES[1]),)
+    sc = parse_scenario(scenario_data("paper"))
+    c = commanded(sc, records)
+    series = edge_series(c.formation, read_record(out / "trajectory.csv", sc.dt), c.schedule)
+    t = series[0].t
+    err = np.max([s.position for s in series], axis=0)
+    at_te = float(err[np.argmin(np.abs(t - 10.0))])
+    assert err[t >= 10.0 - 1e-9].max() <= at_te < 0.25
+    assert err[t >= 11.0].max() < 0.2
+    assert err[t >= 18.0].max() < 0.025
+
+
+@pytest.mark.parametrize("at_s", [1.0, 1.5, 2.0])
+def test_a_turn_too_tight_is_still_refused_where_the_fleet_is_within_its_share(at_s: float) -> None:
+    """On a line the fleet asks no tau2 at t_e: the allowance is the share, as before."""
+    sc = parse_scenario(scenario_data("straight_line"))
+    command = Waypoints(((10.0, 0.0), (10.0, 20.0)), turn_radius=1.5)
+    records, refusals = script_records(sc, ((at_s, command),))
+    assert records == () and "|tau2|" in refusals[0].reason
+    assert "more than 50% of tau2_max = 2" in refusals[0].reason

@@ -198,18 +198,35 @@ def reroute(course: Course, tau0: float, speed: float, radius: float, shortest: 
                     tail)
 
 
-def straighten(course: Course, tau0: float, speed: float, duration: float) -> Rerouted:
+def straighten(course: Course, tau0: float, speed: float, duration: float,
+               integrated: bool = False) -> Rerouted:
     """From the course at tau0, unwind its turn over `duration` (course s) onto a straight
-    line: curvature kappa falling to 0 turns it by about kappa U T / 2, and the chord of such
-    a turn points about kappa U T / 3 off the start (a clothoid's, to first order)."""
+    line: curvature kappa falling to 0 turns it by kappa U T / 2, and the chord of such a turn
+    points about kappa U T / 3 off the start, U T long (a clothoid's, to first order).
+
+    integrated: the transition ends where the unwinding actually ends: the curve of length
+    L = U T whose curvature falls as kappa (1 - S(s / L)), S the quintic smoothstep (its
+    slope and second derivative are zero at both ends, as the C4 conditions there require
+    of the curvature), so its heading is kappa L I(s / L), I(x) = x - 5/2 x^4 + 3 x^5 - x^6
+    (I(1) = 1/2, the same final heading), and its chord L times the mean of (cos, sin) of it
+    (Simpson's rule, _UNWIND_INTERVALS). The first-order chord is off by O(turn^2): on the
+    paper's circle (a turn of 1.25 rad over 2 s) the polynomial then runs 16 % fast midway
+    and its curvature rises again, where through the integrated end its speed stays within
+    0.2 % of U and its curvature falls monotonically. Without it, the transition plans have
+    always had (plan._stop's first try)."""
     d = course.at(tau0)
     p, u = d.p, _unit(d.v)
     ds = math.hypot(*d.v)
     kappa = _cross(d.v, d.a) / ds**3
     turn = kappa * speed * duration
-    heading, chord = _rotate(u, 0.5 * turn), _rotate(u, turn / 3.0)
+    heading = _rotate(u, 0.5 * turn)
     length = speed * duration
-    start = (p[0] + length * chord[0], p[1] + length * chord[1])
+    if integrated:
+        cx, cy = _unwound_chord(turn)
+        start = (p[0] + length * (u[0] * cx - u[1] * cy), p[1] + length * (u[1] * cx + u[0] * cy))
+    else:
+        chord = _rotate(u, turn / 3.0)
+        start = (p[0] + length * chord[0], p[1] + length * chord[1])
     zero = (0.0, 0.0)
     knots = (tau0, tau0 + duration)
     conditions = [list(d[:5]),
@@ -217,6 +234,28 @@ def straighten(course: Course, tau0: float, speed: float, duration: float) -> Re
     tail = WaypointPath((start, (start[0] + length * heading[0],
                                  start[1] + length * heading[1])), speed)
     return Rerouted(knots, derivative_polynomials(knots, conditions).coefficients, tail)
+
+
+_UNWIND_INTERVALS = 512
+"""Simpson's rule's intervals for the unwound chord: its integrand is entire, the error falls
+as the fourth power of the interval (below 1e-10 of the chord for turns up to 2 pi; the
+transition matches whatever end it is given, so this is how closely it follows the unwinding,
+never a jump)."""
+
+
+def _unwound_chord(turn: float) -> Vec2:
+    """The mean of (cos, sin) of the heading turn I(x) (x in [0, 1], I of straighten): the
+    unwound curve's chord over its length, in the frame of its initial direction."""
+    n = _UNWIND_INTERVALS
+    cx = cy = 0.0
+    for k in range(n + 1):
+        x = k / n
+        x4 = x * x * x * x
+        angle = turn * (x - 2.5 * x4 + 3.0 * x4 * x - x4 * x * x)
+        w = 1.0 if k in (0, n) else (4.0 if k % 2 else 2.0)
+        cx += w * math.cos(angle)
+        cy += w * math.sin(angle)
+    return cx / (3.0 * n), cy / (3.0 * n)
 
 
 def _on_circle(centre: Vec2, radius: float, angle: float, w: float) -> list[Vec2]:

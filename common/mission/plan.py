@@ -21,13 +21,45 @@ What each command means (the mission's mode: cruise, hold, goto, abort):
 - Resume: from a hold, back to the mission speed along the course that was held.
 - Formation: a FormationChange at t_e + lead, after any change still under way
   (formation_change): a path is not changed.
-- Abort: a hold that ends the mission: every later command is refused.
+- Abort: a hold that ends the mission: every later command is refused. It is accepted
+  whenever the mission is not aborted already (and it comes in order), with no walk: the run
+  ends at its effective step (replay.abort_step; live, the leader and every follower end their
+  loops there, holding with no thrust), so the stop it plans is never flown, and refusing the
+  operator's stop for the feasibility of a path no vessel will follow would leave the fleet
+  running. Its plan is the one a hold makes (scale 1; the mission ended as it is where even
+  that cannot be planned), rebuilt the same on replay.
 
 Feasibility (feasible()): before a plan is accepted the leader's heading is walked over it
 (eq. 2, as parse.py's _check_reference does for a scenario) for every vessel model of the
 fleet, from the heading at t_e, until the plan has settled: no ReferenceError, and the input
 the reference itself asks of eq. 1 (body rates from eqs. 2-3, not a steady-turn estimate)
-within REFERENCE_ACTUATOR_SHARE of each vessel's tau1_max and tau2_max.
+within each vessel's allowance (allowance()): REFERENCE_ACTUATOR_SHARE of its tau1_max and
+tau2_max, or the |tau1|, |tau2| the mission in force already asks of it at t_e, whichever is
+higher. Why the second: a plan is C4 with the mission at t_e (position and derivatives 1..4,
+and the heading is the same), so the input eq. 1 needs there (body rates from v and a, the
+yaw acceleration from the jerk) is what the fleet is already giving; no plan can ask less at
+its own first sample, and a share the fleet is already beyond would refuse every re-plan at
+t_e, a hold included (the paper's circle, R = 0.7 m at 1.25 rad/s, asks |tau2| = 1.0008 of a
+share of 1). The allowance never compounds: by induction over the accepted commands, no
+mission ever asks more than the share or what the scenario's own path asked before its first
+re-plan, and where the fleet is within the share at t_e (every command accepted before this
+rule: a plan over the share fails at its first sample) it is the share itself, so those
+decisions and plans are unchanged.
+
+A hold that finds the course turning straightens it first (course.straighten), over
+fleet.shortest_s to a first-order end (scale 1 of HOLD_SCALES: the plan a hold has always
+had). On a tight turn that first-order end is off by O(turn^2) (the paper's circle turns
+1.25 rad in 2 s) and the transition runs up to 16 % fast with its curvature rising again
+midway: |tau2| = 1.01 at 0.36 s, 1.57 at 1.56 s. Where the walk refuses it the hold tries the
+integrated end (the curvature falling as a quintic smoothstep, its chord integrated) over
+each longer multiple of shortest_s, the first that is feasible, recorded with the command as
+a re-route's radius scale is (Accepted.radius_scale, state.rebuild): on the paper's circle the
+first, 3 s, whose curvature falls monotonically at speed within 0.5 % of U, and the hold asks
+at most the 1.0008 of t_e. A speed change from a steady turn at the allowance stays refused:
+slowing turns the sideslip inward first (eq. 2: e' ~ tan(e) U' / (U k), k = m11/m22 - 1 < 0),
+a yaw acceleration 0.1 s in before the turn rate falls with the speed (|tau2| = 1.0097 at
+0.10 s into the paper's 2 s ramp to 0.7 m/s, 1.0015 over 4 s, 1.00088 over 8 s: it falls as
+about T^-4 but never to nothing); a higher speed asks more for good.
 """
 
 from __future__ import annotations
@@ -131,7 +163,8 @@ class Mission:
     """A goto's point."""
     formation: tuple[FormationChange, ...] = ()
     radius_scale: float = field(default=1.0, repr=False, compare=False)
-    """While planning: the multiple of the default turn radius tried (apply's search)."""
+    """While planning: the multiple of the default turn radius tried, or of a hold's
+    straightening (HOLD_SCALES): apply's search."""
     speed: float = field(init=False)
     """The course's nominal speed (m/s at warp rate 1)."""
     _starts: tuple[float, ...] = field(init=False, repr=False, compare=False)
@@ -199,8 +232,9 @@ class Accepted:
     step: int
     """The step the command takes effect."""
     radius_scale: float = 1.0
-    """The multiple of the default turn radius the plan took (RADIUS_SCALES): recorded with
-    the command, so that a rebuild makes the same plan without searching again."""
+    """The multiple of the default turn radius the plan took (RADIUS_SCALES), or of a hold's
+    straightening (HOLD_SCALES): recorded with the command, so that a rebuild makes the same
+    plan without searching again."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -219,9 +253,10 @@ def apply(mission: Mission, command: Command, step: int, lead_s: float = 0.0,
     change under way), or refused with the reason in one line, `mission` unchanged either way.
 
     heading: the leader's heading at that step, where the feasibility walk starts (None: the
-    direction of its velocity, or of its course at rest). check=False skips the walk: for
-    replay: the radius_scale a command was accepted with, to rebuild its plan as it was
-    (state.rebuild), with no feasibility walk; never for new commands."""
+    direction of its velocity, or of its course at rest). replay: the radius_scale a command
+    was accepted with, to rebuild its plan as it was (state.rebuild), with no feasibility
+    walk; never for new commands. An abort is accepted unless the mission is aborted already
+    (or the command comes out of order), with no walk (the module docstring)."""
     fleet = mission.fleet
     try:
         if mission.mode == "abort":
@@ -233,12 +268,14 @@ def apply(mission: Mission, command: Command, step: int, lead_s: float = 0.0,
         if mission.segments and t < mission.segments[-1].start:
             raise _Refusal(f"the mission was re-planned at t = {mission.segments[-1].start:g} "
                            f"s, after this command's t = {t:g} s: commands take effect in order")
+        if isinstance(command, Abort):
+            return Accepted(_abort(mission, t), step)
         problem = ""
-        for scale in _scales(mission, command) if replay is None else (replay,):
+        for scale in _scales(mission, command, t) if replay is None else (replay,):
             planned = _plan(replace(mission, radius_scale=scale), command, t)
             found = None
             if replay is None:
-                found = feasible(_probe(planned, command, t), t, heading)
+                found = feasible(_probe(planned, command, t), t, heading, before=mission)
             if found is None:
                 return Accepted(replace(planned, radius_scale=1.0), step, scale)
             problem = found
@@ -260,9 +297,30 @@ RADIUS_SCALES = tuple(1.5**n for n in range(7))
 """A re-route's turns on the default radius, and where the walk refuses them, on these
 multiples of it, the first that is feasible (deterministic: the same search every time)."""
 
+HOLD_SCALES = tuple(1.5**n for n in range(5))
+"""A hold's straightening (course.straighten): over fleet.shortest_s to the first-order end
+(scale 1, the plan a hold has always had), and where the walk refuses it, over these
+multiples of shortest_s to the integrated end, the first that is feasible (the module
+docstring; recorded as a re-route's radius scale is)."""
 
-def _scales(m: Mission, command: Command) -> tuple[float, ...]:
-    """The radii a command's plan may try: several for a re-route on the default radius."""
+
+def _abort(m: Mission, t: float) -> Mission:
+    """The mission aborted at t: the stop a hold would plan (scale 1), never flown (the run
+    ends at t: replay.abort_step), so never walked; where even that cannot be planned, the
+    mission as it is, ended."""
+    try:
+        return replace(_plan(replace(m, radius_scale=1.0), Abort(), t), radius_scale=1.0)
+    except _Refusal:
+        return replace(m, mode="abort")
+
+
+def _scales(m: Mission, command: Command, t: float) -> tuple[float, ...]:
+    """The scales a command's plan may try: several radii for a re-route on the default
+    radius, several straightenings for a hold that finds its course turning."""
+    if isinstance(command, Hold):
+        seg = m.segment_at(t)
+        moving = m.mode != "hold" and not _at_rest(seg, t)
+        return HOLD_SCALES if moving and _straightens(m, seg, t) else (1.0,)
     own = m.fleet.turn_radius is not None
     if isinstance(command, Waypoints) and command.turn_radius is None and not own:
         return RADIUS_SCALES
@@ -345,15 +403,27 @@ def _speed(m: Mission, seg: Segment, t: float, rate: float) -> Mission:
     return _with(m, t, seg.course, warp, cruise=rate)
 
 
-def _stop(m: Mission, seg: Segment, t: float) -> Mission:
-    """To rest from t, on a straight course (straightened first where it turns)."""
+def _straightens(m: Mission, seg: Segment, t: float) -> bool:
+    """Whether a stop from t meets a turn before it would end (with a tenth to spare), so
+    that _stop straightens the course first."""
     warp = seg.warp.cut(t)
     phi, r_now = warp.rates(t)[:2]
     duration = _ramp(m, r_now, 0.0)
     needed = phi + 1.1 * stop_distance(max(r_now, warp.final_rate), duration)
-    if straight_until(seg.course, phi) >= needed:
-        return _with(m, t, seg.course, warp.then(t, 0.0, duration))
-    course = straighten(seg.course, phi, m.speed, m.fleet.shortest_s)
+    return straight_until(seg.course, phi) < needed
+
+
+def _stop(m: Mission, seg: Segment, t: float) -> Mission:
+    """To rest from t, on a straight course (straightened first where it turns: over
+    radius_scale times fleet.shortest_s, to the integrated end where that is not 1,
+    HOLD_SCALES)."""
+    warp = seg.warp.cut(t)
+    phi, r_now = warp.rates(t)[:2]
+    if not _straightens(m, seg, t):
+        return _with(m, t, seg.course, warp.then(t, 0.0, _ramp(m, r_now, 0.0)))
+    scale = m.radius_scale
+    course = straighten(seg.course, phi, m.speed, scale * m.fleet.shortest_s,
+                        integrated=scale != 1.0)
     begin = warp.when(course.knots[-1], t)
     return _with(m, t, course, warp.then(begin, 0.0, _ramp(m, warp.rates(begin)[1], 0.0)))
 
@@ -491,8 +561,11 @@ def settles(m: Mission, t: float) -> float:
     return end
 
 
-def feasible(m: Mission, t: float, heading: float | None = None) -> str | None:
-    """None if the plan from t is one every vessel of the fleet can follow, else why not."""
+def feasible(m: Mission, t: float, heading: float | None = None,
+             before: Mission | None = None) -> str | None:
+    """None if the plan from t is one every vessel of the fleet can follow, else why not.
+    before: the mission in force at t, whose input there each vessel may keep asking
+    (allowance(); None: the share alone)."""
     fleet = m.fleet
     end = settles(m, t) + 10.0
     if m.fleet.horizon_s < end - t:
@@ -500,10 +573,26 @@ def feasible(m: Mission, t: float, heading: float | None = None) -> str | None:
     steps = math.ceil((end - t) / fleet.dt)
     for n, v in enumerate(fleet.vessels):
         theta = heading if n == 0 and heading is not None else settled_heading(m, v.params, t)
-        problem = _walk(m, v, fleet, t, theta, steps)
+        limits = allowance(before, v, fleet, t, theta)
+        problem = _walk(m, v, fleet, t, theta, steps, limits)
         if problem is not None:
             return problem
     return None
+
+
+def allowance(before: Mission | None, v: VesselLimits, fleet: Fleet, t: float,
+              theta: float) -> Vec2:
+    """The most |tau1|, |tau2| a plan from t may ask of vessel v: the share of its limits, or
+    what the mission in force already asks of it at t from heading theta, whichever is
+    higher (the module docstring)."""
+    limit1, limit2 = fleet.share * v.tau1_max, fleet.share * v.tau2_max
+    if before is None:
+        return limit1, limit2
+    try:
+        tau1, tau2 = reference_input(v.params, before, theta, t)
+    except ReferenceError:
+        return limit1, limit2
+    return max(limit1, abs(tau1)), max(limit2, abs(tau2))
 
 
 SETTLE_S = 5.0
@@ -528,9 +617,9 @@ def settled_heading(m: Mission, params: VesselParams, t: float) -> float:
 
 
 def _walk(m: Mission, v: VesselLimits, fleet: Fleet, t0: float, theta: float,
-          steps: int) -> str | None:
+          steps: int, limits: Vec2 | None = None) -> str | None:
     p = v.params
-    limit1, limit2 = fleet.share * v.tau1_max, fleet.share * v.tau2_max
+    limit1, limit2 = limits or (fleet.share * v.tau1_max, fleet.share * v.tau2_max)
     for k in range(steps + 1):
         t = t0 + k * fleet.dt
         try:
@@ -541,9 +630,12 @@ def _walk(m: Mission, v: VesselLimits, fleet: Fleet, t0: float, theta: float,
         for name, tau, limit, most in (("tau1", tau1, limit1, v.tau1_max),
                                        ("tau2", tau2, limit2, v.tau2_max)):
             if abs(tau) > limit * (1.0 + 1e-9):
+                share = fleet.share * most
+                what = (f"{fleet.share:.0%} of {name}_max = {most:g}" if limit <= share else
+                        f"the {limit:.4g} it asks at t = {t0:.2f} s ({fleet.share:.0%} of "
+                        f"{name}_max = {most:g} is {share:.3g})")
                 return (f"at t = {t:.2f} s the plan asks {v.name} for |{name}| = {abs(tau):.3g}, "
-                        f"more than {fleet.share:.0%} of {name}_max = {most:g}: a larger "
-                        "turn_radius or a lower speed")
+                        f"more than {what}: a larger turn_radius or a lower speed")
     return None
 
 
