@@ -6,24 +6,24 @@ puts, kept in a ring polled once a step), and the leader's mission/state queryab
 the start (a follower restarted after a formation change comes back in the new formation),
 again every ASK_EVERY steps until the leader has answered once, and whenever an
 announcement's index says one was missed. The first ask may find no leader to answer it: at a
-fleet's start it always does (the leader declares its queryable after its first plan, up to a
-second later), and a restarted follower's may go out before its link to the leader carries
-the queryable; asked once only, that follower would run the old formation to the end. The
-reply arrives in a Zenoh thread, which only leaves it for the step loop: nothing waits for
+fleet's start it always does (the leader declares its queryable only after its first plan,
+which imports scipy), and a restarted follower's may go out before its link to the leader
+carries the queryable; asked once only, that follower would run the old formation to the end.
+The reply arrives in a Zenoh thread, which only leaves it for the step loop: nothing waits for
 it.
 
 What it changes, at a step boundary, in its Follower: the formation schedule
 (Follower.reschedule: the scenario's changes and the accepted formation changes, replayed as
 the leader accepted them, common.mission.live.running) and the plausibility bounds of its
 view. The leader's re-planned path is not replayed here: evaluating a plan imports scipy and
-builds its polynomials (0.4-0.9 s the first time, which stalled a realtime follower by as
-much in a first run), and a follower never needs the path itself, only bounds on it. So once
-a path command is accepted, the position box grows by what any accepted plan could reach:
-the fleet's top feasible speed (live.top_speed, from the surge limit apply() enforces) over
-the run (live.widened), e.g. 2.8 m/s x 32 s = 90 m for straight_line's fleet, against the
-scenario's own REACH_MARGIN_M of 1 km; the speed bound is at least ten times that speed.
-Cheap (a few ms), no import, and generous, as every plausibility bound is
-(common.scenario.message_bounds); formation changes alone keep the bounds exact.
+builds its polynomials, which the first time stalls a realtime follower's step loop for many
+steps, and a follower never needs the path itself, only bounds on it. So once a path command
+is accepted, the position box grows by what any accepted plan could reach: the fleet's top
+feasible speed (live.top_speed, from the surge limit apply() enforces) over the whole run
+(live.widened), beside the scenario's own REACH_MARGIN_M; the speed bound is at least
+POSE_MARGIN times that speed. Arithmetic on the bounds, no import, and generous, as every
+plausibility bound is (common.scenario.message_bounds); formation changes alone keep the
+bounds exact. docs/operations.md ("How it runs", "Cost") has the figures.
 
 An accepted abort: the run ends at its step (the loop's last step), as the leader's does.
 """

@@ -9,6 +9,7 @@ from typing import Any
 import pytest
 
 from flotilla.common.mission.commands import (
+    NO_COMMANDS,
     Abort,
     Command,
     CommandError,
@@ -93,14 +94,23 @@ slots = { 1 = [0.0, 3.0] }
 """
 
 
-def test_a_script_is_read_sorted_by_time_keeping_the_files_order_at_one_time() -> None:
+def test_a_script_is_read_in_the_files_order() -> None:
+    """Item n is the file's command[n], the key a refusal names (replay.script_records takes
+    them in time order: tests/test_mission_replay.py)."""
     timed = parse_script(tomllib.loads(SCRIPT))
     assert [(at, type(c).__name__) for at, c in timed] == [
-        (10.0, "Waypoints"), (30.0, "Hold"), (30.0, "Resume"), (40.0, "Formation")]
+        (30.0, "Hold"), (10.0, "Waypoints"), (30.0, "Resume"), (40.0, "Formation")]
 
 
 @pytest.mark.parametrize(("text", "message"), [
-    ("", "command: missing value"),
+    ("", f"command: {NO_COMMANDS}"),
+    ("command = []\n", f"command: {NO_COMMANDS}"),
+    ("# a mission to come\n", "command: no commands: a scripted mission is one or more "
+     "[[command]] tables"),
+    ("command = 1\n", "command: expected one or more [[command]] tables, got int 1"),
+    ("[command]\nat_s = 1.0\nkind = 'hold'\n",
+     "command: expected one or more [[command]] tables, got a table"),
+    ("[[commands]]\nat_s = 1.0\nkind = 'hold'\n", "commands: unknown key"),
     ("[[command]]\nkind = 'hold'\n", "command[0].at_s: missing value"),
     ("[[command]]\nat_s = -1.0\nkind = 'hold'\n", "command[0].at_s: -1 is out of range"),
     ("[[command]]\nat_s = 1.0\nkind = 'speed'\nspeed = 'fast'\n",
@@ -111,6 +121,7 @@ def test_a_bad_script_gives_one_line_naming_its_key(text: str, message: str) -> 
     with pytest.raises(CommandError) as err:
         parse_script(tomllib.loads(text))
     assert str(err.value).startswith(message)
+    assert "\n" not in str(err.value)
 
 
 RECORDS = tuple(Record(10 * n, n * 1.0, c, 1.5 if n == 1 else 1.0)

@@ -30,12 +30,14 @@ from flotilla.common.mission.commands import (
 )
 from flotilla.common.mission.plan import Accepted, apply, start
 from flotilla.common.mission.replay import (
+    Refusal,
+    abort_step,
     commanded,
     fleet_of,
     mission_of,
     script_records,
 )
-from flotilla.common.results.metrics import edge_series
+from flotilla.common.results.metrics import edge_series, fleet_metrics
 from flotilla.common.scenario.message_bounds import bounds_of
 from flotilla.common.scenario.parse import parse_scenario
 from flotilla.common.scenario.scenario import Scenario
@@ -129,6 +131,25 @@ def test_an_accepted_abort_ends_the_run_at_its_step(line: Scenario) -> None:
     assert max(m.step for m in rows) == 500
 
 
+def test_an_abort_at_step_0_ends_the_run_where_it_starts(line: Scenario) -> None:
+    """An abort at t = 0 is accepted for step 0 (a script has no lead): the commanded run is
+    its initial poses alone, one row a vessel, and the metrics of that one instant are whole
+    (finite errors, no settle time: the fleet starts off its slots)."""
+    records, refusals = script_records(line, ((0.0, Abort()), (0.0, Hold()), (3.0, Speed(0.5))))
+    assert [(r.step, r.command) for r in records] == [(0, Abort())] and abort_step(records) == 0
+    assert [r.index for r in refusals] == [1, 2] and all("aborted" in r.reason for r in refusals)
+    c = commanded(line, records)
+    assert c.duration == 0.0 and c.steps == 0
+    rows = simulate(c)
+    assert sorted((m.step, m.vessel) for m in rows) == [(0, v) for v in sorted(c.formation.vessels)]
+    m = fleet_metrics(c.formation, rows, c.metrics.tolerance_m, c.metrics.final_window_s,
+                      c.schedule)
+    assert set(m.edges) == {s.name for s in edge_series(c.formation, rows, c.schedule)}
+    assert all(math.isfinite(e.final_error_m) and e.final_error_m == e.max_error_m
+               for e in m.edges.values())
+    assert m.settle_time_s is None and not m.converged
+
+
 # --- scripts ------------------------------------------------------------------------------
 
 
@@ -144,6 +165,21 @@ def test_refused_scripted_commands_change_nothing(line: Scenario) -> None:
     # among accepted ones, the same: the records are those of the script without them
     mixed = tuple(sorted((*MISSION, *bad[:3]), key=lambda p: p[0]))
     assert script_records(line, mixed)[0] == script_records(line, MISSION)[0]
+
+
+def test_a_script_is_decided_in_time_order_its_refusals_keyed_as_in_the_file(
+    line: Scenario
+) -> None:
+    """script_records takes the script in the file's order (parse_script) and decides it in
+    time order, the file's order at one time; each refusal holds its place in the file."""
+    as_written: Script = ((12.0, Resume()), (3.0, Speed(40.0)), (4.0, Speed(0.6)),
+                          (8.0, Hold()), (30.0, Hold()), (14.0, COLUMN), (8.0, Hold()))
+    records, refusals = script_records(line, as_written)
+    assert records == script_records(line, MISSION)[0]
+    assert [(r.index, r.key, r.at_s) for r in refusals] == [
+        (1, "command[1]", 3.0), (6, "command[6]", 8.0), (4, "command[4]", 30.0)]
+    assert "already holding" in refusals[1].reason
+    assert Refusal(0, 0.0, Hold(), "late").key == "command"  # made by no script
 
 
 def test_a_script_is_checked_from_the_heading_a_live_leader_would_know(line: Scenario) -> None:
@@ -250,7 +286,9 @@ def line_file(tmp_path: Path) -> Path:
     ("at.toml", '[[command]]\nkind = "hold"\n', "command[0].at_s: missing value"),
     ("speed.toml", '[[command]]\nat_s = 1.0\nkind = "speed"\nspeed = -1.0\n',
      "command[0].speed"),
-    ("empty.toml", "", "command: missing value"),
+    ("empty.toml", "", "--commands {path}: command: no commands: a scripted mission is one "
+     "or more [[command]] tables"),
+    ("none.toml", "# the mission, to come\n", "command: no commands:"),
     ("bad.jsonl", '{"step": 1, "at_s": 0.01, "command": {"kind": "hold"}}\n{"step": 1\n',
      "line 2: not JSON"),
     ("late.jsonl", '{"step": 10, "at_s": 0.1, "command": {"kind": "hold"}}\n'
@@ -269,19 +307,23 @@ def test_bad_commands_files_exit_2_with_one_line(
                  "--out", str(tmp_path / "run"))
     assert r.returncode == 2, r.stderr
     lines = r.stderr.strip().splitlines()
+    says = says.format(path=path)
     assert len(lines) == 1 and says in lines[0] and str(path) in lines[0], lines
     assert not (tmp_path / "run" / "metrics.json").exists()
 
 
 def test_simulate_with_commands_records_them_and_lists_them(tmp_path: Path) -> None:
+    """SCRIPT with its refused command first in the file: decided in time order, and its line
+    names it by its key in the file (command[0]), as every bad-input line does."""
     scenario = line_file(tmp_path)
-    script = write_script(tmp_path / "mission.toml", SCRIPT)
+    script = write_script(tmp_path / "mission.toml", [SCRIPT[4], *SCRIPT[:4]])
     out = tmp_path / "run"
     r = flotilla("simulate", str(scenario), "--commands", str(script), "--out", str(out),
                  "--engine", "scalar")
     assert r.returncode == 0, r.stderr
     refusal, = r.stderr.strip().splitlines()
-    assert "refused at t = 15 s: speed 40 m/s" in refusal and "too fast" in refusal
+    assert refusal.startswith(f"flotilla simulate: {script}: command[0] (at 15 s, speed 40 m/s): "
+                              "refused: 40 m/s is too fast"), refusal
     assert "commands (scripted" in r.stdout and "4 accepted, 1 refused" in r.stdout
     for what in ("step     400  t =     4.00 s  speed 0.6 m/s", "step     800", "hold",
                  "resume", "formation 1 -> (-3, 0)"):
@@ -293,6 +335,7 @@ def test_simulate_with_commands_records_them_and_lists_them(tmp_path: Path) -> N
     assert [a["step"] for a in c["accepted"]] == [400, 800, 1200, 1400]
     assert c["accepted"][0]["command"] == {"kind": "speed", "speed": 0.6}
     assert len(c["refused"]) == 1 and c["refused"][0]["at_s"] == 15.0
+    assert c["refused"][0]["key"] == "command[0]"
     # the run's own records replay it: the same trajectory, bit for bit
     again = tmp_path / "again"
     r = flotilla("simulate", str(scenario), "--commands", str(out / "commands.jsonl"),
@@ -300,6 +343,40 @@ def test_simulate_with_commands_records_them_and_lists_them(tmp_path: Path) -> N
     assert r.returncode == 0 and r.stderr == "", r.stderr
     assert "commands (recorded" in r.stdout and "4 accepted" in r.stdout
     assert (again / "trajectory.csv").read_bytes() == (out / "trajectory.csv").read_bytes()
+
+
+def test_simulate_an_abort_at_step_0_writes_the_results_of_that_step(tmp_path: Path) -> None:
+    """`simulate --commands` of an abort at t = 0: the run ends where it starts, with every
+    result of it (one trajectory row a vessel, metrics.json complete, the figures), and a
+    command after it refused, keyed as in the file."""
+    scenario = line_file(tmp_path)
+    script = write_script(tmp_path / "abort.toml", [{"at_s": 0.0, "kind": "abort"},
+                                                    {"at_s": 1.0, "kind": "hold"}])
+    out = tmp_path / "run"
+    r = flotilla("simulate", str(scenario), "--commands", str(script), "--out", str(out),
+                 "--plot")
+    assert r.returncode == 1, r.stderr  # not converged: the fleet starts off its slots
+    assert "Traceback" not in r.stderr, r.stderr
+    refusals = [ln for ln in r.stderr.splitlines() if ln.startswith("flotilla simulate:")]
+    assert refusals == [f"flotilla simulate: {script}: command[1] (at 1 s, hold): refused: "
+                        "the mission was aborted: nothing more can change it"], r.stderr
+    assert "0 steps of 0.01 s" in r.stdout and "NOT converged" in r.stdout
+    assert "1 accepted, 1 refused" in r.stdout
+    rows = np.genfromtxt(out / "trajectory.csv", delimiter=",", names=True)
+    assert list(rows["t"]) == [0.0] * 5 and sorted(rows["vessel"]) == [0, 1, 2, 3, 4]
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["complete"] is True and doc["steps"] == 0 and doc["duration"] == 0.0
+    assert doc["settle_time_s"] is None and doc["converged"] is False
+    assert len(doc["edges"]) == 5 and all(
+        math.isfinite(e["final_error_m"]) and e["final_error_m"] == e["max_error_m"]
+        and e["settle_time_s"] is None for e in doc["edges"].values())
+    assert doc["final_error_m"] == max(e["final_error_m"] for e in doc["edges"].values())
+    assert [a["step"] for a in doc["commands"]["accepted"]] == [0]
+    assert [c["key"] for c in doc["commands"]["refused"]] == ["command[1]"]
+    for name in ("errors.png", "paths.png", "recording.rrd", "commands.jsonl"):
+        assert (out / name).stat().st_size > 0, name
+    assert parse_records((out / "commands.jsonl").read_text()) == (
+        Record(0, 0.0, Abort()),)
 
 
 @pytest.mark.slow
@@ -315,7 +392,8 @@ def test_lockstep_with_commands_equals_simulate_with_commands(tmp_path: Path) ->
     r = flotilla("run", str(scenario), "--commands", str(script), "--out", str(out),
                  "--quiet", "--viewer", "none", "--clock", "lockstep", timeout=300)
     assert r.returncode == 0, r.stderr
-    assert "refused at t = 15 s" in r.stderr and "4 accepted, 1 refused" in r.stdout
+    assert f"{script}: command[4] (at 15 s, speed 40 m/s): refused: " in r.stderr
+    assert "4 accepted, 1 refused" in r.stdout
     sc = parse_scenario(scenario_data("straight_line") | LINE_CHANGES, "straight_line")
     records = parse_records((out / "commands.jsonl").read_text())
     assert len(records) == 4

@@ -211,21 +211,28 @@ def _strict(read: Any) -> Any:
     return wrapped
 
 
+NO_COMMANDS = "no commands: a scripted mission is one or more [[command]] tables"
+
+
 def parse_script(data: Mapping[str, Any]) -> tuple[tuple[float, Command], ...]:
     """A scripted mission (TOML, a timed list like MOOS-IvP's uTimerScript): [[command]]
-    tables, each with at_s and kind and the kind's fields; sorted by at_s (stable: commands
-    at the same time keep the file's order)."""
+    tables, each with at_s and kind and the kind's fields, as (at_s, command) in the file's
+    order: item n is the file's command[n], the key a refusal names (replay.script_records
+    takes them in time order, the file's order at one time)."""
     return _parse_script(data)  # type: ignore[no-any-return]
 
 
 @_strict
 def _parse_script(data: Mapping[str, Any]) -> tuple[tuple[float, Command], ...]:
     top = Table(data, "")
-    raw = top.raw("command")
-    if not isinstance(raw, list) or not raw:
-        raise CommandError("command", "expected one or more [[command]] tables")
+    raw = top.raw("command", None)
+    top.done()  # first: a misspelt [[commands]] is named as the unknown key it is
+    if raw is None or raw == []:  # a file with no [[command]] table, or `command = []`
+        raise CommandError("command", NO_COMMANDS)
+    if not isinstance(raw, list):
+        raise CommandError("command", f"expected one or more [[command]] tables, got "
+                           f"{kind_of(raw)}")
     check_count(raw, "command")
-    top.done()
     timed = []
     for n, item in enumerate(raw):
         command = decode(item, f"command[{n}]", extra=("at_s",))
@@ -233,7 +240,7 @@ def _parse_script(data: Mapping[str, Any]) -> tuple[tuple[float, Command], ...]:
             raise CommandError(f"command[{n}].at_s", "missing value")
         at = number_in(item["at_s"], f"command[{n}].at_s", FIELDS["at_s"])
         timed.append((at, command))
-    return tuple(sorted(timed, key=lambda p: p[0]))
+    return tuple(timed)
 
 
 # --- the run's record: commands.jsonl -----------------------------------------------------

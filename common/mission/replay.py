@@ -7,10 +7,11 @@ commands, not yet checked). What it makes:
 
 - fleet_of(scenario): the Fleet a plan is checked against (the reference's model and every
   vessel type's limits, the followers' initial slots, the scenario's own formation changes);
-- script_records(scenario, script): a scripted mission turned into Records, each command
-  applied at step round(at_s / dt) with the feasibility check a live leader makes, from the
-  heading the reference has there; a refused command changes nothing (as live) and comes back
-  with its reason;
+- script_records(scenario, script): a scripted mission turned into Records, taken in time
+  order (the file's order at one time), each command applied at step round(at_s / dt) with the
+  feasibility check a live leader makes, from the heading the reference has there; a refused
+  command changes nothing (as live) and comes back with its reason and its place in the script
+  (the file's command[n]: the key a line about it names);
 - commanded(scenario, records): the scenario whose leader path is the Mission the records make
   (state.rebuild, no check: they were accepted), whose formation changes are the mission's
   schedule (the scenario's own and the commanded ones, once each), and which, where an abort
@@ -56,12 +57,19 @@ from flotilla.common.scenario.scenario import Scenario
 @dataclass(frozen=True, slots=True)
 class Refusal:
     """A scripted command that was refused (it changed nothing): the step it was for (its
-    at_s), and why."""
+    at_s), why, and where it is in the script."""
 
     step: int
     at_s: float
     command: Command
     reason: str
+    index: int | None = None
+    """Its place in the script as written (the file's command[index]); None: no script's."""
+
+    @property
+    def key(self) -> str:
+        """The key path of the command in its file: `command[4]`."""
+        return "command" if self.index is None else f"command[{self.index}]"
 
 
 def fleet_of(scenario: Scenario) -> Fleet:
@@ -126,20 +134,22 @@ def abort_step(records: tuple[Record, ...]) -> int | None:
 
 def script_records(scenario: Scenario, script: tuple[tuple[float, Command], ...]
                    ) -> tuple[tuple[Record, ...], tuple[Refusal, ...]]:
-    """The scripted mission `script` (time order, commands.parse_script) as a live leader would
-    have decided it: each command at step round(at_s / dt), checked (plan.apply) from the
+    """The scripted mission `script` ((at_s, command) in the file's order, commands.
+    parse_script) as a live leader would have decided it: in time order (stable: the file's
+    order at one time), each command at step round(at_s / dt), checked (plan.apply) from the
     reference's heading at that step, walked on from theta0 under the mission accepted so far
-    (what the leader knows then). The accepted commands as Records, and the refused ones."""
+    (what the leader knows then). The accepted commands as Records, and the refused ones, each
+    with its index in `script`."""
     dt, model = scenario.dt, scenario.reference_model
     mission = start(fleet_of(scenario), scenario_path(scenario))
     theta, walked = scenario.leader.theta0, 0
     records: list[Record] = []
     refusals: list[Refusal] = []
-    for at_s, command in script:
+    for index, (at_s, command) in sorted(enumerate(script), key=lambda item: item[1][0]):
         step = round(at_s / dt)
         if step > scenario.steps:
             refusals.append(Refusal(step, at_s, command, f"at_s = {at_s:g} s is after the "
-                                    f"run's end (duration = {scenario.duration:g} s)"))
+                                    f"run's end (duration = {scenario.duration:g} s)", index))
             continue
         for k in range(walked, step):  # the mission so far is the whole run's up to `step`
             theta = advance_heading(model, mission, theta, k * dt, dt)
@@ -149,7 +159,7 @@ def script_records(scenario: Scenario, script: tuple[tuple[float, Command], ...]
             mission = out.mission
             records.append(Record(out.step, out.step * dt, command, out.radius_scale))
         else:
-            refusals.append(Refusal(step, at_s, command, out.reason))
+            refusals.append(Refusal(step, at_s, command, out.reason, index))
     return tuple(records), tuple(refusals)
 
 

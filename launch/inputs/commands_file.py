@@ -101,15 +101,23 @@ def apply_commands_argument(
     scenario: Scenario, args: argparse.Namespace, command: str
 ) -> tuple[Scenario, Commands | None]:
     """The scenario under --commands (itself without it), and the commands read; a script's
-    refusals printed, one line each, on stderr (`flotilla COMMAND: refused: ...`)."""
+    refusals printed, one line each, on stderr, naming the command's key in the file as every
+    bad-input line does (`flotilla COMMAND: FILE: command[4] (at 15 s, speed 40 m/s): refused:
+    REASON`)."""
     if args.commands is None:
         return scenario, None
     path = resolve(args.commands, COMMANDS_DIR)
     out, commands = read_commands(path, scenario)
     for r in commands.refusals:
-        print(f"flotilla {command}: {path}: refused at t = {r.at_s:g} s: "
-              f"{describe(r.command)}: {r.reason}", file=sys.stderr)
+        print(refusal_line(command, path, r), file=sys.stderr)
     return out, commands
+
+
+def refusal_line(command: str, path: Path, r: Refusal) -> str:
+    """One line (the reason's own line breaks folded) about a script's refused command."""
+    reason = " ".join(r.reason.split())
+    return (f"flotilla {command}: {path}: {r.key} (at {r.at_s:g} s, {describe(r.command)}): "
+            f"refused: {reason}")
 
 
 def write_records(out: Path, commands: Commands) -> Path:
@@ -121,13 +129,13 @@ def write_records(out: Path, commands: Commands) -> Path:
 
 def commands_document(commands: Commands, dt: float) -> dict[str, Any]:
     """metrics.json's `commands`: the file replayed, each accepted command (its effective step
-    and time, what it was) and each refused one (when, what, why)."""
+    and time, what it was) and each refused one (when, its key in the script, what, why)."""
     return {
         "source": str(commands.source),
         "scripted": commands.scripted,
         "accepted": [{"step": r.step, "t_s": r.step * dt, "what": describe(r.command),
                       "command": encode(r.command)} for r in commands.records],
-        "refused": [{"step": r.step, "at_s": r.at_s,
+        "refused": [{"step": r.step, "at_s": r.at_s, "key": r.key,
                      "what": describe(r.command), "reason": r.reason}
                     for r in commands.refusals],
     }
