@@ -65,10 +65,11 @@ class Track:
         """vessel id -> its column"""
         return {v: i for i, v in enumerate(self.vessels)}
 
-    def hulls(self) -> Track:
+    def hulls(self, real_leader: bool = False) -> Track:
         """The track of the vessels that have hulls: the virtual leader (vessel 0) is a moving
-        reference, not a hull, so it comes close to no one (docs/safety.md)."""
-        keep = [i for i, v in enumerate(self.vessels) if v != LEADER]
+        reference, not a hull, so it comes close to no one (docs/safety.md); a real leader
+        (`real_leader`, [leader] kind = "vessel") is one, and stays."""
+        keep = [i for i, v in enumerate(self.vessels) if real_leader or v != LEADER]
         if len(keep) == len(self.vessels):
             return self
         return Track(tuple(self.vessels[i] for i in keep), self.steps, self.present[:, keep],

@@ -22,8 +22,9 @@ NOT_RUN: dict[str, Any] = {"closest_m": None, "closest_pair": None, "closest_t_s
 def run_closeness(scenario: Scenario, track: Track) -> dict[str, Any]:
     """The run's closest approach (common.results.proximity: its closest pair, exact at any
     fleet size), whether it is closer than the safety distance, and the closest two vessels at
-    the track's first step and whether they are. Hulls only: the virtual leader is none."""
-    track = track.hulls()
+    the track's first step and whether they are. Hulls only: the virtual leader is none, a
+    real one is."""
+    track = track.hulls(scenario.leader.vessel is not None)
     safety = scenario.safety.safety_distance_m
     c = closest_approach(track, scenario.safety.hull_radius_m, safety, keep=1).closest
     first, _, _ = fleet_minimum(track.pose[:1, :, :2], track.present[:1])
