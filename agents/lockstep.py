@@ -17,8 +17,9 @@
 
 Presence (agents.presence), where the vessels sense each other: as in the reference
 (common.simulation.fleet.sense_each_other), a follower senses, before it computes a sensing
-instant k, the presence of instant k of every other follower, and the charted obstacles, with
-its own state at k (the virtual leader is sensed by no one).
+instant k, the presence of instant k of every other follower and of a real leader, and the
+charted obstacles, with its own state at k (the virtual leader is sensed by no one; a real one
+senses no one, but publishes its presence and answers asks for it as a follower does).
 - A follower publishes its presence of instant k as it reaches step k, before it waits for
   anything. A presence of k depends only on the states at k, which depend on step k - 1: no
   follower waits for one that waits for it, and none runs more than one sensing period ahead
@@ -30,7 +31,11 @@ its own state at k (the virtual leader is sensed by no one).
   for it again (key `asks`), as often as it repeats where it is. The others' slowness costs no
   traffic: only what was lost is asked for. Each follower keeps its last few presences to send
   again. The first plausible copy stays, duplicates are dropped.
-- Ends: a follower lingers until every other has reported the last sensing instant, and
+- A real leader waits for no presence: it runs ahead as flow control lets it, so a follower
+  takes its presence from further ahead (AHEAD_LIMIT more steps) and it keeps enough of its
+  own to send again.
+- Ends: a vessel lingers until every follower that senses it has reported the last sensing
+  instant, and
   repeats its own last step meanwhile, so that the others stop lingering too. A follower whose
   liveliness token goes away (its process ended, or died) is no longer waited for: it is
   sensed no more, and said so.
@@ -46,6 +51,7 @@ from collections.abc import Callable
 
 from flotilla.agents import transport
 from flotilla.agents.shell import STALL_REPORT_S, Shell
+from flotilla.common.formation.graph import LEADER
 from flotilla.common.wire import keys
 from flotilla.common.wire.messages import (
     MessageError,
@@ -87,8 +93,9 @@ class Lockstep:
         self.inbox: queue.SimpleQueue[tuple[str, int, bytes]] = queue.SimpleQueue()
         # progress: of the consumers of its state (flow control) and, with presence, of every
         # other follower (which may wait for this one's presence)
-        heard = () if pres is None else pres.heard
-        reporting = dict.fromkeys((*o.out_neighbours, *heard))
+        heard = () if pres is None else pres.heard  # whose presence it senses
+        hearers = () if pres is None else pres.hearers  # who sense its own, and may ask for it
+        reporting = dict.fromkeys((*o.out_neighbours, *heard, *hearers))
         shell.subs += [
             transport.subscribe(shell.session, keys.state_key(o.fleet, j), self._into("state"))
             for j in shell.s.in_neighbours
@@ -98,9 +105,12 @@ class Lockstep:
             )
             for j in reporting
         ] + [
-            transport.subscribe(shell.session, key(o.fleet, j), self._into(kind))
-            for key, kind in ((keys.presence_key, "presence"), (keys.ask_key, "ask"))
+            transport.subscribe(shell.session, keys.presence_key(o.fleet, j),
+                                self._into("presence"))
             for j in heard
+        ] + [
+            transport.subscribe(shell.session, keys.ask_key(o.fleet, j), self._into("ask"))
+            for j in hearers
         ]
         ask = keys.ask_key(o.fleet, o.vessel)
         self.ask_pub = (
@@ -116,9 +126,13 @@ class Lockstep:
         self.gone: set[int] = set()  # ... and went away since: not waited for
         # by instant, by vessel: the presences not yet sensed
         self.presences: dict[int, dict[int, Presence]] = {}
-        # this follower's own last presences (instant, payload), to send again: the others are
-        # at most one period behind it, a few more are kept should a report be late
-        self.sent_presence: deque[tuple[int, bytes]] = deque(maxlen=PRESENCE_KEPT)
+        # this vessel's own last presences (instant, payload), to send again: the others are
+        # at most one period behind a follower, a few more are kept should a report be late;
+        # a real leader may be as far ahead as flow control lets it
+        kept = PRESENCE_KEPT
+        if pres is not None and o.vessel == LEADER:
+            kept += AHEAD_LIMIT // pres.period + PRESENCE_AHEAD
+        self.sent_presence: deque[tuple[int, bytes]] = deque(maxlen=kept)
         self.pending: dict[int, dict[int, StateMessage]] = {}
         self.inputs = len(shell.s.in_neighbours)
         self.next_step = 0  # messages of earlier steps are duplicates
@@ -182,14 +196,15 @@ class Lockstep:
     def _take_presence(self, vessel: int, payload: bytes) -> None:
         pres = self.presence
         assert pres is not None
-        p = pres.take(vessel, payload, self.next_step, PRESENCE_AHEAD * pres.period)
+        ahead = PRESENCE_AHEAD * pres.period + (AHEAD_LIMIT if vessel == LEADER else 0)
+        p = pres.take(vessel, payload, self.next_step, ahead)
         if p is not None and p.step >= self.next_step:  # else a re-send of an instant sensed
             # the first plausible copy stays, as for state messages
             self.presences.setdefault(p.step, {}).setdefault(vessel, p)
 
     def _answer(self, vessel: int, ask: PresenceAsk) -> None:
-        """Follower `vessel` lacks presences of instant ask.step: send this one's again, if it
-        is asked for and kept."""
+        """Follower `vessel` lacks presences of instant ask.step: send this vessel's again, if
+        it is asked for and kept."""
         if ask.vessel != vessel:
             raise MessageError(f"an ask of vessel {ask.vessel} on vessel {vessel}'s key")
         if self.presence is None or self.sh.o.vessel not in ask.missing:
@@ -204,8 +219,8 @@ class Lockstep:
             self.sent_presence.append((step, data))
 
     def _sense(self, step: int) -> None:
-        """Every other follower's presence of instant `step`, in the fleet's order (the gone
-        ones' are not there)."""
+        """Every other vessel's presence of instant `step` (the followers', a real leader's),
+        in the fleet's order (the gone ones' are not there)."""
         assert self.presence is not None
         have = self.presences.pop(step, {})
         for j in self.presence.heard:
@@ -268,7 +283,7 @@ class Lockstep:
         return len(self.pending.get(step, ())) == self.inputs
 
     def _sensed_ready(self, step: int) -> bool:
-        """Whether every other follower's presence of `step` is here, where it is an instant
+        """Whether every heard vessel's presence of `step` is here, where it is an instant
         this vessel senses at (those gone are not waited for)."""
         pres = self.presence
         if pres is None or not pres.senses(step):
@@ -281,8 +296,8 @@ class Lockstep:
                 and self._consumers_allow(step))
 
     def _ask(self, step: int) -> None:
-        """Ask again for the presences of `step` that must have been lost: of the followers
-        that have reported reaching it."""
+        """Ask again for the presences of `step` that must have been lost: of the vessels
+        heard that have reported reaching it."""
         if self.ask_pub is None or self._sensed_ready(step):
             return
         assert self.presence is not None
@@ -348,8 +363,8 @@ class Lockstep:
         return "; ".join(parts)
 
     def _done(self) -> bool:
-        """Whether the consumers took the last step and, with presence, every other follower
-        still up has sensed the last instant."""
+        """Whether the consumers took the last step and, with presence, every follower still
+        up that senses this vessel has sensed the last instant (it may ask for it again)."""
         o, pres = self.sh.o, self.presence
         last_step = self.sh.last_step
         if not all(self.progress.get(c, -2) >= last_step for c in o.out_neighbours):
@@ -357,7 +372,7 @@ class Lockstep:
         if pres is None:
             return True
         last = pres.last_instant(last_step)
-        return all(self.progress.get(c, -2) >= last or c in self.gone for c in pres.heard)
+        return all(self.progress.get(c, -2) >= last or c in self.gone for c in pres.hearers)
 
     def _linger(self) -> None:
         """Wait for the consumers to take the last step, so that nothing is cut off in flight;

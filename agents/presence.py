@@ -1,5 +1,6 @@
-"""Presence in a vessel process: at every sensing instant each follower tells the others
-where it is (common.wire.presence), and hands what it hears of them to its sensor
+"""Presence in a vessel process: at every sensing instant each follower, and a real leader,
+tells the followers where it is (common.wire.presence), and each follower hands what it hears
+of the others to its sensor
 (common.control.follower.Follower.sense_vessel), as the reference simulation's
 sense_each_other does (common.simulation.fleet). This is the channel both clocks share: the
 publisher, the checks a received presence goes through and their counts. When to wait for
@@ -8,7 +9,9 @@ what is each clock's business (agents.lockstep, agents.realtime).
 - A follower's presence of instant k is its plant state at the start of step k, before it
   computes the step. At each of its instants it also senses the charted obstacles, locally.
 - The virtual leader is a reference, not a hull (common.safety.sensing): no one senses it, so it
-  has no presence and hears none.
+  has no presence and hears none. A real leader is a hull: it publishes its presence at the
+  sensing instants, its state at the start of the step as a follower's, and every follower
+  senses it; it hears none (its filter is off: it yields to no one, docs/method.md section 9).
 - A received presence is sensed only if it came on its own vessel's key, parses, and could be
   true: a sensing instant of the run, its time its step's, its pose and velocity within the
   scenario's bounds (common.link.plausibility: a presence is checked as a state message that
@@ -65,15 +68,18 @@ def presence_channel(
     vessels: Sequence[int],
     stepper: object,
 ) -> PresenceChannel | None:
-    """A follower's channel where the vessels sense each other (`period` > 0 steps between two
-    sensing instants); None for the leader, and where the filter is off."""
-    if period <= 0 or not isinstance(stepper, Follower):
+    """A vessel's channel where the vessels sense each other (`period` > 0 steps between two
+    sensing instants): a follower's, or a real leader's (its hull, `stepper.follower`); None
+    for the virtual leader, and where the filter is off."""
+    hull = stepper if isinstance(stepper, Follower) else getattr(stepper, "follower", None)
+    if period <= 0 or not isinstance(hull, Follower):
         return None
-    return PresenceChannel(session, fleet, dt, period, vessels, stepper)
+    return PresenceChannel(session, fleet, dt, period, vessels, hull)
 
 
 class PresenceChannel:
-    """One follower's presence: what it publishes of itself, what it takes of the others."""
+    """One vessel's presence: what it publishes of itself, what it takes of the others (a
+    follower: a real leader takes none)."""
 
     def __init__(
         self,
@@ -85,12 +91,19 @@ class PresenceChannel:
         follower: Follower,
     ) -> None:
         """`vessels`: the whole fleet in the formation's order; `period`: steps between two
-        sensing instants."""
+        sensing instants; `follower`: the vessel (a real leader's Follower, its hull)."""
         self.vessel, self.dt, self.period = follower.vessel, dt, period
         self.follower = follower
         self.bounds: Bounds | None = follower.view.bounds
-        # whose presence this vessel senses: every other follower (and they, its)
-        self.heard = tuple(v for v in vessels if v not in (LEADER, self.vessel))
+        leads = self.vessel == LEADER
+        # whose presence this vessel senses: every other follower, and a real leader (a
+        # follower's view knows whether vessel 0 is virtual: exact_leader); a leader, none
+        real_leader = not follower.view.exact_leader
+        self.heard = () if leads else tuple(
+            v for v in vessels if v != self.vessel and (v != LEADER or real_leader)
+        )
+        # who senses this vessel's presence, and may ask it for one again (agents.lockstep)
+        self.hearers = tuple(v for v in vessels if v not in (LEADER, self.vessel))
         self.pub = transport.declare_presence_publisher(
             session, keys.presence_key(fleet, self.vessel)
         )
@@ -103,8 +116,13 @@ class PresenceChannel:
     # -- instants ----------------------------------------------------------------------------
 
     def senses(self, step: int) -> bool:
-        """Whether this vessel senses the others at `step` (a sensing instant)."""
+        """Whether this vessel senses the others at `step` (a sensing instant; never for a
+        real leader, whose filter is off)."""
         return self.follower.senses_at(step)
+
+    def instant(self, step: int) -> bool:
+        """Whether `step` is a sensing instant, where this vessel publishes its presence."""
+        return step % self.period == 0
 
     def last_instant(self, steps: int) -> int:
         """The run's last sensing instant (steps 0 .. steps)."""
@@ -113,11 +131,12 @@ class PresenceChannel:
     # -- publishing --------------------------------------------------------------------------
 
     def before_step(self, step: int) -> bytes | None:
-        """At a sensing instant, before the follower computes the step: publish its state,
-        sense the charted obstacles. The payload sent, or None."""
-        if not self.senses(step):
+        """At a sensing instant, before the vessel computes the step: publish its state, sense
+        the charted obstacles (a follower). The payload sent, or None."""
+        if not self.instant(step):
             return None
-        self.follower.sense_obstacles(step)
+        if self.senses(step):
+            self.follower.sense_obstacles(step)
         s = self._own_state()
         data = encode_presence(Presence(self.vessel, step, step * self.dt, (s.x, s.y, s.theta),
                                         (s.vx, s.vy, s.omega)))

@@ -1,12 +1,14 @@
 """The real leader process ([leader] kind = "vessel"): vessel 0 as a vessel, its own plant in
 the sea, tracking the feasible reference (eqs. 2-3) with the follower law
-(common.control.tracking), and publishing its actual state as vessel 0's message."""
+(common.control.tracking), and publishing its actual state as vessel 0's message and, where
+the vessels sense each other, its presence (agents.presence)."""
 
 from __future__ import annotations
 
 from collections.abc import Set
 from dataclasses import dataclass, replace
 
+from flotilla.common.control.follower import Follower
 from flotilla.common.control.reference import PathLike
 from flotilla.common.control.tracking import TrackingLeader
 from flotilla.common.link.plausibility import Bounds
@@ -24,6 +26,11 @@ class VesselLeader:
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> VesselLeader:
         return cls(make_leader(scenario))
+
+    @property
+    def follower(self) -> Follower:
+        """Its hull, whose presence the followers sense (agents.presence); its filter is off."""
+        return self.leader.follower
 
     @property
     def heading(self) -> float:

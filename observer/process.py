@@ -4,7 +4,12 @@ It records DIR/recording.rrd and, given a viewer's gRPC address, streams to it l
 never import rerun; the observer only listens to their `telemetry` keys (congestion control
 DROP, no flow control), so a slow or absent viewer never slows a vessel down. It listens to
 the leader's announcements of accepted commands too (mission/accepted), and shows each on the
-timeline with the leader's new plan (observer.mission_view).
+timeline with the leader's new plan (observer.mission_view), refreshed as the fleet's telemetry
+says time goes on. It asks the leader's mission/state (StateAsk) at its start, again every
+ASK_EVERY_S until the leader has answered once, and whenever an announcement's index shows a
+gap (as agents.mission_follow does): an observer that starts late, or misses an announcement,
+still holds every accepted command. The reply arrives in a Zenoh thread, which only queues it
+for the main loop.
 
 Each telemetry payload is a batch of messages, of any size. Zenoh's callback only queues the
 payload; every TAKE_EVERY_S the main loop reads what has arrived into columns
@@ -29,11 +34,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import zenoh
 
 from flotilla.agents import atomic_file, transport
 from flotilla.agents.usage import peak_rss_mb
-from flotilla.common.mission.commands import Record
+from flotilla.common.mission.commands import CommandError, Record
 from flotilla.common.mission.replay import Refusal
+from flotilla.common.mission.state import decode_state
 from flotilla.common.mission.wire import decode_announcement
 from flotilla.common.results.record import RunRecord
 from flotilla.common.scenario.scenario import Scenario
@@ -48,6 +55,7 @@ from flotilla.observer.telemetry_record import TelemetryRecords
 # as long as a live viewer's chunk of the map (rerun_log.LIVE_CHUNK_S), since taking more often
 # sends a viewer nothing sooner, while each take costs a millisecond or two whatever it holds
 TAKE_EVERY_S = 0.2
+ASK_EVERY_S = 1.0  # between two asks for the mission state, until the leader answers one
 RECORDING = "recording.rrd"
 
 
@@ -75,6 +83,18 @@ class Ingest:
         """Take a payload; its messages are read with the others at the next log()."""
         self.decoder.add(data)
 
+    def state(self, data: bytes) -> None:
+        """Take the leader's mission state (the reply to StateAsk); one that breaks the
+        schema is left out, counted with the bad announcements."""
+        if self.mission is None:
+            return
+        try:
+            records = decode_state(data.decode()).records
+        except (CommandError, UnicodeDecodeError):
+            self.bad_announcements += 1
+            return
+        self.mission.state(records)
+
     def announcement(self, data: bytes) -> None:
         """Show an accepted command the leader announced; one that breaks the schema is left
         out, counted."""
@@ -88,14 +108,18 @@ class Ingest:
         self.mission.announced(a.index, a.record)
 
     def log(self) -> RunRecord:
-        """Log what has arrived since the last call; return it."""
+        """Log what has arrived since the last call; return it. The mission's plan is drawn up
+        to the latest step a vessel has sent (MissionView.advance)."""
         if not len(self.decoder):
-            return RunRecord.empty(self.records.vessels)
-        block = self.records.record(self.decoder.take())
+            block = RunRecord.empty(self.records.vessels)
+        else:
+            block = self.records.record(self.decoder.take())
         if len(block):
             self.logger.log(block)
             latest = np.where(block.present, block.steps[:, None], -1).max(axis=0)
             np.maximum(self.last_step, latest, out=self.last_step)
+        if self.mission is not None and (now := int(self.last_step.max())) >= 0:
+            self.mission.advance(now)
         return block
 
     def complete(self) -> bool:
@@ -110,6 +134,47 @@ class Ingest:
             "bad_announcements": self.bad_announcements,
             "viewer": viewer,
         }
+
+
+class StateAsk:
+    """The leader's mission/state, asked on `session` from the main loop (one query at a time);
+    each reply's payload is queued in `replies`, from Zenoh's thread, for the loop to take."""
+
+    def __init__(self, session: zenoh.Session, fleet: str,
+                 replies: queue.SimpleQueue[bytes]) -> None:
+        self.session = session
+        self.key = keys.mission_state_key(fleet)
+        self.replies = replies
+        self.answered = False  # the leader has answered once
+        self.asked_at = -float("inf")
+        self._asking = False
+
+    def ask(self, now: float | None = None) -> None:
+        """Ask, unless a query is already out."""
+        if self._asking:
+            return
+        self._asking = True
+        self.asked_at = time.monotonic() if now is None else now
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            if reply.ok is not None:
+                self.answered = True
+                self.replies.put(reply.ok.payload.to_bytes())
+
+        def on_done() -> None:
+            self._asking = False
+
+        try:
+            self.session.get(self.key, zenoh.handlers.Callback(on_reply, on_done))
+        except zenoh.ZError:  # the session closed
+            self._asking = False
+
+    def tick(self, wanted: bool) -> None:
+        """Between two takes: ask if `wanted` (a gap), or if the leader has not answered yet,
+        ASK_EVERY_S after the last ask."""
+        now = time.monotonic()
+        if wanted or (not self.answered and now - self.asked_at >= ASK_EVERY_S):
+            self.ask(now)
 
 
 @dataclass(frozen=True)
@@ -144,10 +209,11 @@ def observe(o: ObserverOptions) -> int:
 
     # no footer: Rerun would hold its index of every chunk for as long as the run (rerun_log)
     logger = open_recording(o.scenario, o.out / RECORDING, o.viewer_url, footer=False)
-    mission = show_mission(logger, o.commands, o.refusals)
+    mission = show_mission(logger, o.commands, o.refusals, live=True)
     ingest = Ingest(o.scenario, logger, mission)
     inbox: queue.SimpleQueue[bytes] = queue.SimpleQueue()
     announced: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+    states: queue.SimpleQueue[bytes] = queue.SimpleQueue()
     bridge: Ros2Bridge | None = None
     try:
         with transport.session_scope(o.zenoh) as session:
@@ -158,6 +224,9 @@ def observe(o: ObserverOptions) -> int:
             transport.subscribe(
                 session, keys.accepted_key(o.fleet), lambda _k, payload: announced.put(payload)
             )
+            # the commands accepted before it started (and, later, any it missed)
+            asker = StateAsk(session, o.fleet, states)
+            asker.ask()
             if o.ros2:
                 bridge = Ros2Bridge(session, o.scenario, o.fleet)
                 print(f"observer: ROS 2 view on {keys.ros2_prefix(o.fleet)}/<topic>",
@@ -173,6 +242,8 @@ def observe(o: ObserverOptions) -> int:
                 next_log = time.monotonic() + TAKE_EVERY_S
                 _drain(inbox, ingest.payload)
                 _drain(announced, ingest.announcement)
+                _drain(states, ingest.state)
+                asker.tick(mission.wants_state)
                 block = ingest.log()
                 if bridge is not None and len(block):
                     bridge.publish(block)
@@ -182,6 +253,7 @@ def observe(o: ObserverOptions) -> int:
             # stopped: what has already arrived is still recorded
             _drain(inbox, ingest.payload)
             _drain(announced, ingest.announcement)
+            _drain(states, ingest.state)
     finally:
         ingest.log()
         viewer_took_all = close_recording(logger)

@@ -277,3 +277,17 @@ def test_monte_carlo_gives_the_same_draws_on_either_engine(tmp_path: Path) -> No
 
     with Image.open(tmp_path / "compiled" / "monte_carlo.png") as im:  # the study's picture
         assert im.size == (1600, 1000)
+
+
+def test_a_real_leader_sensed_by_its_followers_is_left_to_the_reference() -> None:
+    """A real leader is a vessel that feeds back, not column 0's messages computed ahead: the
+    interpreted steps run it, the followers' sensing of it with them (tests/test_real_leader.py's
+    crossing); the compiled engine gives the same run."""
+    sc = scenario("straight_line", 6.0, leader={"kind": "vessel"},
+                  follower=[{"id": 1, "slot": [2.0, -3.0], "pose": [2.5, 3.0, -math.pi / 2],
+                             "neighbours": [0]}])
+    assert sc.safety.filter.on and plan.unsupported(sc) == "a real leader vessel"
+    compiled, scalar = list(simulate_steps(sc)), list(simulate_steps(sc, "scalar"))
+    assert assert_same_run(compiled, scalar) == 0.0
+    assert any(m.diagnostics is not None and m.diagnostics.safety_status == 1.0
+               and m.diagnostics.safety_contact == 0.0 for sent in scalar for m in sent.values())

@@ -8,6 +8,7 @@ leader's step loop is a thread that calls serve() as the real loop would between
 from __future__ import annotations
 
 import json
+import queue
 import threading
 import time
 from collections.abc import Iterator
@@ -138,7 +139,9 @@ def test_the_operator_alone_may_command_and_the_leader_alone_answer(paper: Scena
     for v in paper.formation.followers:
         x = g[access.subject(v)]
         assert accepted in x.subscribe and x.query == (state,) and x.queryable == ()
-    assert g["observer"].query == () and accepted in g["observer"].subscribe
+    # the observer may ask for the mission state (observer.process), never command
+    assert g["observer"].query == (state,) and accepted in g["observer"].subscribe
+    assert g["observer"].queryable == () and accepted not in g["observer"].put
     assert g["launcher"].query == g["launcher"].queryable == ()
 
 
@@ -235,19 +238,53 @@ def test_commands_get_answers_and_accepted_ones_are_recorded_and_announced(
 def test_no_one_but_the_operator_may_command(
     fleet: tuple[FakeLeader, dict[str, Credentials]], tmp_path: Path
 ) -> None:
-    """A vessel's, the observer's and the launcher's certificates, the vessel's with its own
-    access control off: no answer, and the leader's decide() never sees the command."""
+    """No credentials at all (the TLS handshake fails: no session), a vessel's, the
+    observer's and the launcher's certificates, the vessel's with its own access control off
+    (no answer): the leader's decide() never sees the command."""
     leader, creds = fleet
     doc = json.loads(creds["vessel-3"].config.read_text())
     doc.pop("access_control")
     thief = tmp_path / "thief.json5"
     thief.write_text(json.dumps(doc))
+    with (pytest.raises(transport.TransportError, match="cannot open Zenoh session"),
+          _operator(leader, None, timeout_s=1.5) as op):
+        op.send(Speed(0.5))
     for config in (thief, creds["observer"].config, creds["launcher"].config):
         with _operator(leader, config, timeout_s=1.5) as op, pytest.raises(NoAnswer):
             op.send(Speed(0.5))
     assert leader.decided == []
     with _operator(leader, creds["operator"].config) as op:  # the control
         assert op.send(Speed(0.5)).accepted
+    assert leader.decided == [Speed(0.5)]
+
+
+def test_the_observer_s_state_query_is_answered_and_it_still_cannot_command(
+    fleet: tuple[FakeLeader, dict[str, Credentials]]
+) -> None:
+    """The observer's StateAsk, on the observer's certificate, has the leader's mission state
+    (its start, or a gap: observer.process); with the same certificate a command is dropped."""
+    from flotilla.observer.process import StateAsk
+
+    leader, creds = fleet
+    with _operator(leader, creds["operator"].config) as op:
+        assert op.send(Speed(0.5)).accepted
+    observer = transport.open_session(transport.ZenohOptions(
+        "peer", (), (leader.endpoint,), creds["observer"].config))
+    try:
+        replies: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+        ask = StateAsk(observer, FLEET, replies)
+        deadline = time.monotonic() + 10.0
+        while not ask.answered and time.monotonic() < deadline:
+            ask.tick(wanted=False)  # again every ASK_EVERY_S until the leader answers
+            time.sleep(0.05)
+        assert ask.answered
+        assert decode_state(replies.get(timeout=1.0).decode()).records == (
+            Record(101, 1.0, Speed(0.5)),)
+    finally:
+        observer.close()
+    with _operator(leader, creds["observer"].config, timeout_s=1.5) as op, \
+            pytest.raises(NoAnswer):
+        op.send(Speed(0.6))
     assert leader.decided == [Speed(0.5)]
 
 

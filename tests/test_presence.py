@@ -5,6 +5,7 @@ as `flotilla simulate` does (lockstep, to 1e-9) and on the wall clock (realtime)
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -221,9 +222,19 @@ def test_every_follower_may_tell_its_own_presence_and_hear_every_other_one(
         # instant has sent its presence of it, which is asked for again if it did not arrive
         assert {keys.presence_key(FLEET, "*"), keys.ask_key(FLEET, "*"),
                 keys.progress_key(FLEET, "*")} <= set(mine.subscribe)
-    # the virtual leader is sensed by no one: its rights are what they were
+    # the leader puts its own presence (a real one is sensed: agents.presence; a virtual one
+    # never puts it) and hears every follower's asks and progress (it sends it again, and
+    # lingers for them); it senses no one: no presence heard, no ask of its own
     without = {x.subject: x for x in access.grants(crossing.formation, FLEET)}
-    assert g["leader"] == without["leader"]
+    lead, was = g["leader"], without["leader"]
+    assert set(lead.put) - set(was.put) == {keys.presence_key(FLEET, LEADER)}
+    assert set(lead.subscribe) - set(was.subscribe) == {keys.ask_key(FLEET, "*"),
+                                                        keys.progress_key(FLEET, "*")}
+    assert set(was.put) <= set(lead.put)  # its out-neighbours' progress: in every follower's
+    assert set(was.subscribe) - set(lead.subscribe) == {
+        keys.progress_key(FLEET, j) for j in crossing.formation.out_neighbours(LEADER)}
+    assert dataclasses.replace(lead, put=(), subscribe=()) == dataclasses.replace(
+        was, put=(), subscribe=())
     assert g["launcher"] == without["launcher"] and g["observer"] == without["observer"]
     fleet_grants = list(g.values())
     acl = access.access_control(fleet_grants, access.linked(crossing.formation, fleet_grants,

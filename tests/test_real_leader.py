@@ -13,11 +13,13 @@ from typing import Any
 import numpy as np
 import pytest
 
+from flotilla.agents.vessel_log import read_stats
 from flotilla.common.control.tracking import REFERENCE
 from flotilla.common.formation.graph import LEADER
 from flotilla.common.plant.model import VesselState
 from flotilla.common.plant.plant import HullPlant
 from flotilla.common.results.leader_tracking import leader_tracking
+from flotilla.common.safety.filter import NO_CONTACT
 from flotilla.common.scenario.parse import parse_scenario
 from flotilla.common.scenario.scenario import Scenario
 from flotilla.common.scenario.table import ScenarioError
@@ -31,7 +33,12 @@ from flotilla.common.simulation.vessels import (
     make_leader,
 )
 from flotilla.common.wire.messages import StateMessage
-from flotilla.launch.results.files import run_leader_tracking, run_metrics
+from flotilla.launch.results.files import (
+    approach_document,
+    run_approach,
+    run_leader_tracking,
+    run_metrics,
+)
 from flotilla.leader.vessel import VesselLeader
 from tests.cli_helpers import flotilla, to_toml
 from tests.conftest import scenario_data
@@ -267,3 +274,89 @@ def test_lockstep_processes_with_a_real_leader_equal_the_reference(tmp_path: Pat
     }
     lead = [m for m in rows if m.vessel == LEADER]
     assert all(m.diagnostics is not None for m in lead)  # a vessel's message, not a reference's
+
+
+# -- the followers sense a real leader (common.safety; docs/method.md, section 9.3) ----------
+
+# straight_line's leader (along +x at 0.875 m/s from (0.2, 0.3)) and one follower started 2.7 m
+# ahead of it and to its left, heading south across its path to a slot 3 m to its right: with
+# the filter off it runs into the leader (0.033 m centre to centre at 4.4 s, the hulls over
+# each other); the leader does not yield.
+CROSSING_FOLLOWER = {"id": 1, "slot": [2.0, -3.0], "pose": [2.5, 3.0, -math.pi / 2],
+                     "neighbours": [0]}
+
+
+def leader_crossing(duration: float = 20.0, kind: str = "vessel",
+                    filter_on: bool = True) -> dict[str, Any]:
+    data = copy.deepcopy(scenario_data("straight_line"))
+    data["leader"]["kind"] = kind
+    data |= {"duration": duration, "follower": [dict(CROSSING_FOLLOWER)],
+             "safety": {"filter": filter_on}}
+    return data
+
+
+def _closest(sc: Scenario, rows: list[StateMessage]) -> dict[str, Any]:
+    return approach_document(run_approach(sc, rows))
+
+
+def test_the_followers_keep_clear_of_a_real_leader_which_does_not_yield() -> None:
+    """Filter off: 0.033 m (hulls over each other). On: 0.707 m, and the follower still
+    converges (13.5 s, against 11.0 s off). The leader's own run is the same either way: it
+    senses no one and does not filter, so the reference the follower tracks is unchanged."""
+    on_sc, off_sc = (parse_scenario(leader_crossing(filter_on=f)) for f in (True, False))
+    on, off = simulate(on_sc, "scalar"), simulate(off_sc, "scalar")
+    safety = on_sc.safety.safety_distance_m
+    near_on, near_off = _closest(on_sc, on), _closest(off_sc, off)
+    assert list(near_on["pairs"]) == list(near_off["pairs"]) == ["0-1"]  # vessel 0 is a hull
+    assert near_off["pairs"]["0-1"]["distance_m"] < 0.05 and near_off["violation_count"] == 1
+    assert near_on["pairs"]["0-1"]["distance_m"] > safety + 0.15
+    assert near_on["violation_count"] == 0
+    filtered = [m.diagnostics for m in on if m.vessel == 1 and m.diagnostics is not None
+                and m.diagnostics.safety_status != 0]
+    # the leader its one contact (NO_CONTACT: the row that keeps the vessel making way)
+    assert filtered and {d.safety_contact for d in filtered} - {NO_CONTACT} == {LEADER}
+    assert all(m.diagnostics is not None and m.diagnostics.safety_status == 0
+               for m in on if m.vessel == LEADER)  # the leader does not filter...
+    lead_on = [m for m in on if m.vessel == LEADER]
+    assert lead_on == [m for m in off if m.vessel == LEADER]  # ... nor yield
+    m = run_metrics(on_sc, on)
+    assert m.converged and m.settle_time_s is not None and m.settle_time_s < 15.0
+
+
+def test_a_virtual_leader_is_still_sensed_by_no_one() -> None:
+    """The same start behind the virtual leader: it is a reference, not a hull, and the
+    follower's run is the one it has with the filter off."""
+    on_sc, off_sc = (parse_scenario(leader_crossing(kind="virtual", filter_on=f))
+                     for f in (True, False))
+    on, off = simulate(on_sc), simulate(off_sc)
+    assert _closest(on_sc, on)["pairs"] == {}  # one hull: no pair
+    for a, b in zip(on, off, strict=True):
+        assert (a.pose, a.nu) == (b.pose, b.nu)
+    assert all(m.diagnostics is None or m.diagnostics.safety_status == 0 for m in on)
+
+
+@pytest.mark.slow
+def test_lockstep_processes_sense_a_real_leader_as_simulate_does(tmp_path: Path) -> None:
+    """The crossing above, cut just after the pass (at 4.5 s): the leader publishes its
+    presence at every sensing instant and the follower senses it, to 1e-9 of simulate."""
+    from tests.test_fleet_processes import assert_equal_to_reference
+
+    data = leader_crossing(duration=5.0)
+    sc = parse_scenario(data)
+    path = tmp_path / "crossing.toml"
+    path.write_text(to_toml(data))
+    out = tmp_path / "run"
+    r = flotilla("run", str(path), "--out", str(out), "--quiet", "--viewer", "none",
+                 timeout=300)
+    assert r.returncode in (0, 1), r.stderr
+    rows = simulate(sc, "scalar")
+    assert_equal_to_reference(out, rows, sc.dt)
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["closest_approach"] == _closest(sc, rows)
+    assert doc["closest_approach"]["violation_count"] == 0
+    instants = sc.steps // sc.safety.sensing.period_steps(sc.dt) + 1
+    lead, follower = read_stats(out, LEADER), read_stats(out, 1)
+    assert lead is not None and follower is not None
+    assert lead["presence"]["sent"] == instants and lead["presence"]["received"] == {}
+    assert follower["presence"]["received"][str(LEADER)] >= instants
+    assert follower["bad_messages"] == 0

@@ -58,6 +58,7 @@ def test_a_vessel_publishes_only_its_own_keys_and_hears_only_its_in_neighbours(
     # only the launcher puts the start time; the observer puts nothing at all
     assert [s for s, x in g.items() if keys.start_key(FLEET) in x.put] == ["launcher"]
     assert g["observer"].put == () and g["observer"].token == ("flotilla/f/observer",)
+    assert g["observer"].query == ("flotilla/f/mission/state",)  # never mission/command
     assert "observer" not in _by_subject(paper, observed=False)
 
 
@@ -224,8 +225,13 @@ def victim(
 
 
 def test_without_credentials_nothing_connects(
-    tmp_path: Path, paper: Scenario, victim: dict[str, Any], sessions: Sessions
+    tmp_path: Path, paper: Scenario, victim: dict[str, Any], sessions: Sessions,
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
+    """Each refused client waits out its connect timeout: 1 s here, not the 5 s a fleet's
+    client waits (the fleet's own certificate connects in some 25 ms on loopback, measured;
+    the control below keeps the 5 s)."""
+    monkeypatch.setattr(transport, "CLIENT_CONNECT_TIMEOUT_MS", 1000)
     tls_port = victim["endpoint"]
     # plain TCP to a TLS listener; plain UDP to a QUIC one
     plain = re.sub(r"^tls/", "tcp/", re.sub(r"^quic/(.*)\?.*$", r"udp/\1", tls_port))
@@ -243,6 +249,7 @@ def test_without_credentials_nothing_connects(
     with pytest.raises(transport.TransportError, match="Unable to connect"):
         sessions(other["leader"].config, mode="client", connect=(tls_port,))
     # the control: the fleet's own leader certificate connects
+    monkeypatch.undo()
     sessions(victim["creds"]["leader"].config, mode="client", connect=(tls_port,))
     assert victim["got"] == []
 

@@ -310,9 +310,11 @@ class Follower:
     def sense_vessel(self, vessel: int, state: VesselState, step: int) -> None:
         """Vessel `vessel`, in state `state` at sensing instant `step` (its presence), as this
         vessel's sensor takes it: in range, with the sample's noise, or lost (the contact then
-        keeps its last sample); out of range, the contact is gone."""
+        keeps its last sample); out of range, the contact is gone. Vessel 0 is sensed only
+        where it is a real leader (a virtual one is a reference, not a hull: no caller hands it
+        over), and it does not yield: its filter is off (docs/safety.md)."""
         cfg = self.setup.sensing
-        if vessel in (self.vessel, LEADER):  # the virtual leader is a reference, not a hull
+        if vessel == self.vessel:
             return
         t = step * self.setup.dt
         if not in_range(self.mem.state, state.x, state.y, 0.0, cfg.range_m):
@@ -320,7 +322,7 @@ class Follower:
             return
         noise = sample_noise(cfg, self.vessel, vessel, step)
         if noise is not None:
-            self._take(t, vessel, vessel_contact(vessel, True, state, t, noise))
+            self._take(t, vessel, vessel_contact(vessel, vessel != LEADER, state, t, noise))
 
     def sense_obstacles(self, step: int) -> None:
         """The charted obstacles at sensing instant `step`, as sense_vessel takes a vessel."""

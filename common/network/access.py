@@ -14,8 +14,13 @@ Every process of a secure run is identified by the common name of its TLS certif
   follower also puts its own presence and asks, and subscribes to every follower's presence,
   asks and progress (in lockstep one asks for a presence it lost, from those whose progress
   says they sent it, agents.lockstep); every follower then links to every other
-  (common.network.topology). The virtual leader is sensed by no one: it has none;
-* the observer only subscribes (every telemetry, every alive token) and declares its own token;
+  (common.network.topology). The leader puts its own presence (a real leader is sensed by
+  every follower; a virtual one never puts it, and no follower subscribes to it then) and
+  subscribes to every follower's asks and progress (it sends its presence again, and lingers
+  until they have sensed the last instant); it senses no one, so it neither asks nor hears a
+  presence;
+* the observer subscribes (every telemetry, every alive token), declares its own token and may
+  query the mission state (below), nothing else;
 * the launcher alone puts the start time; it subscribes to every progress and alive token;
 * in realtime vessel i puts its own clock requests (i/clock) and hears only the replies to it
   (i/clock_reply), which the launcher alone may put (common.network.clock);
@@ -25,7 +30,8 @@ Every process of a secure run is identified by the common name of its TLS certif
 * the operator (subject ``operator``, in every fleet) alone may query the command key, the
   leader alone answers it (its queryable) and the mission state key, and alone puts the
   accepted commands; every follower and the observer subscribe to those, and every follower
-  may query the state (a follower that comes back). No one else may command: a command query
+  and the observer may query the state (a follower that comes back, an observer that starts
+  late or missed an announcement: observer.process). No one else may command: a command query
   from any other certificate is dropped on arrival by the leader (and by the router), so it
   never reaches the leader's queryable, and the querier hears nothing.
 
@@ -89,7 +95,7 @@ def grants(
         senses = presence and v != LEADER
         leads = v == LEADER
         progress = (
-            (keys.progress_key(fleet, "*"),) if senses
+            (keys.progress_key(fleet, "*"),) if presence
             else tuple(keys.progress_key(fleet, j) for j in formation.out_neighbours(v))
         )
         out.append(
@@ -100,7 +106,8 @@ def grants(
                     keys.telemetry_key(fleet, v),
                     keys.progress_key(fleet, v),
                     *(keys.hears_key(fleet, v, j) for j in formation.in_neighbours(v)),
-                    *((keys.presence_key(fleet, v), keys.ask_key(fleet, v)) if senses else ()),
+                    *((keys.presence_key(fleet, v),) if presence else ()),
+                    *((keys.ask_key(fleet, v),) if senses else ()),
                     keys.clock_key(fleet, v),
                     *((accepted,) if leads else ()),
                 ),
@@ -109,8 +116,8 @@ def grants(
                     *(keys.state_key(fleet, j) for j in formation.in_neighbours(v)),
                     *(keys.hears_key(fleet, o, v) for o in formation.out_neighbours(v)),
                     *progress,
-                    *((keys.presence_key(fleet, "*"), keys.ask_key(fleet, "*")) if senses
-                      else ()),
+                    *((keys.presence_key(fleet, "*"),) if senses else ()),
+                    *((keys.ask_key(fleet, "*"),) if presence else ()),
                     keys.start_key(fleet),
                     keys.clock_reply_key(fleet, v),
                     *(() if leads else (accepted,)),
@@ -138,6 +145,7 @@ def grants(
                 token=(keys.observer_key(fleet),),
                 subscribe=(keys.telemetry_key(fleet, "*"), accepted),
                 watch=(every_alive,),
+                query=(state,),  # the mission so far: never the command key
             )
         )
     out.append(Grant(OPERATOR, query=(keys.command_key(fleet),)))

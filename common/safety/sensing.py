@@ -2,7 +2,8 @@
 
 At every sensing instant (each `period` steps; rate_hz of [sensing]) a vessel takes one sample
 of every vessel and charted obstacle within range_m of it (a virtual leader is a reference,
-not a hull: no one senses it): the contact's position and, for a
+not a hull: no one senses it; a real leader is a vessel, one that does not yield: its filter
+is off): the contact's position and, for a
 vessel, its velocity over ground, heading and turn rate (what an AIS report carries), each
 position and velocity with its own seeded Gaussian noise, and each sample lost with probability
 `dropout`, and known to the vessel latency_ms after its instant. Nothing beyond the range is

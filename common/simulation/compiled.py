@@ -315,7 +315,9 @@ def _sense(k: int, dt: float, sensing: Any, idents: np.ndarray, obstacles: np.nd
                           memory[i, 5])
         for c in range(idents.shape[0]):
             ring[i, c, 0] = SAMPLE_LOST
-            if c == 0 or c == 1 + i:  # the virtual leader is sensed by no one (fleet.py)
+            # column 0 is the virtual leader, sensed by no one (fleet.py): a real leader,
+            # which the followers sense, runs interpreted (plan.unsupported)
+            if c == 0 or c == 1 + i:
                 continue
             ident = idents[c]
             src = leader if c == 0 else memory[min(c, n) - 1]

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from typing import Literal, Protocol
 
 from flotilla.common.control.follower import Follower
+from flotilla.common.control.tracking import TrackingLeader
 from flotilla.common.formation.graph import LEADER
 from flotilla.common.link.plausibility import Bounds
 from flotilla.common.results.record import BLOCK_MESSAGES, RunRecord, record_blocks
@@ -103,8 +104,8 @@ def reference_steps(scenario: Scenario) -> Iterator[Mapping[int, StateMessage]]:
     steps, dt = scenario.steps, scenario.dt
     for k in range(steps + 1):
         now = k * dt
+        sense_each_other(followers, k, _hull(leader))
         sent = {LEADER: leader.message(k)}
-        sense_each_other(followers, k)
         for v, f in followers.items():
             for j in f.in_neighbours:
                 f.receive(sent[j], now)
@@ -146,14 +147,23 @@ def _leader(scenario: Scenario, bounds: Bounds) -> _Leader:
     return make_leader(scenario, bounds)
 
 
-def sense_each_other(followers: Mapping[int, Follower], step: int) -> None:
-    """At a sensing instant, every follower senses every other (its state at `step`, before
-    the step: what its presence says) and the charted obstacles (common.safety.sensing). The
-    leader is sensed by no one: a virtual one is a reference, not a hull, and a real one is
-    not sensed yet either (docs/method.md, section 9)."""
+def _hull(leader: _Leader) -> Follower | None:
+    """A real leader's hull (its Follower), which the followers sense; None: virtual."""
+    return leader.follower if isinstance(leader, TrackingLeader) else None
+
+
+def sense_each_other(
+    followers: Mapping[int, Follower], step: int, leader: Follower | None = None
+) -> None:
+    """At a sensing instant, every follower senses every other vessel (its state at `step`,
+    before the step: what its presence says), a real leader's hull (`leader`) first, and the
+    charted obstacles (common.safety.sensing). A virtual leader (None) is a reference, not a
+    hull: no one senses it. A real leader senses no one: its filter is off (docs/method.md,
+    section 9)."""
+    hulls = dict(followers) if leader is None else {LEADER: leader, **followers}
     for f in followers.values():
         if f.senses_at(step):
-            for j, other in followers.items():
+            for j, other in hulls.items():
                 f.sense_vessel(j, other.mem.state, step)
             f.sense_obstacles(step)
 

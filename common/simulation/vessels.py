@@ -38,7 +38,9 @@ def follower_setup(scenario: Scenario, vessel: int) -> FollowerSetup:
 def leader_setup(scenario: Scenario) -> FollowerSetup:
     """A real leader's ([leader] kind = "vessel"), as a follower's: its type, its plant in the
     sea, its one in-edge the reference (common.control.tracking). Its safety filter is off:
-    it senses no one and no one senses it (docs/method.md, section 9)."""
+    it senses no one, and yields to no one (every follower senses it and keeps clear of it,
+    common.simulation.fleet.sense_each_other): the reference its followers track stays the
+    reference (docs/method.md, section 9)."""
     lead = scenario.leader.vessel
     assert lead is not None, "a virtual leader has no plant"
     return _vessel_setup(scenario, LEADER, lead.disturbance, (REFERENCE_EDGE,), None, NO_FILTER)
