@@ -11,7 +11,7 @@ from typing import Any
 import pytest
 
 from flotilla.launch.results.files import COLUMNS, read_trajectory
-from tests.cli_helpers import flotilla, to_toml
+from tests.cli_helpers import flotilla, to_toml, variant
 from tests.conftest import scenario_data
 
 
@@ -217,8 +217,11 @@ def test_the_filter_keeps_head_on_clear_and_says_how(tmp_path: Path) -> None:
 
 
 def test_monte_carlo_reports_each_draws_closest_approach(tmp_path: Path) -> None:
-    # a box of 2 x 2 m for the leader and four followers: some draw starts too close
-    args = ("simulate", "paper", "--monte-carlo", "4", "--seed", "1", "--jobs", "1",
+    # a box of 2 x 2 m for the leader and four followers: some draw starts too close. 6 of the
+    # paper's 30 s: every draw's closest approach is within them (measured: the same four
+    # distances, to the bit, as over the 30 s)
+    paper = variant(tmp_path, "paper", duration=6.0)
+    args = ("simulate", str(paper), "--monte-carlo", "4", "--seed", "1", "--jobs", "1",
             "--box", "-1", "1", "-1", "1", "--engine", "scalar")
     r = flotilla(*args, "--out", str(tmp_path / "a"))
     assert r.returncode in (0, 1), r.stderr

@@ -293,14 +293,68 @@ MARKERS = (0x00, 0x02, 0x7F, 0x80, 0x90, 0x92, 0x93, 0x9C, 0xA4, 0xA7, 0xC0, 0xC
            0xCC, 0xCD, 0xCE, 0xCF, 0xD0, 0xD3, 0xDC, 0xE0, 0xFF)
 
 
+# a float's low mantissa bytes are its value alone: neither reader checks them (finiteness and
+# FAST_BOUND are the exponent's, in the first two bytes), so a few values say what all would
+LOW_MANTISSA_MARKERS = (0x00, 0xCB, 0xFF)
+
+
+def low_mantissa_bytes(payload: bytes) -> set[int]:
+    """The offsets of the low six bytes of every float64 of ``payload`` (msgpack as a Flotilla
+    sender writes it: maps, arrays, integers, floats, strings, nil), found by walking it."""
+    found: set[int] = set()
+
+    def walk(i: int) -> int:
+        b = payload[i]
+        if b <= 0x7F or b >= 0xE0 or b in (0xC0, 0xC2, 0xC3):  # fixints, nil, bools
+            return i + 1
+        if b == 0xCB:
+            found.update(range(i + 3, i + 9))
+            return i + 9
+        if b in (0xCC, 0xCD, 0xCE, 0xCF, 0xD0, 0xD1, 0xD2, 0xD3, 0xCA):
+            return i + 1 + {0xCC: 1, 0xCD: 2, 0xCE: 4, 0xCF: 8, 0xD0: 1, 0xD1: 2, 0xD2: 4,
+                            0xD3: 8, 0xCA: 4}[b]
+        if 0xA0 <= b <= 0xBF:
+            return i + 1 + (b & 0x1F)
+        if b == 0xD9:
+            return i + 2 + payload[i + 1]
+        if 0x90 <= b <= 0x9F or b == 0xDC:
+            n, i = (b & 0x0F, i + 1) if b != 0xDC else (int.from_bytes(payload[i + 1:i + 3]), i + 3)
+            for _ in range(n):
+                i = walk(i)
+            return i
+        if 0x80 <= b <= 0x8F:
+            i += 1
+            for _ in range(2 * (b & 0x0F)):
+                i = walk(i)
+            return i
+        raise AssertionError(f"byte {i}: marker {b:#x} not walked")
+
+    assert walk(0) == len(payload)
+    return found
+
+
+def test_the_low_mantissa_bytes_are_those_of_the_floats() -> None:
+    payload = batch([message(1, 5, "hybrid"), message(1, 6, "hybrid")])
+    low = low_mantissa_bytes(payload)
+    assert len(low) == 6 * payload.count(b"\xcb") > 0  # no other byte of it is 0xCB
+    for at in low:  # a value byte, not a marker: a change there changes a float, no structure
+        changed = bytearray(payload)
+        changed[at] ^= 0xFF
+        assert (msgpack.unpackb(bytes(changed), strict_map_key=False) != msgpack.unpackb(payload,
+                strict_map_key=False))
+
+
 # a link age's neighbour made a huge integer: the reference's columns cast it, and say so
 @pytest.mark.filterwarnings("ignore:invalid value encountered in cast:RuntimeWarning")
 def test_every_byte_of_a_payload_changed_to_any_marker_is_read_as_the_reference_reads_it() -> None:
     """Each byte of a batch of two messages alike (a follower's, with its law and a link age),
-    in turn, made each of MARKERS: the second message is only ever read in bulk."""
+    in turn, made each of MARKERS: the second message is only ever read in bulk. The low six
+    bytes of each float (408 of the 661) are made each of LOW_MANTISSA_MARKERS only: 7 043
+    payloads, not 15 203."""
     payload = batch([message(1, 5, "hybrid"), message(1, 6, "hybrid")])
+    low = low_mantissa_bytes(payload)
     for at in range(len(payload)):
-        for byte in MARKERS:
+        for byte in LOW_MANTISSA_MARKERS if at in low else MARKERS:
             changed = bytearray(payload)
             changed[at] = byte
             assert_same([bytes(changed)])

@@ -78,12 +78,16 @@ def test_a_built_wheel_installs_and_runs_in_a_fresh_venv(tmp_path: Path) -> None
     assert built.returncode == 0, built.stderr
     (wheel,) = wheels.glob("flotilla-*.whl")
     venv = tmp_path / "venv"
-    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
-    fresh = venv / "bin" / "python"
-    # the fresh venv's own pip, before it can see this venv: a pip that saw this venv's
+    # no pip of its own (seeding one is most of a venv's making): this venv's pip installs
+    # into it with --python, which runs pip in the fresh interpreter, seeing only the fresh
+    # venv's packages, before the fresh venv can see this venv: a pip that saw this venv's
     # editable Flotilla would uninstall it to install the wheel
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True,
+                   timeout=120)
+    fresh = venv / "bin" / "python"
     installed = subprocess.run(
-        [str(fresh), "-m", "pip", "install", "--no-deps", "--no-index", "-q", str(wheel)],
+        [sys.executable, "-m", "pip", "--python", str(fresh), "install", "--no-deps",
+         "--no-index", "-q", str(wheel)],
         capture_output=True, text=True, timeout=300,
     )
     assert installed.returncode == 0, installed.stderr

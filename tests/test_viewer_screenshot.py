@@ -119,17 +119,28 @@ def test_blank_pictures_fail(tmp_path: Path) -> None:
     assert not image_is_not_blank(loading)
 
 
+def reference_and_vessels_drawn(png: Path | bytes) -> bool:
+    """What was logged is drawn: the reference path (~0.7 % of a 1000 x 625 picture) and each
+    vessel (~0.04 %)."""
+    return colour_share(png, REFERENCE_BLUE) > 0.001 and all(
+        colour_share(png, colour) > 0.0001 for colour in VESSEL_COLOURS
+    )
+
+
 def test_viewer_screenshot_shows_the_recording(chromium: str, tmp_path: Path) -> None:
+    """1000 x 625, as below: the software rasterizer draws a frame in some 5 s of a loaded core
+    at this size, 10-16 s at 1600 x 1000. The first capture that shows everything checked here
+    is taken (the timeline may still be playing: the vessels are drawn wherever they are)."""
     rrd = write_recording(tmp_path / "viewer.rrd")
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
 
-    shot = screenshot_recording(rrd, tmp_path / "viewer.png", width=1600, height=1000)
+    shot = screenshot_recording(rrd, tmp_path / "viewer.png", width=1000, height=625,
+                                shows=reference_and_vessels_drawn, settled=False)
 
     stats = image_stats(shot)
     (ARTIFACTS / "viewer.png").write_bytes(shot.read_bytes())
-    assert (stats["width"], stats["height"]) == (1600, 1000)
+    assert (stats["width"], stats["height"]) == (1000, 625)
     assert image_is_not_blank(shot), stats
-    # What was logged is drawn: the reference path (~6500 px) and each vessel (~650 px).
     assert colour_share(shot, REFERENCE_BLUE) > 0.001, "reference path not drawn"
     for colour in VESSEL_COLOURS:
         assert colour_share(shot, colour) > 0.0001, f"vessel {colour} not drawn"
@@ -148,7 +159,8 @@ def test_viewer_screenshot_of_a_flotilla_run(chromium: str, tmp_path: Path) -> N
 
     # 1000 x 625: the software rasterizer draws a frame of this recording in some 4 s at this
     # size, 12-16 s at 1600 x 1000, and a loaded 2-core machine takes twice that. The viewer
-    # plays the recording as it loads, so an early frame shows short trails: wait for all four.
+    # plays the recording as it loads, so an early frame shows short trails: wait for all four,
+    # and take the first capture that shows them (all that is checked here).
     shot = screenshot_recording(
         tmp_path / "recording.rrd",
         tmp_path / "paper.png",
@@ -156,6 +168,7 @@ def test_viewer_screenshot_of_a_flotilla_run(chromium: str, tmp_path: Path) -> N
         height=625,
         timeout=150.0,
         shows=every_vessel_drawn,
+        settled=False,
     )
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     (ARTIFACTS / "paper-viewer.png").write_bytes(shot.read_bytes())

@@ -423,11 +423,13 @@ def _wait_for_render(
     deadline: float,
     failed_png: Path,
     shows: Callable[[bytes], bool],
+    settled: bool = True,
 ) -> bytes:
     """Capture until a picture passes the blank check and ``shows``, and the next one is the same.
 
     If the view keeps changing (e.g. a timeline playing) a picture is still accepted once four
-    captures in a row have passed the checks.
+    captures in a row have passed the checks. With ``settled`` false the first picture that
+    passes them is taken.
     """
     previous: bytes | None = None
     last: bytes | None = None
@@ -446,6 +448,8 @@ def _wait_for_render(
             break
         last = base64.b64decode(shot["data"])
         if _passes(image_stats(last)) and shows(last):
+            if not settled:
+                return last
             passing += 1
             if (previous is not None and _same_picture(previous, last)) or passing >= 4:
                 return last
@@ -468,6 +472,7 @@ def screenshot_recording(
     height: int = 1000,
     timeout: float = 90.0,
     shows: Callable[[bytes], bool] = lambda _: True,
+    settled: bool = True,
 ) -> Path:
     """Render ``rrd`` in the Rerun web viewer and write a ``width`` x ``height`` PNG to ``png``.
 
@@ -476,7 +481,9 @@ def screenshot_recording(
     and the next one (0.75 s later) is identical, i.e. the viewer has drawn the data and settled.
     Raises :class:`ViewerScreenshotError` (with the page's console errors and both programs' logs)
     if Chromium is missing or nothing is drawn within ``timeout`` seconds; the last capture is
-    then kept next to ``png`` as ``<name>.failed.png``.
+    then kept next to ``png`` as ``<name>.failed.png``. With ``settled`` false the first capture
+    that passes both checks is taken, without waiting for the next (a caller whose ``shows`` is
+    everything it checks: each capture at 1000 x 625 is some 5 s of a loaded core).
     """
     rrd = Path(rrd).resolve()
     png = Path(png)
@@ -543,7 +550,9 @@ def screenshot_recording(
             )
             cdp.call("Page.navigate", {"url": viewer_url(web_port, grpc_port)}, session=session)
             failed_png = png.with_name(png.stem + ".failed.png")
-            png.write_bytes(_wait_for_render(cdp, session, deadline, failed_png, shows))
+            png.write_bytes(
+                _wait_for_render(cdp, session, deadline, failed_png, shows, settled)
+            )
             return png
         except ViewerScreenshotError as err:
             details = [str(err)]
