@@ -158,18 +158,33 @@ def test_loss_alone_does_not_lower_the_rate() -> None:
     assert _reports(rate, 0.0, 12, r1=LOSSY, r3=LOSSY)[-1] == 100.0
 
 
-def test_a_silent_receiver_is_a_full_link() -> None:
-    rate = SendRate(DT, (1, 3), 8.0, 100.0)
-    rate.update(0.0)  # the start: no one has had time to report
-    t = 0.0
-    while t < SILENT_S:
+def test_the_rate_grows_only_on_every_receiver_s_report() -> None:
+    """No report from receiver 3 yet (its session still coming up), or one lost: the rate stays
+    where it is; once both report, it grows."""
+    rate, t = _rate(), 0.0
+    rate.update(t)  # the start: no one has had time to report
+    for _ in range(3):
         t += REPORT_EVERY_S
         rate.hear(1, QUIET, t)
-        rate.update(t)
-    before = rate.rate
+        assert rate.update(t) == 8.0
+    assert _reports(rate, t, 1)[0] == pytest.approx(12.0)
     t += REPORT_EVERY_S
-    rate.hear(1, QUIET, t)
-    assert rate.update(t) == pytest.approx(before * DECREASE)  # 3 never reported
+    t += REPORT_EVERY_S
+    rate.hear(3, QUIET, t)  # 1's report lost this period
+    assert rate.update(t) == pytest.approx(12.0)
+
+
+def test_a_silent_receiver_is_a_full_link() -> None:
+    rate, t = _rate(), 0.0
+    _reports(rate, t, 8)
+    t += 8 * REPORT_EVERY_S
+    before = rate.rate
+    heard = t
+    while t - heard <= SILENT_S:
+        t += REPORT_EVERY_S
+        rate.hear(1, QUIET, t)
+        after = rate.update(t)
+    assert before == 100.0 and after == pytest.approx(before * DECREASE)  # 3 fell silent
 
 
 def test_a_receiver_whose_process_ended_does_not_hold_the_others_back() -> None:

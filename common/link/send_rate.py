@@ -18,6 +18,10 @@ the worst of its receivers' reports:
 - a receiver silent for SILENT_S is a link that carries nothing (cut, or so full that the
   reports are lost): the same cut; a receiver whose process has ended (its alive token gone)
   is not waited for;
+- a period without a report from every receiver that is up keeps the rate as it is: growth
+  is paid for by reports, as TCP's window by ACKs. At the start the first messages take a
+  while to arrive (the sessions' handshakes): a rate grown on the clock alone had overrun a
+  thin link before its first report came back, and stalled a QUIC connection for seconds;
 - otherwise the rate grows: by half of itself per report until the first cut (a slow start
   from min_hz, as TCP's: a sender that began at its step rate on a thin link would fill the
   link's queues with seconds of samples before the first report), and again after a
@@ -226,6 +230,8 @@ class SendRate:
             now - (self.started if math.isnan(at) else at) > SILENT_S
             for r, at in self.heard_at.items() if alive is None or r in alive
         )
+        live = [r for r in self.heard_at if alive is None or r in alive]
+        unheard = any(r not in self.latest for r in live)
         self.latest = {}
         if full or silent:
             if now - self.cut_at >= REPORT_EVERY_S * 1.5:
@@ -237,6 +243,8 @@ class SendRate:
                 # a queue: probe up slowly from here; silence (a cut): from here, but as at the
                 # start, since what the link carries once back is unknown
                 self.probing = bool(silent and not full)
+        elif unheard:
+            pass  # no word from a receiver this period: nothing says its link carried more
         elif self.probing:
             self.rate = min(self.cap_hz, self.rate * SLOW_START)
         else:
