@@ -132,14 +132,19 @@ class LabFleet:
 
     def merge(self) -> dict[str, Any]:
         """Every host's vessel logs gathered into the coordinator's directory, then
-        `flotilla merge` (the last step of docs/several-machines.md); its metrics.json."""
+        `flotilla merge` (the last step of docs/several-machines.md; with the leader's
+        commands.jsonl where an operator commanded the run); its metrics.json."""
         into = self.out(0)
         for v in self.vessels:
             if v == 0:
                 continue
             for f in (self.out(v) / "vessels").glob(f"{v}.*"):
                 shutil.copy2(f, into / "vessels" / f.name)
-        r = flotilla("merge", str(self.scenario), str(into), "--force", timeout=180)
+        # an operator's commands: the results are measured against the mission they made
+        commands = into / "commands.jsonl"
+        replayed = ("--commands", str(commands)) if commands.is_file() and commands.stat(
+        ).st_size else ()
+        r = flotilla("merge", str(self.scenario), str(into), "--force", *replayed, timeout=180)
         if r.returncode not in (0, 1):
             raise RuntimeError(f"merge failed ({r.returncode}): {r.stderr}\n{self.logs()}")
         metrics: dict[str, Any] = json.loads((into / "metrics.json").read_text())
@@ -444,11 +449,11 @@ THIN_LINKS = ((64.0, 0.0), (64.0, 10.0), (160.0, 30.0))
 CLOCK_SIGNS = {0: 0.0, 1: 1.0, 2: -1.0, 3: -1.0, 4: 1.0}
 
 
-def _clocks(offset_s: float, drift_ppm: float = 0.0) -> Callable[[Lab], None]:
+def _clocks(offsets_s: dict[int, float], drift_ppm: dict[int, float]) -> Callable[[Lab], None]:
     def before(lab: Lab) -> None:
-        for v, sign in CLOCK_SIGNS.items():
-            if sign:
-                lab.skew_clock(host_name(v), sign * offset_s, sign * drift_ppm)
+        for v, offset in offsets_s.items():
+            if offset or drift_ppm.get(v):
+                lab.skew_clock(host_name(v), offset, drift_ppm.get(v, 0.0))
 
     return before
 
@@ -456,7 +461,21 @@ def _clocks(offset_s: float, drift_ppm: float = 0.0) -> Callable[[Lab], None]:
 def clock_case(offset_ms: float, drift_ppm: float = 0.0, duration: float = 20.0) -> Case:
     drift = f", drifting +-{drift_ppm:g} ppm" if drift_ppm else ""
     return Case(f"clocks off by +-{offset_ms:g} ms{drift}", duration,
-                before=_clocks(offset_ms / 1e3, drift_ppm), watch=((2, 1), (1, 0)))
+                before=_clocks({v: sign * offset_ms / 1e3 for v, sign in CLOCK_SIGNS.items()},
+                               {v: sign * drift_ppm for v, sign in CLOCK_SIGNS.items()}),
+                watch=((2, 1), (1, 0)))
+
+
+# Two regimes in one run (tests/test_hosts.py): hosts 1 and 2 tens of ms off (a fleet whose
+# NTP is poor), 3 and 4 half a second (hosts without NTP), with CLOCK_SIGNS' signs: 4 <- 3
+# joins clocks a second apart, 2 <- 1 a tenth.
+MIXED_OFFSETS_MS = {0: 0.0, 1: 50.0, 2: -50.0, 3: -500.0, 4: 500.0}
+
+
+def mixed_clock_case(duration: float, during: Play | None = None) -> Case:
+    return Case("clocks off by 50 and 500 ms", duration,
+                before=_clocks({v: ms / 1e3 for v, ms in MIXED_OFFSETS_MS.items()}, {}),
+                during=during, watch=((2, 1), (1, 0)))
 
 
 def clock_row(metrics: dict[str, Any]) -> dict[str, Any]:

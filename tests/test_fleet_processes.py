@@ -75,10 +75,13 @@ def test_lockstep_paper_equals_the_reference(
 
 
 def test_lockstep_large_fleet_equals_the_reference(tmp_path: Path) -> None:
-    # 20 of its 40 s, the safety filter on: fourteen vessels sensing each other's presence
+    # 20 of its 40 s, the safety filter on: fourteen vessels sensing each other's presence.
+    # No recording: the trajectory comes from the vessels' logs either way, and a lockstep
+    # recording is checked in test_lockstep_paper_equals_the_reference
     sc = parse_scenario(scenario_data("large_fleet") | {"duration": 20.0}, "large_fleet")
     path = variant(tmp_path, "large_fleet", duration=20.0)
-    r = flotilla("run", str(path), "--out", str(tmp_path / "run"), "--quiet", timeout=300)
+    r = flotilla("run", str(path), "--out", str(tmp_path / "run"), "--quiet", "--no-recording",
+                 timeout=300)
     assert r.returncode in (0, 1), r.stderr
     assert_equal_to_reference(tmp_path / "run", simulate(sc), sc.dt)
 
@@ -100,18 +103,28 @@ def test_lockstep_in_a_current_and_wind_equals_the_reference(tmp_path: Path) -> 
         sc = parse_scenario(scenario_data(name) | changes)
         path = variant(tmp_path, name, **changes)
         out = tmp_path / name
-        r = flotilla("run", str(path), "--out", str(out), "--quiet", "--viewer", "none",
-                     timeout=300)
+        r = flotilla("run", str(path), "--out", str(out), "--quiet", "--no-recording",
+                     timeout=300)  # the trajectory comes from the vessels' logs either way
         assert r.returncode in (0, 1), r.stderr
         assert_equal_to_reference(out, simulate(sc), sc.dt)
 
 
 @pytest.mark.serial
-def test_realtime_paper_converges(tmp_path: Path) -> None:
-    r = flotilla("run", "paper", "--clock", "realtime", "--out", str(tmp_path), "--quiet",
+def test_realtime_paper_converges_and_follows_a_formation_change(tmp_path: Path) -> None:
+    """The paper's fleet in realtime, its square becoming a line abreast from 12 s over 10 s
+    (one run for both: each realtime run is 30 s of the suite's wall clock): it converges,
+    every link's ages and every vessel's stats are reported, the observer keeps up with the
+    fleet at 100 Hz (it recorded nearly every message), and the fleet ends in the line, the
+    metrics measuring it against the slots as they moved."""
+    line = {"1": [0.0, 3.0], "2": [0.0, 6.0], "3": [0.0, -3.0], "4": [0.0, -6.0]}
+    path = variant(tmp_path, "paper", formation_change=[
+        {"at_s": 12.0, "duration_s": 10.0, "slots": line}
+    ])
+    out = tmp_path / "run"
+    r = flotilla("run", str(path), "--clock", "realtime", "--out", str(out), "--quiet",
                  "--viewer", "none")
     assert r.returncode == 0, r.stdout + r.stderr
-    doc = json.loads((tmp_path / "metrics.json").read_text())
+    doc = json.loads((out / "metrics.json").read_text())
     assert doc["mode"] == "realtime" and doc["converged"] and doc["complete"]
     assert doc["final_error_m"] < 0.05
     assert set(doc["links"]) == {"1<-0", "2<-1", "3<-0", "4<-2", "4<-3"}
@@ -119,48 +132,37 @@ def test_realtime_paper_converges(tmp_path: Path) -> None:
         assert link["n"] > 2900 and 0 < link["p50_ms"] <= link["p99_ms"] <= link["max_ms"]
     assert set(doc["vessels"]) == {"0", "1", "2", "3", "4"}
     assert "age p50" in r.stdout and "deadline misses" in r.stdout
-    # the observer keeps up with the fleet at 100 Hz: it recorded (nearly) every message
     from tests.rrd_helpers import temporal_rows
 
-    seen = json.loads((tmp_path / "observer.json").read_text())["logged"]
-    rows = temporal_rows(tmp_path / "recording.rrd")
+    seen = json.loads((out / "observer.json").read_text())["logged"]
+    rows = temporal_rows(out / "recording.rrd")
     for v in range(5):
         assert seen[str(v)] >= 0.99 * 3001, seen
         assert rows[f"/map/vessels/{v}"] == seen[str(v)]
     assert rows["/links/4_from_3/age_ms"] > 2900
+    last = {m.vessel: m.pose for m in read_trajectory(out / "trajectory.csv", 0.01)
+            if m.step == 3000}
+    for v, slot in line.items():
+        rel = np.array(last[int(v)][:2]) - np.array(last[0][:2])
+        assert np.allclose(rel, slot, atol=0.05), v
 
 
 def test_lockstep_survey_with_formation_changes_equals_the_reference(tmp_path: Path) -> None:
     """The waypoint mission and its two formation changes, as processes: equal to simulate."""
     # the safety filter off: the moving slots are what is tested here, presence in
-    # tests/test_presence.py (with it on, every sensing instant is a fleet-wide barrier)
-    off = {"safety": {"filter": False}}
+    # tests/test_presence.py (with it on, every sensing instant is a fleet-wide barrier).
+    # 210 of its 300 s: the second change ends at 202 s, the fleet is back under the 0.1 m
+    # tolerance from 189.7 s on (measured; 0.001 mm at 210 s), so the run still converges.
+    # No recording: the trajectory comes from the vessels' logs either way
+    off = {"safety": {"filter": False}, "duration": 210.0}
     sc = parse_scenario(scenario_data("survey_formations") | off, "survey_formations")
     assert len(sc.formation_changes) == 2
+    assert all(c.at_s + c.duration_s < sc.duration for c in sc.formation_changes)
     path = variant(tmp_path, "survey_formations", **off)
-    r = flotilla("run", str(path), "--out", str(tmp_path / "run"), "--quiet", timeout=300)
+    r = flotilla("run", str(path), "--out", str(tmp_path / "run"), "--quiet", "--no-recording",
+                 timeout=300)
     assert r.returncode == 0, r.stderr
     assert_equal_to_reference(tmp_path / "run", simulate(sc), sc.dt)
-
-
-@pytest.mark.serial
-def test_realtime_follows_a_formation_change(tmp_path: Path) -> None:
-    """The paper's square becomes a line abreast from 12 s over 10 s, in realtime: the fleet
-    ends in the line, and the metrics measure it against the slots as they moved."""
-    line = {"1": [0.0, 3.0], "2": [0.0, 6.0], "3": [0.0, -3.0], "4": [0.0, -6.0]}
-    path = variant(tmp_path, "paper", formation_change=[
-        {"at_s": 12.0, "duration_s": 10.0, "slots": line}
-    ])
-    r = flotilla("run", str(path), "--clock", "realtime", "--out", str(tmp_path / "run"),
-                 "--quiet", "--viewer", "none")
-    assert r.returncode == 0, r.stdout + r.stderr
-    doc = json.loads((tmp_path / "run" / "metrics.json").read_text())
-    assert doc["converged"] and doc["final_error_m"] < 0.05
-    last = {m.vessel: m.pose for m in read_trajectory(tmp_path / "run" / "trajectory.csv", 0.01)
-            if m.step == 3000}
-    for v, slot in line.items():
-        rel = np.array(last[int(v)][:2]) - np.array(last[0][:2])
-        assert np.allclose(rel, slot, atol=0.05), v
 
 
 # -- lifetimes -----------------------------------------------------------------------------

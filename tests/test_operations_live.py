@@ -1,8 +1,9 @@
 """An operator commands a running fleet (issue 22, docs/operations.md).
 
 - One realtime `flotilla run` of the paper's fleet on a straight line, started on its slots,
-  that a test thread sends a refused speed, a refused slot, a speed, a hold, a resume and a
-  formation change, and one command from a vessel's certificate; every answer checked as it
+  that a test thread sends a refused speed, a refused slot, a refused turn, new waypoints, a
+  hold, a resume and a formation change, and one command from a vessel's certificate (no
+  credentials at all: tests/test_operator_channel.py); every answer checked as it
   comes, and after the run the record (commands.jsonl) and the formation's convergence after
   each command, measured against the slots as the run's own commands moved them.
 - An abort mid-run: accepted, every process ends at its step, the results end there, and
@@ -38,6 +39,7 @@ from flotilla.common.mission.commands import (
     Hold,
     Resume,
     Speed,
+    Waypoints,
     parse_records,
 )
 from flotilla.common.mission.replay import commanded
@@ -55,6 +57,10 @@ pytestmark = [pytest.mark.slow, pytest.mark.serial]
 DURATION_S = 32.0
 SETTLED_M = 0.01  # the issue's: errors back under 1 cm after each command
 WIDER = {1: (3.5, 3.5), 2: (-3.5, 3.5), 3: (-3.5, -3.5), 4: (3.5, -3.5)}
+# new waypoints at 2 s: a turn of 20 degrees at 6 m, done before the hold (3 mm at most in
+# simulate); a right angle on a 1.5 m radius asks the leader for more yaw moment than it may use
+TURN = Waypoints(((6.0, 0.0), (20.0, 5.0)))
+SHARP_TURN = Waypoints(((10.0, 0.0), (10.0, 20.0)), turn_radius=1.5)
 
 
 def on_slots() -> dict[str, Any]:
@@ -152,7 +158,9 @@ def test_an_operator_commands_a_running_realtime_fleet(tmp_path: Path) -> None:
             assert not too_fast.accepted and "too fast" in (too_fast.reason or ""), too_fast
             stranger = op.send(Formation({9: (0.0, 9.0)}, 3.0))
             assert not stranger.accepted and "no follower 9" in (stranger.reason or "")
-            for t, command in ((2.0, Speed(0.5)), (6.0, Hold()), (12.0, Resume()),
+            sharp = op.send(SHARP_TURN)
+            assert not sharp.accepted and "tau2_max" in (sharp.reason or ""), sharp
+            for t, command in ((2.0, TURN), (11.0, Hold()), (14.0, Resume()),
                                (16.0, Formation(WIDER, 4.0))):
                 at(t)
                 answer = op.send(command)
