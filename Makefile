@@ -44,17 +44,14 @@ run: $(RUN_STAMP)
 # the whole suite: style, types, the house's layers, the documentation site, the tests
 test: lint contracts docs pytest
 
-# one worker a core, and one more: the tests marked serial (on the wall clock) go to one
-# worker, one at a time (tests/conftest.py), and mostly wait on it (a realtime fleet takes a
-# fraction of a core), so the other workers, which take everything else and yield the CPU to
-# them (nice), get every core; then, alone, the tests that load the machine on purpose
-# (exclusive)
-PYTEST_WORKERS ?= $(shell echo $$(( $$(nproc) + 1 )))
+# every core: the tests marked serial (on the wall clock) go to one worker, one at a time
+# (tests/conftest.py), and the other workers take everything else; then, alone, the tests that
+# load the machine on purpose (exclusive)
 pytest: $(TEST_STAMP)
 	@# the compiled engine's first compilation (numba's cache, ~/.cache/flotilla), once, before
 	@# every worker and every command the tests start would each make it at once
 	$(VENV)/bin/flotilla simulate paper --out build/compile-cache --force > /dev/null
-	$(PY) -m pytest -q -n $(PYTEST_WORKERS) --dist loadgroup -m "not exclusive"
+	$(PY) -m pytest -q -n auto --dist loadgroup -m "not exclusive"
 	$(PY) -m pytest -q -m exclusive
 
 lint: $(TEST_STAMP) typecheck

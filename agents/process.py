@@ -35,9 +35,11 @@ def run_process(opts: ProcessOptions, stepper: Stepper, hook: HookFactory | None
     install_stop_handlers(stop, opts.exit_with_parent)
     try:
         with transport.session_scope(opts.zenoh) as session:
+            # the hook first (the leader's makes its first plan: up to a second of imports):
+            # a vessel listens for its start, and counts what is wrong with one, once it can step
+            made = None if hook is None else hook(session)
             shell = Shell(opts, stepper, session, stop)
-            if hook is not None:
-                shell.hook = hook(session)
+            shell.hook = made
             # What start-up made (modules, the scenario, Zenoh's objects) lives for the whole
             # run: frozen, the collector's passes stop walking all of it every few steps. A
             # step makes no reference cycles; what it allocates is freed by reference counting

@@ -52,7 +52,9 @@ from flotilla.launch.results.files import read_trajectory
 from tests.cli_helpers import ROOT, flotilla, to_toml
 from tests.conftest import scenario_data
 
-pytestmark = [pytest.mark.slow, pytest.mark.serial]
+# the realtime runs are on the wall clock (serial: one at a time, conftest.py); the lockstep one
+# is not
+pytestmark = pytest.mark.slow
 
 DURATION_S = 32.0
 SETTLED_M = 0.01  # the issue's: errors back under 1 cm after each command
@@ -141,6 +143,7 @@ def run_argv(scenario_file: Path, run: Path, clock: str = "realtime") -> tuple[s
             "--viewer", "none")
 
 
+@pytest.mark.serial
 def test_an_operator_commands_a_running_realtime_fleet(tmp_path: Path) -> None:
     scenario_file = tmp_path / "operations_live.toml"
     scenario_file.write_text(to_toml(on_slots()))
@@ -231,6 +234,7 @@ ABORT_RUN_S = 20.0
 ABORT_AT_S = 3.0
 
 
+@pytest.mark.serial
 def test_an_abort_ends_a_realtime_run_at_its_step_with_its_results(tmp_path: Path) -> None:
     """An abort mid-run: accepted with its step (a lead ahead); a command after it, while the
     leader still steps towards it, is refused (nothing can change an aborted mission); every
@@ -285,6 +289,7 @@ KILL_AT_S = 6.0  # simulated time: the change is over by then
 DOWN_S = 1.5
 
 
+@pytest.mark.serial
 def test_a_follower_restarted_after_a_formation_change_comes_back_in_it(
         tmp_path: Path) -> None:
     """A formation change, then follower 3 killed and restarted (the scenario's fault script):

@@ -311,10 +311,10 @@ class Follower:
         """Vessel `vessel`, in state `state` at sensing instant `step` (its presence), as this
         vessel's sensor takes it: in range, with the sample's noise, or lost (the contact then
         keeps its last sample); out of range, the contact is gone. Vessel 0 is sensed only
-        where it is a real leader (a virtual one is a reference, not a hull: no caller hands it
-        over), and it does not yield: its filter is off (docs/safety.md)."""
+        where it is a real leader (a virtual one is a reference, not a hull: this view's
+        exact_leader), and it does not yield: its filter is off (docs/safety.md)."""
         cfg = self.setup.sensing
-        if vessel == self.vessel:
+        if vessel == self.vessel or (vessel == LEADER and self.view.exact_leader):
             return
         t = step * self.setup.dt
         if not in_range(self.mem.state, state.x, state.y, 0.0, cfg.range_m):
