@@ -250,18 +250,25 @@ def test_a_real_leader_of_another_type_tracks_a_reference_of_its_own_model() -> 
     assert leader_setup(sc).model == sc.reference_model
 
 
+def lockstep_run(tmp_path: Path, data: dict[str, Any]) -> Path:
+    """`flotilla run` (lockstep processes) of the scenario `data`: its run directory (exit 0,
+    or 1 where the fleet has not converged by the end)."""
+    path = tmp_path / "scenario.toml"
+    path.write_text(to_toml(data))
+    out = tmp_path / "run"
+    r = flotilla("run", str(path), "--out", str(out), "--quiet", "--viewer", "none",
+                 timeout=300)
+    assert r.returncode in (0, 1), r.stderr
+    return out
+
+
 @pytest.mark.slow
 def test_lockstep_processes_with_a_real_leader_equal_the_reference(tmp_path: Path) -> None:
     from tests.test_fleet_processes import assert_equal_to_reference
 
     data = scenario_data("real_leader_current") | {"duration": 3.0}
     sc = parse_scenario(data)
-    path = tmp_path / "short.toml"
-    path.write_text(to_toml(data))
-    out = tmp_path / "run"
-    r = flotilla("run", str(path), "--out", str(out), "--quiet", "--viewer", "none",
-                 timeout=300)
-    assert r.returncode in (0, 1), r.stderr  # 1: not converged in 3 s
+    out = lockstep_run(tmp_path, data)  # exit 1: not converged in 3 s
     rows = simulate(sc)
     assert_equal_to_reference(out, rows, sc.dt)
     # the merged run's results measure the leader's tracking as simulate's do
@@ -343,12 +350,7 @@ def test_lockstep_processes_sense_a_real_leader_as_simulate_does(tmp_path: Path)
 
     data = leader_crossing(duration=5.0)
     sc = parse_scenario(data)
-    path = tmp_path / "crossing.toml"
-    path.write_text(to_toml(data))
-    out = tmp_path / "run"
-    r = flotilla("run", str(path), "--out", str(out), "--quiet", "--viewer", "none",
-                 timeout=300)
-    assert r.returncode in (0, 1), r.stderr
+    out = lockstep_run(tmp_path, data)
     rows = simulate(sc, "scalar")
     assert_equal_to_reference(out, rows, sc.dt)
     doc = json.loads((out / "metrics.json").read_text())
